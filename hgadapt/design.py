@@ -1,0 +1,387 @@
+"""The controller design: K, P, Gamma, the observer, c1..c4 and the saturation levels.
+
+Section III of Khalil (1996) and ``../shared/spec/khalil1996.md`` sections 2-4.
+:func:`design` turns a plant and the designer's choices into a :class:`Design`,
+which records for every number whether it was given, defaulted or computed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import solve_continuous_lyapunov
+
+from .control_law import ControlLaw
+from .errors import DesignError
+from .observer import (ObserverDiscretization, binomial_alpha, check_alpha, forward_euler_limit,
+                       observer_poles)
+from .saturation_levels import DEFAULT_MARGIN, search_maxima
+from .sets import Box, Ellipsoid, LevelSet
+
+__all__ = ["Design", "design", "gain_from_poles"]
+
+
+def gain_from_poles(poles):
+    """K for the chain of integrators so that A - b K has the given poles.
+
+    The characteristic polynomial of A - b K is s^n + k_n s^(n-1) + ... + k_1, so
+    K = [c_n, ..., c_1] for s^n + c_1 s^(n-1) + ... + c_n.
+
+    Raises
+    ------
+    DesignError
+        If the poles are not closed under conjugation or not in the open left half-plane.
+    """
+    poles = np.asarray(poles, dtype=complex).reshape(-1)
+    if poles.size == 0:
+        raise DesignError("no poles given")
+    if np.any(poles.real >= 0):
+        raise DesignError(f"requested poles {poles.tolist()} are not all in the open left half-plane")
+    coeffs = np.poly(poles)
+    if np.max(np.abs(coeffs.imag)) > 1e-9 * max(1.0, np.max(np.abs(coeffs.real))):
+        raise DesignError("complex poles must come in conjugate pairs")
+    return coeffs.real[1:][::-1].tolist()
+
+
+@dataclass
+class Design:
+    """A complete design for one plant.
+
+    Attributes
+    ----------
+    plant : IOPlant
+    K : list of float, length n
+    Q, P : ndarray, n x n
+        P P A_m + A_m^T P = -Q with A_m = A - b K.
+    gamma : ndarray, p x p
+    alpha : list of float, length n
+        Observer polynomial s^n + alpha_1 s^(n-1) + ... + alpha_n.
+    epsilon : float
+    E0, Z, reference : sets
+    c1, c2, c3, c4 : float
+    S : float
+    S_i : list of float, length p
+    adapt : list of bool, length p
+    theta_hat0 : list of float, length p
+        Default initial estimate (must lie in Omega).
+    provenance : dict
+        For each named number: ``"given"``, ``"default"`` or ``"computed"``.
+    saturation_search : dict or None
+        The numerical search report (:func:`hgadapt.saturation_levels.search_maxima`).
+    """
+
+    plant: object
+    K: list
+    Q: np.ndarray
+    P: np.ndarray
+    gamma: np.ndarray
+    alpha: list
+    epsilon: float
+    E0: object
+    Z: object
+    reference: object
+    c1: float
+    c2: float
+    c3: float
+    c4: float
+    S: float
+    S_i: list
+    adapt: list
+    theta_hat0: list
+    provenance: dict = field(default_factory=dict)
+    saturation_search: dict = None
+    comparison: dict = field(default_factory=dict)
+
+    @property
+    def n(self):
+        return self.plant.n
+
+    @property
+    def m(self):
+        return self.plant.m
+
+    @property
+    def p(self):
+        return self.plant.p
+
+    @property
+    def A_m(self):
+        n = self.n
+        A = np.diag(np.ones(n - 1), 1)
+        A[-1, :] -= np.asarray(self.K)
+        return A
+
+    @property
+    def Pb(self):
+        return np.asarray(self.P)[:, -1].tolist()
+
+    def law(self, saturate=True, adapt=None):
+        """The :class:`ControlLaw` of this design (saturated unless ``saturate`` is False)."""
+        return ControlLaw(self.plant, self.K, self.Pb, self.S if saturate else None,
+                          self.S_i if saturate else None, self.gamma,
+                          self.adapt if adapt is None else adapt)
+
+    def observer(self, T, method="forward_euler", epsilon=None):
+        """The discrete observer for sampling period T."""
+        return ObserverDiscretization(self.alpha, self.epsilon if epsilon is None else epsilon, T, method)
+
+    def lyapunov(self, e, theta_tilde):
+        """V = e^T P e + (1/2) theta_tilde^T Gamma^-1 theta_tilde."""
+        e = np.asarray(e, dtype=float)
+        tt = np.asarray(theta_tilde, dtype=float)
+        return float(e @ self.P @ e + 0.5 * tt @ np.linalg.solve(self.gamma, tt))
+
+    def with_changes(self, **changes):
+        """A copy with some run-time choices changed (epsilon, S, S_i, adapt, theta_hat0)."""
+        import dataclasses
+        allowed = {"epsilon", "S", "S_i", "adapt", "theta_hat0"}
+        bad = set(changes) - allowed
+        if bad:
+            raise DesignError(f"with_changes accepts {sorted(allowed)}, not {sorted(bad)}")
+        return dataclasses.replace(self, **changes)
+
+    def report(self):
+        """Every number of the design, with its provenance, as a JSON-ready dict.
+
+        Keys: ``plant``, ``K``, ``closed_loop_poles``, ``Q``, ``P``, ``Gamma``,
+        ``observer`` (alpha, epsilon, poles of the scaled error dynamics, forward-Euler
+        limit on T/epsilon), ``E0``, ``Z``, ``reference``, ``c1`` .. ``c4``, ``S``,
+        ``S_i``, ``adapt``, ``theta_hat0``, ``provenance``, ``saturation_search``,
+        ``comparison`` (for instance the paper's levels beside the computed ones).
+        """
+        poles = np.linalg.eigvals(self.A_m)
+        obs = observer_poles(self.alpha, self.epsilon)
+        return {
+            "plant": self.plant.to_dict(),
+            "K": list(self.K),
+            "closed_loop_poles": [[float(z.real), float(z.imag)] for z in poles],
+            "Q": np.asarray(self.Q).tolist(),
+            "P": np.asarray(self.P).tolist(),
+            "Gamma": np.asarray(self.gamma).tolist(),
+            "observer": {
+                "alpha": list(self.alpha),
+                "epsilon": self.epsilon,
+                "error_poles": [[float(z.real), float(z.imag)] for z in obs],
+                "forward_euler_max_T_over_epsilon": forward_euler_limit(self.alpha),
+            },
+            "E0": self.E0.to_dict(),
+            "Z": None if self.Z is None else self.Z.to_dict(),
+            "reference": self.reference.to_dict(),
+            "c1": self.c1, "c2": self.c2, "c3": self.c3, "c4": self.c4,
+            "S": self.S,
+            "S_i": list(self.S_i),
+            "adapt": list(self.adapt),
+            "theta_hat0": list(self.theta_hat0),
+            "provenance": dict(self.provenance),
+            "saturation_search": self.saturation_search,
+            "comparison": dict(self.comparison),
+        }
+
+    def to_json(self, path=None):
+        text = json.dumps(self.report(), indent=2)
+        if path is not None:
+            with open(path, "w") as fh:
+                fh.write(text + "\n")
+        return text
+
+
+def _matrix(name, value, size, diag_from_scalar=True):
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DesignError(f"{name} must be a number or a {size}x{size} matrix, got {value!r}") from exc
+    if arr.ndim == 0 and diag_from_scalar:
+        arr = float(arr) * np.eye(size)
+    elif arr.ndim == 1 and arr.size == size:
+        arr = np.diag(arr)
+    if arr.shape != (size, size):
+        raise DesignError(f"{name} must be {size}x{size} (or a scalar or a diagonal), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise DesignError(f"{name} must be finite")
+    if not np.allclose(arr, arr.T, rtol=1e-12, atol=1e-12):
+        raise DesignError(f"{name} must be symmetric")
+    if np.min(np.linalg.eigvalsh(arr)) <= 0:
+        raise DesignError(f"{name} must be positive definite (a gain that is not positive), got {arr.tolist()}")
+    return arr
+
+
+def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=0.01,
+           E0, c4=None, c3=None, Z=None, reference, S=None, S_i=None,
+           margin=DEFAULT_MARGIN, adapt=None, theta_hat0=None, search=True,
+           cover_points=4096, comparison=None):
+    """Design Khalil's adaptive output-feedback controller for ``plant``.
+
+    Parameters
+    ----------
+    plant : IOPlant
+    K : sequence of float, length n, optional
+        State-feedback gain; give either K or ``poles``.
+    poles : sequence of complex, length n, optional
+        Requested eigenvalues of A - b K.  Default: all at -1.
+    Q : array_like, optional
+        Lyapunov weight (default the identity; scalar or diagonal accepted).
+    gamma : float, sequence or matrix
+        Adaptation gain Gamma (diagonal for a hypercube Omega).
+    alpha : sequence of float, length n, optional
+        Observer polynomial (default binomial, (s + 1)^n).
+    epsilon : float
+        Observer parameter.
+    E0 : Box, LevelSet or Ellipsoid
+        Set of initial tracking errors.
+    c4, c3 : float, optional
+        Default c4 = 1.1 (c1 + c2); c3 defaults to the midpoint of (c1 + c2, c4).
+    Z : Box, optional
+        Bound on z over E1 (required when m > 0: it follows from the zero dynamics,
+        Assumption 2, which hgadapt does not derive).
+    reference : Box
+        Bounds on [y_r, y_r', ..., y_r^(n)] (n + 1 entries).
+    S, S_i : float and sequence of float, optional
+        Saturation levels; computed numerically when not given.
+    margin : float
+        Safety margin of computed levels (default 0.1, i.e. 10 %).
+    adapt : sequence of bool, optional
+        Which parameters are adapted (default all).
+    theta_hat0 : sequence of float, optional
+        Default initial estimate (default the centre of Omega).
+    search : bool
+        Run the numerical search even for given levels, to report how they compare
+        with the maxima over the set (default True).
+    comparison : dict, optional
+        Literature values to report beside the computed ones.
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+        For a K that does not make A - b K Hurwitz, gains that are not positive
+        definite, c4 <= c1 + c2, c3 outside (c1 + c2, c4), missing Z for m > 0,
+        sets of the wrong dimension, a non-positive epsilon or level, a theta_hat0
+        outside Omega.
+    """
+    n, m, p = plant.n, plant.m, plant.p
+    prov = {}
+    if K is not None and poles is not None:
+        raise DesignError("give K or poles, not both")
+    if K is None:
+        prov["K"] = "computed" if poles is not None else "default"
+        K = gain_from_poles([-1.0] * n if poles is None else poles)
+    else:
+        prov["K"] = "given"
+        try:
+            K = [float(k) for k in K]
+        except (TypeError, ValueError) as exc:
+            raise DesignError(f"K must be {n} numbers, got {K!r}") from exc
+        if len(K) != n:
+            raise DesignError(f"K has {len(K)} entries; it needs n = {n}")
+    A_m = np.diag(np.ones(n - 1), 1)
+    A_m[-1, :] -= np.asarray(K)
+    eig = np.linalg.eigvals(A_m)
+    if np.any(eig.real >= 0):
+        raise DesignError(f"A - b K is not Hurwitz with K = {K}: eigenvalues {np.round(eig, 6).tolist()}")
+
+    prov["Q"] = "default" if Q is None else "given"
+    Q = _matrix("Q", 1.0 if Q is None else Q, n)
+    P = solve_continuous_lyapunov(A_m.T, -Q)
+    P = 0.5 * (P + P.T)
+    prov["P"] = "computed"
+
+    gamma = _matrix("Gamma", gamma, p)
+    prov["Gamma"] = "given"
+    if plant.omega.kind == "hypercube" and not np.allclose(gamma, np.diag(np.diag(gamma))):
+        raise DesignError("Gamma must be diagonal when Omega is a hypercube (eq. 15)")
+
+    prov["alpha"] = "default" if alpha is None else "given"
+    alpha = check_alpha(binomial_alpha(n) if alpha is None else alpha, n)
+    if not (isinstance(epsilon, (int, float)) and math.isfinite(epsilon) and epsilon > 0):
+        raise DesignError(f"epsilon must be a positive number, got {epsilon!r}")
+    prov["epsilon"] = "given"
+
+    if isinstance(E0, Box):
+        if E0.dim != n:
+            raise DesignError(f"E0 has dimension {E0.dim}; the tracking error has n = {n} components")
+    elif isinstance(E0, Ellipsoid):
+        if len(E0.M) != n:
+            raise DesignError(f"E0's matrix is {len(E0.M)}x{len(E0.M)}; it must be {n}x{n}")
+    elif not isinstance(E0, LevelSet):
+        raise DesignError("E0 must be a Box, a LevelSet or an Ellipsoid")
+    c1 = E0.max_quadratic(P)
+    c2 = plant.omega.c2(np.linalg.inv(gamma))
+    prov["c1"] = prov["c2"] = "computed"
+    if c4 is None:
+        c4 = 1.1 * (c1 + c2)
+        prov["c4"] = "default"
+    else:
+        prov["c4"] = "given"
+        if not c4 > c1 + c2:
+            raise DesignError(
+                f"c4 = {c4} must exceed c1 + c2 = {c1:.6g} + {c2:.6g} = {c1 + c2:.6g}: "
+                "enlarge c4, shrink E0, or raise Gamma")
+    if c3 is None:
+        c3 = 0.5 * (c1 + c2 + c4)
+        prov["c3"] = "default"
+    else:
+        prov["c3"] = "given"
+        if not (c1 + c2 < c3 < c4):
+            raise DesignError(f"c3 = {c3} must lie strictly between c1 + c2 = {c1 + c2:.6g} and c4 = {c4}")
+
+    if m > 0:
+        if Z is None:
+            raise DesignError(
+                f"m = {m} > 0: give Z, a bound on z = [u .. u^(m-1)] for e in E1; it follows from "
+                "the zero dynamics (Assumption 2), which hgadapt cannot derive automatically")
+        if Z.dim != m:
+            raise DesignError(f"Z has dimension {Z.dim}; z has m = {m} components")
+    elif Z is not None and Z.dim != 0:
+        raise DesignError("Z must be omitted when m = 0 (there are no integrators)")
+    if not isinstance(reference, Box) or reference.dim != n + 1:
+        got = reference.dim if isinstance(reference, Box) else type(reference).__name__
+        raise DesignError(f"reference must be a Box over [y_r .. y_r^({n})] ({n + 1} entries), got {got}")
+
+    if adapt is None:
+        adapt = [True] * p
+    adapt = [bool(a) for a in adapt]
+    if len(adapt) != p:
+        raise DesignError(f"adapt has {len(adapt)} entries for p = {p} parameters")
+    if theta_hat0 is None:
+        theta_hat0 = (((np.array(plant.omega.lower) + np.array(plant.omega.upper)) / 2).tolist()
+                      if plant.omega.kind == "hypercube" else [0.0] * p)
+        prov["theta_hat0"] = "default"
+    else:
+        theta_hat0 = [float(v) for v in theta_hat0]
+        prov["theta_hat0"] = "given"
+        if len(theta_hat0) != p:
+            raise DesignError(f"theta_hat0 has {len(theta_hat0)} entries for p = {p}")
+        if not plant.omega.contains(theta_hat0, tol=1e-12):
+            raise DesignError(f"theta_hat0 = {theta_hat0} lies outside Omega: start the estimate inside Omega")
+
+    report = None
+    if S is None or S_i is None or search:
+        report = search_maxima(plant, K, P, c4, Z, reference, gamma=gamma, margin=margin,
+                               cover_points=cover_points)
+    if S is None:
+        S = report["levels"][0]
+        prov["S"] = "computed"
+    else:
+        prov["S"] = "given"
+    if S_i is None:
+        S_i = report["levels"][1:]
+        prov["S_i"] = "computed"
+    else:
+        prov["S_i"] = "given"
+    S = float(S)
+    S_i = [float(s) for s in S_i]
+    if not (math.isfinite(S) and S > 0):
+        raise DesignError(f"S must be positive, got {S}")
+    if len(S_i) != p or not all(math.isfinite(s) and s > 0 for s in S_i):
+        raise DesignError(f"S_i must be {p} positive numbers, got {S_i}")
+
+    return Design(plant=plant, K=list(K), Q=Q, P=P, gamma=gamma, alpha=alpha, epsilon=float(epsilon),
+                  E0=E0, Z=Z, reference=reference, c1=float(c1), c2=float(c2), c3=float(c3),
+                  c4=float(c4), S=S, S_i=S_i, adapt=adapt, theta_hat0=list(theta_hat0),
+                  provenance=prov, saturation_search=report, comparison=dict(comparison or {}))

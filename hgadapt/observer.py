@@ -1,0 +1,166 @@
+"""The high-gain observer of Khalil (1996), eq. (31), in scaled coordinates, and its discretizations.
+
+Continuous time, with q_i = eps^(i-1) e_hat_i (so that q does not peak):
+
+    eps q_i' = q_{i+1} + alpha_i (e1 - q_1)   (i < n),    eps q_n' = alpha_n (e1 - q_1)
+
+i.e. eps q' = A_o q + H e1 with A_o the companion matrix of
+s^n + alpha_1 s^(n-1) + ... + alpha_n and H = alpha.  The estimation-error poles
+are the roots of that polynomial divided by eps.
+
+Sampled with period T and r = T / eps, every method below is written as
+
+    q_k = F q_{k-1} + G0 e1_k + G1 e1_{k-1}
+
+(e1_k the sample at t_k).  ``forward_euler`` (the default) and ``zoh`` use only
+the previous sample; ``backward_euler`` and ``bilinear`` also the current one.
+What was measured about each (spec section 5): forward Euler is stable only for
+r < r* (|1 + r lambda_i| < 1 over the eigenvalues of A_o) and its errors shrink like
+eps at fixed r; ``zoh`` is stable for every r but is biased: at fixed r its
+estimates do not converge as eps -> 0 (the sampled output is treated as a
+staircase); backward Euler and bilinear are stable for every r with errors
+shrinking like eps.  The matrices are computed once, at design time, with numpy
+and scipy; the per-step update works on plain floats.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+from .errors import DesignError
+
+__all__ = ["METHODS", "companion", "observer_poles", "forward_euler_limit",
+           "ObserverDiscretization", "binomial_alpha", "check_alpha"]
+
+METHODS = ("forward_euler", "backward_euler", "bilinear", "zoh")
+
+
+def binomial_alpha(n):
+    """alpha of (s + 1)^n: [C(n,1), ..., C(n,n)]."""
+    return [float(math.comb(n, i)) for i in range(1, n + 1)]
+
+
+def check_alpha(alpha, n):
+    """Validate observer coefficients: n finite numbers making s^n + alpha_1 s^(n-1) + ... Hurwitz."""
+    try:
+        a = [float(v) for v in alpha]
+    except (TypeError, ValueError) as exc:
+        raise DesignError(f"observer alpha must be {n} numbers, got {alpha!r}") from exc
+    if len(a) != n:
+        raise DesignError(f"observer alpha has {len(a)} entries; the observer needs n = {n}")
+    if not all(math.isfinite(v) for v in a):
+        raise DesignError(f"observer alpha must be finite, got {a}")
+    roots = np.roots([1.0] + a)
+    if not np.all(roots.real < 0):
+        raise DesignError(
+            f"observer polynomial s^{n} + ... with alpha = {a} is not Hurwitz (roots {np.round(roots, 6).tolist()}); "
+            "choose alpha_i so that every root has a negative real part")
+    return a
+
+
+def companion(alpha):
+    """A_o (n x n) and H (n) of eps q' = A_o q + H e1."""
+    n = len(alpha)
+    A = np.zeros((n, n))
+    for i in range(n - 1):
+        A[i, i + 1] = 1.0
+    A[:, 0] = -np.asarray(alpha, dtype=float)
+    H = np.asarray(alpha, dtype=float).copy()
+    return A, H
+
+
+def observer_poles(alpha, epsilon):
+    """Poles of the continuous estimation error dynamics: eigenvalues of A_o / eps."""
+    A, _ = companion(alpha)
+    return np.linalg.eigvals(A) / epsilon
+
+
+def forward_euler_limit(alpha):
+    """r* = sup{r : |1 + r lambda_i| < 1 for every eigenvalue lambda_i of A_o}.
+
+    For lambda = -a + j b (a > 0), |1 + r lambda|^2 < 1 iff r < 2 a / |lambda|^2.
+    Example 2 (s^2 + s + 1): 1.  Example 3 (s^3 + 2 s^2 + 4 s + 3): 1/3.
+    """
+    A, _ = companion(alpha)
+    lam = np.linalg.eigvals(A)
+    return float(np.min(-2.0 * lam.real / np.abs(lam) ** 2))
+
+
+class ObserverDiscretization:
+    """The matrices F, G0, G1 of one discretization, and the per-step update.
+
+    Parameters
+    ----------
+    alpha : sequence of float, length n
+    epsilon : float
+    T : float
+        Sampling period.
+    method : str
+        One of :data:`METHODS`.
+    """
+
+    def __init__(self, alpha, epsilon, T, method="forward_euler"):
+        if method not in METHODS:
+            raise DesignError(f"unknown observer discretization {method!r}: choose one of {', '.join(METHODS)}")
+        if not (math.isfinite(T) and T > 0):
+            raise DesignError(f"sampling period T must be positive, got {T!r}")
+        if not (math.isfinite(epsilon) and epsilon > 0):
+            raise DesignError(f"epsilon must be positive, got {epsilon!r}")
+        self.alpha = [float(a) for a in alpha]
+        self.n = len(self.alpha)
+        self.epsilon = float(epsilon)
+        self.T = float(T)
+        self.method = method
+        self.ratio = self.T / self.epsilon
+        A, H = companion(self.alpha)
+        n, r = self.n, self.ratio
+        eye = np.eye(n)
+        if method == "forward_euler":
+            F, G0, G1 = eye + r * A, np.zeros(n), r * H
+        elif method == "backward_euler":
+            M = np.linalg.inv(eye - r * A)
+            F, G0, G1 = M, r * (M @ H), np.zeros(n)
+        elif method == "bilinear":
+            M = np.linalg.inv(eye - 0.5 * r * A)
+            F, G0, G1 = M @ (eye + 0.5 * r * A), 0.5 * r * (M @ H), 0.5 * r * (M @ H)
+        else:
+            Phi = expm(A * r)
+            F, G0, G1 = Phi, np.zeros(n), np.linalg.solve(A, (Phi - eye) @ H)
+        self.F_array, self.G0_array, self.G1_array = F, G0, G1
+        self.F = F.tolist()
+        self.G0 = G0.tolist()
+        self.G1 = G1.tolist()
+        self.scale = [self.epsilon ** -i for i in range(n)]
+
+    def spectral_radius(self):
+        """Largest |eigenvalue| of F: below 1 iff the discrete observer is stable."""
+        return float(np.max(np.abs(np.linalg.eigvals(self.F_array))))
+
+    def step(self, q, e1_now, e1_prev):
+        """q_k from q_{k-1}, e1_k and e1_{k-1}; plain floats."""
+        n, F, G0, G1 = self.n, self.F, self.G0, self.G1
+        out = []
+        for i in range(n):
+            Fi = F[i]
+            acc = G0[i] * e1_now + G1[i] * e1_prev
+            for j in range(n):
+                acc += Fi[j] * q[j]
+            out.append(acc)
+        return out
+
+    def estimate(self, q):
+        """e_hat = [q_1, q_2 / eps, ..., q_n / eps^(n-1)]."""
+        return [qi * s for qi, s in zip(q, self.scale)]
+
+
+def observer_rhs(alpha, epsilon, q, e1):
+    """q' of the continuous observer; plain floats."""
+    n = len(alpha)
+    err = e1 - q[0]
+    inv = 1.0 / epsilon
+    out = [(q[i + 1] + alpha[i] * err) * inv for i in range(n - 1)]
+    out.append(alpha[n - 1] * err * inv)
+    return out

@@ -1,0 +1,186 @@
+"""The sampled-data controller: what the controller FMU runs at every sampling instant.
+
+At a sampling instant t_k = k T, with the measurement y_k = y(t_k) and the
+reference vector yR_k = [y_r .. y_r^(n)](t_k):
+
+1. e1_k = y_k - y_r(t_k).
+2. Observer (output feedback): for k >= 1, q_k = F q_{k-1} + G0 e1_k + G1 e1_{k-1}
+   (:class:`hgadapt.observer.ObserverDiscretization`); q_0 is the initial state.
+   e_hat_k = [q_1, q_2/eps, ...].  State feedback: e_k = x_k - Y_r(t_k) from the
+   measured derivatives.
+3. Control and adaptation laws at (e_hat_k, z_k, yR_k, theta_hat_k) through the
+   one :class:`hgadapt.control_law.ControlLaw`: v_k = S sat(psi/S), theta_dot_k.
+4. Outputs for [t_k, t_{k+1}): v_k held, u_k = z_1(t_k) (m > 0) or v_k (m = 0).
+   No computation delay: u on [t_k, t_{k+1}) responds to y(t_k).
+5. Advance: theta_hat_{k+1} = clip_{Omega_delta}(theta_hat_k + T theta_dot_k) (a
+   forward-Euler step of the smoothed projection, then the nearest point of
+   Omega_delta; the clipping is what keeps the estimate in Omega_delta whatever T
+   is); z advanced exactly over T with v_k held (the integrator chain is
+   polynomial in t).
+
+A measurement or reference that is NaN or infinite is not used: the controller
+holds its last outputs (u, v), skips the observer and adaptation updates for that
+sample, still advances z with the held v, counts the sample in
+``invalid_samples`` and sets ``measurement_invalid`` until a finite sample
+arrives.  |v| <= S and theta_hat in Omega_delta hold whatever comes in.
+
+Per-step code: plain Python floats and lists, no numpy.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .errors import DesignError
+
+__all__ = ["SampledController"]
+
+
+class SampledController:
+    """Khalil's controller as a sampled-data system.
+
+    Parameters
+    ----------
+    design : Design
+    T : float
+        Sampling period (s).
+    method : str
+        Observer discretization (:data:`hgadapt.observer.METHODS`), default forward Euler.
+    mode : {"output", "state"}
+    epsilon : float, optional
+        Override the design's epsilon.
+    adapt : sequence of bool, optional
+    theta_hat0, z0, q0 : sequence of float, optional
+    saturate : bool
+    """
+
+    def __init__(self, design, T, method="forward_euler", mode="output", epsilon=None, adapt=None,
+                 theta_hat0=None, z0=None, q0=None, saturate=True):
+        if mode not in ("output", "state"):
+            raise DesignError(f"mode must be 'output' or 'state', got {mode!r}")
+        self.design = design
+        self.n, self.m, self.p = design.n, design.m, design.p
+        self.T = float(T)
+        self.mode = mode
+        self.method = method
+        self.observer = design.observer(self.T, method, epsilon)
+        self.law = design.law(saturate=saturate, adapt=adapt)
+        self.omega = design.plant.omega
+        self._theta_hat0 = [float(v) for v in (design.theta_hat0 if theta_hat0 is None else theta_hat0)]
+        if len(self._theta_hat0) != self.p:
+            raise DesignError(f"theta_hat0 needs {self.p} entries, got {len(self._theta_hat0)}")
+        if not self.omega.contains(self._theta_hat0, tol=1e-12):
+            raise DesignError(f"theta_hat0 = {self._theta_hat0} lies outside Omega: start it inside Omega")
+        self._z0 = [0.0] * self.m if z0 is None else [float(v) for v in z0]
+        self._q0 = [0.0] * self.n if q0 is None else [float(v) for v in q0]
+        if len(self._z0) != self.m or len(self._q0) != self.n:
+            raise DesignError(f"z0 needs {self.m} and q0 {self.n} entries")
+        # Coefficients of the exact z update with v held: z_i(t+T) = sum_j z_j T^(j-i)/(j-i)! + v T^(m-i+1)/(m-i+1)!
+        self._tpow = [self.T ** k / math.factorial(k) for k in range(self.m + 2)]
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self):
+        """Back to the initial state (k = 0)."""
+        self.k = 0
+        self.q = list(self._q0)
+        self.theta_hat = list(self._theta_hat0)
+        self.z = list(self._z0)
+        self.e1_prev = 0.0
+        self.e_hat = self.observer.estimate(self.q)
+        self.v = 0.0
+        self.u = self.z[0] if self.m else 0.0
+        self.v_saturated = False
+        self.phi_saturated = False
+        self.projecting = False
+        self.measurement_invalid = False
+        self.invalid_samples = 0
+        self._have_prev = False
+        self._thdot = None
+
+    _STATE_FIELDS = ("k", "q", "theta_hat", "z", "e1_prev", "e_hat", "v", "u", "v_saturated",
+                     "phi_saturated", "projecting", "measurement_invalid", "invalid_samples", "_have_prev")
+
+    def get_state(self):
+        """The complete internal state as a JSON-ready dict (copies)."""
+        out = {}
+        for k in self._STATE_FIELDS:
+            v = getattr(self, k)
+            out[k] = list(v) if isinstance(v, list) else v
+        return out
+
+    def set_state(self, state):
+        """Restore a state from :meth:`get_state`."""
+        for k in self._STATE_FIELDS:
+            v = state[k]
+            setattr(self, k, list(v) if isinstance(v, list) else v)
+
+    # ------------------------------------------------------------------- step
+    def sample(self, y, yR, x_meas=None):
+        """Process the sample at t_k and return (u_k, v_k) to hold over [t_k, t_{k+1}).
+
+        Parameters
+        ----------
+        y : float
+            y(t_k).
+        yR : sequence of float, length n + 1
+            [y_r .. y_r^(n)] at t_k.
+        x_meas : sequence of float, length n, optional
+            [y, y', .., y^(n-1)] at t_k; required in state-feedback mode.
+
+        Call :meth:`advance` after it to move to t_{k+1}.
+        """
+        n = self.n
+        valid = math.isfinite(y) and all(math.isfinite(r) for r in yR)
+        if self.mode == "state":
+            if x_meas is None:
+                raise DesignError("state-feedback mode needs the measured derivatives x_meas")
+            valid = valid and all(math.isfinite(v) for v in x_meas)
+        if not valid:
+            self.measurement_invalid = True
+            self.invalid_samples += 1
+            self._thdot = None
+            return self.u, self.v
+        self.measurement_invalid = False
+        e1 = y - yR[0]
+        if self.mode == "output":
+            if self._have_prev:
+                self.q = self.observer.step(self.q, e1, self.e1_prev)
+            self.e_hat = self.observer.estimate(self.q)
+            e_used = self.e_hat
+        else:
+            e_used = [x_meas[i] - yR[i] for i in range(n)]
+            self.e_hat = e_used
+        self.e1_prev = e1
+        self._have_prev = True
+        v, thdot, vs, ps, pr = self.law.evaluate(e_used, self.z, list(yR), self.theta_hat)
+        if not (math.isfinite(v) and all(math.isfinite(t) for t in thdot)):
+            # Non-finite law output (an estimate that overflowed): hold, never pass it on.
+            self.measurement_invalid = True
+            self.invalid_samples += 1
+            self._thdot = None
+            return self.u, self.v
+        self.v = v
+        self.v_saturated, self.phi_saturated, self.projecting = vs, ps, pr
+        self._thdot = thdot
+        self.u = self.z[0] if self.m else v
+        return self.u, self.v
+
+    def advance(self):
+        """Move the controller's own states from t_k to t_{k+1} with v_k held."""
+        T = self.T
+        if self._thdot is not None:
+            th = [a + T * b for a, b in zip(self.theta_hat, self._thdot)]
+            self.theta_hat = self.omega.clip(th)
+        m = self.m
+        if m:
+            tp, z, v = self._tpow, self.z, self.v
+            self.z = [sum(z[j] * tp[j - i] for j in range(i, m)) + v * tp[m - i] for i in range(m)]
+        self.k += 1
+        self._thdot = None
+
+    def step(self, y, yR, x_meas=None):
+        """:meth:`sample` then :meth:`advance`; returns (u_k, v_k)."""
+        out = self.sample(y, yR, x_meas)
+        self.advance()
+        return out
