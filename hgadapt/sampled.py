@@ -184,3 +184,80 @@ class SampledController:
         out = self.sample(y, yR, x_meas)
         self.advance()
         return out
+
+
+def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="forward_euler",
+                     mode="output", y0=0.0, xi0=None, theta_hat0=None, epsilon=None, adapt=None,
+                     substeps=10, params=None):
+    """Sampled-data closed loop without FMI: :class:`SampledController` + the physical plant.
+
+    The plant is integrated over each sampling period with ``substeps`` classical
+    Runge-Kutta steps, u held; the reference is evaluated at the sampling instants
+    (a :class:`~hgadapt.reference.ReferenceModel` is advanced with its exact
+    zero-order-hold matrices, exact when its command switches on the grid).
+    This is the in-process twin of the FMU co-simulation, used to check the
+    sampled implementation against the continuous one.
+
+    Returns
+    -------
+    Result
+        One row per sampling instant t_k = k T (fields as :func:`hgadapt.simulate.signal_names`).
+    """
+    import numpy as np
+
+    from .physical import rk4_step
+    from .result import Result
+    from .simulate import signal_names
+
+    ctrl = SampledController(design, T, method=method, mode=mode, epsilon=epsilon, adapt=adapt,
+                             theta_hat0=theta_hat0)
+    prm = dict(physical.params)
+    prm.update(params or {})
+    xi = list(physical.initial_state(y0) if xi0 is None else xi0)
+    steps = int(round(t_end / T))
+    n, m, p = design.n, design.m, design.p
+    w = list(reference.initial_state())
+    disc = reference.discrete(T) if reference.n_states else None
+    h = T / substeps
+    names = signal_names(n, p)
+    cols = {k: [] for k in names}
+    error = None
+    for k in range(steps + 1):
+        t = k * T
+        tc = t + 0.5 * T
+        yR = reference.output(t, w, tc if disc is not None else None)
+        y = physical.output(xi)
+        x = physical.io_state(xi, ctrl.z, prm)
+        u, v = ctrl.sample(y, yR, x if mode == "state" else None)
+        cols["time"].append(t)
+        cols["y"].append(y)
+        cols["yr"].append(yR[0])
+        cols["e"].append(y - yR[0])
+        cols["u"].append(u)
+        cols["v"].append(v)
+        for i in range(p):
+            cols[f"theta_hat_{i + 1}"].append(ctrl.theta_hat[i])
+        for i in range(n):
+            cols[f"e_{i + 1}"].append(x[i] - yR[i])
+            cols[f"e_hat_{i + 1}"].append(ctrl.e_hat[i])
+        cols["v_saturated"].append(ctrl.v_saturated)
+        cols["phi_saturated"].append(ctrl.phi_saturated)
+        if not all(math.isfinite(s) for s in xi):
+            error = f"plant state became non-finite at t = {t:g} s"
+            break
+        if k == steps:
+            break
+        # u is held on [t_k, t_k+1): with m > 0 the plant sees z_1(t_k) held (zero-order hold).
+        for _ in range(substeps):
+            xi = rk4_step(physical.rhs, xi, u, prm, h)
+        ctrl.advance()
+        if disc is not None:
+            Ad, Bd = disc
+            r = reference.command(tc)
+            w = (Ad @ np.asarray(w) + Bd * r).tolist()
+    arrays = {k: np.array(v, dtype=bool if k.endswith("saturated") else float) for k, v in cols.items()}
+    meta = {"mode": mode, "T": T, "method": method, "epsilon": ctrl.observer.epsilon,
+            "theta": list(theta), "param_names": list(design.plant.param_names), "substeps": substeps}
+    if error:
+        meta["error"] = error
+    return Result.from_columns(arrays, meta)

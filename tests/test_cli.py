@@ -1,0 +1,75 @@
+"""The console script and the reproduction of the paper's figures."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from hgadapt.cli import main
+
+KEYS = {
+    "fig1_2": {"ahat_at_20s", "max_abs_e_40_50s"},
+    "fig3_5": {"ahat_at_50s", "chat_at_50s", "u_max_abs_0_0p3s", "u_saturated_seconds", "e2hat_min_0_0p3s"},
+    "fig6": {"max_abs_e_10_14s_y0_0p45", "max_abs_e_10_14s_y0_1"},
+    "fig7": {"v_saturation_intervals_0_0p5s"},
+    "fig8": {"max_abs_y_state_minus_output"},
+    "example1": {"max_abs_e_last_5s", "v_max_abs", "saturation_levels"},
+}
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--out", str(out)]) == 0
+    with open(out / "metrics.json") as fh:
+        return out, json.load(fh)
+
+
+def test_reproduce_writes_figures_and_metrics(reproduced):
+    out, metrics = reproduced
+    for name in [f"fig{i}.png" for i in range(1, 9)] + ["example1.png", "fig3_5.csv", "design_example3.json"]:
+        assert (out / name).stat().st_size > 1000, name
+    for group, keys in KEYS.items():
+        assert keys <= set(metrics[group]), group
+
+
+def test_reproduced_numbers_tell_the_papers_story(reproduced):
+    _, m = reproduced
+    assert m["fig1_2"]["ahat_at_20s"] == pytest.approx(1.0, abs=0.05)
+    assert m["fig1_2"]["max_abs_e_40_50s"] < 1e-3
+    assert m["fig3_5"]["u_max_abs_0_0p3s"] == pytest.approx(10.1)
+    assert 0.01 < m["fig3_5"]["u_saturated_seconds"] < 0.3
+    assert m["fig3_5"]["chat_at_50s"] == pytest.approx(2.0, abs=0.02)
+    assert m["fig6"]["max_abs_e_10_14s_y0_1"] < 0.01
+    # Fig. 7: "four cycles of saturation" = alternating +S/-S intervals.
+    assert 7 <= m["fig7"]["v_saturation_intervals_0_0p5s"] <= 10
+    assert m["example1"]["max_abs_e_last_5s"] < 0.05
+    assert m["example1"]["v_max_abs"] <= m["example1"]["saturation_levels"]["S"]
+
+
+def test_design_command_prints_and_writes_report(tmp_path, capsys):
+    out = tmp_path / "d.json"
+    assert main(["design", "example3", "--out", str(out), "--compute-levels"]) == 0
+    text = capsys.readouterr().out
+    assert "S      =" in text and "(computed)" in text and "literature" in text
+    rep = json.loads(out.read_text())
+    assert rep["provenance"]["S"] == "computed" and rep["comparison"]["paper"]["S"] == 75.0
+
+
+def test_design_command_loads_a_user_file(tmp_path):
+    src = os.path.join(os.path.dirname(__file__), "..", "examples", "my_plant.py")
+    out = tmp_path / "mine.json"
+    assert main(["design", src, "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["plant"]["name"] == "pendulum"
+
+
+def test_unknown_example_is_a_clear_error(capsys):
+    assert main(["design", "example9"]) == 2
+    assert "unknown example 'example9'" in capsys.readouterr().err
+
+
+def test_console_script_is_installed():
+    res = subprocess.run([sys.executable, "-m", "hgadapt.cli", "--help"], capture_output=True, text=True)
+    assert res.returncode == 0 and "reproduce" in res.stdout
