@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -133,15 +134,6 @@ class Design:
         e = np.asarray(e, dtype=float)
         tt = np.asarray(theta_tilde, dtype=float)
         return float(e @ self.P @ e + 0.5 * tt @ np.linalg.solve(self.gamma, tt))
-
-    def with_changes(self, **changes):
-        """A copy with some run-time choices changed (epsilon, S, S_i, adapt, theta_hat0)."""
-        import dataclasses
-        allowed = {"epsilon", "S", "S_i", "adapt", "theta_hat0"}
-        bad = set(changes) - allowed
-        if bad:
-            raise DesignError(f"with_changes accepts {sorted(allowed)}, not {sorted(bad)}")
-        return dataclasses.replace(self, **changes)
 
     def report(self):
         """Every number of the design, with its provenance, as a JSON-ready dict.
@@ -298,7 +290,7 @@ def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=
 
     prov["alpha"] = "default" if alpha is None else "given"
     alpha = check_alpha(binomial_alpha(n) if alpha is None else alpha, n)
-    if not (isinstance(epsilon, (int, float)) and math.isfinite(epsilon) and epsilon > 0):
+    if not (isinstance(epsilon, numbers.Real) and math.isfinite(epsilon) and epsilon > 0):
         raise DesignError(f"epsilon must be a positive number, got {epsilon!r}")
     prov["epsilon"] = "given"
 

@@ -125,101 +125,63 @@ def run_cases():
     return metrics, results, designs
 
 
-def _figures(results, designs, out):
+def _figures(results, out):
+    """One PNG per paper figure.  Each panel: (time window, y label, [(result, field, label, style)])."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    def save(fig, name):
+    r12, r35 = results["fig1_2"], results["fig3_5"]
+    r45, r1, rs = results["fig6_y0_0p45"], results["fig6_y0_1"], results["fig8_state"]
+    r_ex1 = results["example1"]
+    t1 = float(r_ex1.time[-1])
+    sf_of = lambda nm: [(rs, nm, "state feedback", "-"), (r1, nm, "output feedback", "--")]
+    figures = [
+        ("fig1.png", "Fig. 1 - Example 2, a = 1, c = 2 known, eps = 0.01, zero initial conditions", [
+            ((0, 50), "output", [(r12, "y", "y", "-"), (r12, "yr", "y_r", "--")]),
+            ((0, 50), "control u", [(r12, "u", "u", "-")])]),
+        ("fig2.png", "Fig. 2 - Example 2, a = 1, c = 2 known", [
+            ((0, 20), "tracking error e = y - y_r", [(r12, "e", "e", "-")]),
+            ((0, 20), "a_hat (true a = 1)", [(r12, "theta_hat_1", "a_hat", "-")])]),
+        ("fig3.png", "Fig. 3 - Example 2, a = -1, c = 2 unknown, y(0) = 1, c_hat(0) = 1.1", [
+            ((0, 50), "output", [(r35, "y", "y", "-"), (r35, "yr", "y_r", "--")]),
+            ((0, 50), "control u", [(r35, "u", "u", "-")])]),
+        ("fig4.png", "Fig. 4 - Example 2, tracking error and parameter estimates", [
+            ((0, 50), "tracking error e", [(r35, "e", "e", "-")]),
+            ((0, 50), "a_hat (true -1)", [(r35, "theta_hat_1", "a_hat", "-")]),
+            ((0, 50), "c_hat (true 2)", [(r35, "theta_hat_2", "c_hat", "-")])]),
+        ("fig5.png", "Fig. 5 - Example 2, peaking of e_hat_2 while u saturates", [
+            ((0, 0.3), "control u (S = 10.1)", [(r35, "u", "u", "-")]),
+            ((0, 0.3), "e_2 and its estimate", [(r35, "e_2", "e_2", "-"), (r35, "e_hat_2", "e_hat_2", "--")])]),
+        ("fig6.png", "Fig. 6 - Example 3, theta = 1, y_r = 0.1 sin t, eps = 0.01", [
+            ((0, 14), "tracking error e", [(r45, "e", "y(0) = 0.45", "-"), (r1, "e", "y(0) = 1", "--")]),
+            ((0, 14), "control u, y(0) = 1", [(r1, "u", "u", "-")])]),
+        ("fig7.png", "Fig. 7 - Example 3, control of the extended system, y(0) = 1", [
+            ((0, 0.3), "v = u' (S = 75), 0-0.3 s", [(r1, "v", "v", "-")]),
+            ((0, 14), "v = u', 0-14 s", [(r1, "v", "v", "-")])]),
+        ("fig8.png", "Fig. 8 - Example 3, state (solid) and output (dashed) feedback, y(0) = 1", [
+            ((0, 14), "output y", sf_of("y")), ((0, 14), "control u", sf_of("u"))]),
+        ("example1.png", "Example 1 - flexible-joint link, output feedback, computed saturation levels", [
+            ((0, t1), "link angle (rad)", [(r_ex1, "y", "y = q1", "-"), (r_ex1, "yr", "y_r", "--")]),
+            ((0, t1), "tracking error (rad)", [(r_ex1, "e", "e", "-")]),
+            ((0, t1), "motor torque u (N m)", [(r_ex1, "u", "u", "-")])]),
+    ]
+    for name, title, panels in figures:
+        fig, axes = plt.subplots(len(panels), 1, figsize=(7, 2.4 * len(panels) + 0.4), squeeze=False)
+        for ax, (t_range, ylabel, lines) in zip(axes[:, 0], panels):
+            for res, field, label, style in lines:
+                w = res.window(*t_range)
+                ax.plot(w.time, w[field], style, label=label)
+            ax.set_xlim(*t_range)
+            ax.set_ylabel(ylabel)
+            ax.grid(True, alpha=0.3)
+            if len(lines) > 1:
+                ax.legend(loc="best", fontsize=8)
+        axes[-1, 0].set_xlabel("time (s)")
+        fig.suptitle(title)
         fig.tight_layout()
         fig.savefig(os.path.join(out, name), dpi=110)
         plt.close(fig)
-
-    def panel(ax, res, names, labels, t_range, ylabel, styles=None):
-        w = res.window(*t_range)
-        for i, (nm, lb) in enumerate(zip(names, labels)):
-            ax.plot(w.time, w[nm], styles[i] if styles else "-", label=lb)
-        ax.set_xlim(*t_range)
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
-        if len(names) > 1:
-            ax.legend(loc="best", fontsize=8)
-
-    r = results["fig1_2"]
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5))
-    panel(ax[0], r, ["y", "yr"], ["y", "y_r"], (0, 50), "output", ["-", "--"])
-    panel(ax[1], r, ["u"], ["u"], (0, 50), "control u")
-    ax[1].set_xlabel("time (s)")
-    fig.suptitle("Fig. 1 - Example 2, a = 1, c = 2 known, eps = 0.01, zero initial conditions")
-    save(fig, "fig1.png")
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5))
-    panel(ax[0], r, ["e"], ["e"], (0, 20), "tracking error e = y - y_r")
-    panel(ax[1], r, ["theta_hat_1"], ["a_hat"], (0, 20), "a_hat (true a = 1)")
-    ax[1].set_xlabel("time (s)")
-    fig.suptitle("Fig. 2 - Example 2, a = 1, c = 2 known")
-    save(fig, "fig2.png")
-
-    r = results["fig3_5"]
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5))
-    panel(ax[0], r, ["y", "yr"], ["y", "y_r"], (0, 50), "output", ["-", "--"])
-    panel(ax[1], r, ["u"], ["u"], (0, 50), "control u")
-    ax[1].set_xlabel("time (s)")
-    fig.suptitle("Fig. 3 - Example 2, a = -1, c = 2 unknown, y(0) = 1, c_hat(0) = 1.1")
-    save(fig, "fig3.png")
-    fig, ax = plt.subplots(3, 1, figsize=(7, 7))
-    panel(ax[0], r, ["e"], ["e"], (0, 50), "tracking error e")
-    panel(ax[1], r, ["theta_hat_1"], ["a_hat"], (0, 50), "a_hat (true -1)")
-    panel(ax[2], r, ["theta_hat_2"], ["c_hat"], (0, 50), "c_hat (true 2)")
-    ax[2].set_xlabel("time (s)")
-    fig.suptitle("Fig. 4 - Example 2, tracking error and parameter estimates")
-    save(fig, "fig4.png")
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5))
-    panel(ax[0], r, ["u"], ["u"], (0, 0.3), "control u (S = 10.1)")
-    panel(ax[1], r, ["e_2", "e_hat_2"], ["e_2", "e_hat_2"], (0, 0.3), "e_2 and its estimate", ["-", "--"])
-    ax[1].set_xlabel("time (s)")
-    fig.suptitle("Fig. 5 - Example 2, peaking of e_hat_2 while u saturates")
-    save(fig, "fig5.png")
-
-    r45, r1 = results["fig6_y0_0p45"], results["fig6_y0_1"]
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5))
-    ax[0].plot(r45.time, r45["e"], label="y(0) = 0.45")
-    ax[0].plot(r1.time, r1["e"], "--", label="y(0) = 1")
-    ax[0].set_xlim(0, 14)
-    ax[0].set_ylabel("tracking error e")
-    ax[0].legend(fontsize=8)
-    ax[0].grid(True, alpha=0.3)
-    panel(ax[1], r1, ["u"], ["u"], (0, 14), "control u, y(0) = 1")
-    ax[1].set_xlabel("time (s)")
-    fig.suptitle("Fig. 6 - Example 3, theta = 1, y_r = 0.1 sin t, eps = 0.01")
-    save(fig, "fig6.png")
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5))
-    panel(ax[0], r1, ["v"], ["v"], (0, 0.3), "v = u' (S = 75), 0-0.3 s")
-    panel(ax[1], r1, ["v"], ["v"], (0, 14), "v = u', 0-14 s")
-    ax[1].set_xlabel("time (s)")
-    fig.suptitle("Fig. 7 - Example 3, control of the extended system, y(0) = 1")
-    save(fig, "fig7.png")
-    rs = results["fig8_state"]
-    fig, ax = plt.subplots(2, 1, figsize=(7, 5))
-    for a, nm, lab in ((ax[0], "y", "output y"), (ax[1], "u", "control u")):
-        a.plot(rs.time, rs[nm], label="state feedback")
-        a.plot(r1.time, r1[nm], "--", label="output feedback")
-        a.set_xlim(0, 14)
-        a.set_ylabel(lab)
-        a.grid(True, alpha=0.3)
-        a.legend(fontsize=8)
-    ax[1].set_xlabel("time (s)")
-    fig.suptitle("Fig. 8 - Example 3, state (solid) and output (dashed) feedback, y(0) = 1")
-    save(fig, "fig8.png")
-
-    r = results["example1"]
-    t_end = r.time[-1]
-    fig, ax = plt.subplots(3, 1, figsize=(7, 7))
-    panel(ax[0], r, ["y", "yr"], ["y = q1", "y_r"], (0, t_end), "link angle (rad)", ["-", "--"])
-    panel(ax[1], r, ["e"], ["e"], (0, t_end), "tracking error (rad)")
-    panel(ax[2], r, ["u"], ["u"], (0, t_end), "motor torque u (N m)")
-    ax[2].set_xlabel("time (s)")
-    fig.suptitle("Example 1 - flexible-joint link, output feedback, computed saturation levels")
-    save(fig, "example1.png")
 
 
 def reproduce(out="results", figures=True):
@@ -238,7 +200,7 @@ def reproduce(out="results", figures=True):
     for name, r in results.items():
         r.to_csv(os.path.join(out, f"{name}.csv"))
     if figures:
-        _figures(results, designs, out)
+        _figures(results, out)
     metrics["seconds"]["total"] = time.perf_counter() - t0
     with open(os.path.join(out, "metrics.json"), "w") as fh:
         json.dump(metrics, fh, indent=2)

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 
-from .errors import DesignError
+from .errors import DesignError, SimulationError
 
 __all__ = ["SampledController"]
 
@@ -202,12 +202,16 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
     -------
     Result
         One row per sampling instant t_k = k T (fields as :func:`hgadapt.simulate.signal_names`).
+
+    Raises
+    ------
+    SimulationError
+        When the plant state turns non-finite; ``.partial`` holds the rows recorded so far.
     """
     import numpy as np
 
     from .physical import rk4_step
-    from .result import Result
-    from .simulate import signal_names
+    from .simulate import Recorder
 
     ctrl = SampledController(design, T, method=method, mode=mode, epsilon=epsilon, adapt=adapt,
                              theta_hat0=theta_hat0)
@@ -219,8 +223,7 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
     w = list(reference.initial_state())
     disc = reference.discrete(T) if reference.n_states else None
     h = T / substeps
-    names = signal_names(n, p)
-    cols = {k: [] for k in names}
+    rec = Recorder(n, p)
     error = None
     for k in range(steps + 1):
         t = k * T
@@ -229,19 +232,8 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
         y = physical.output(xi)
         x = physical.io_state(xi, ctrl.z, prm)
         u, v = ctrl.sample(y, yR, x if mode == "state" else None)
-        cols["time"].append(t)
-        cols["y"].append(y)
-        cols["yr"].append(yR[0])
-        cols["e"].append(y - yR[0])
-        cols["u"].append(u)
-        cols["v"].append(v)
-        for i in range(p):
-            cols[f"theta_hat_{i + 1}"].append(ctrl.theta_hat[i])
-        for i in range(n):
-            cols[f"e_{i + 1}"].append(x[i] - yR[i])
-            cols[f"e_hat_{i + 1}"].append(ctrl.e_hat[i])
-        cols["v_saturated"].append(ctrl.v_saturated)
-        cols["phi_saturated"].append(ctrl.phi_saturated)
+        rec.add(t, y, yR[0], u, v, ctrl.theta_hat, [x[i] - yR[i] for i in range(n)], ctrl.e_hat,
+                ctrl.v_saturated, ctrl.phi_saturated)
         if not all(math.isfinite(s) for s in xi):
             error = f"plant state became non-finite at t = {t:g} s"
             break
@@ -255,9 +247,11 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
             Ad, Bd = disc
             r = reference.command(tc)
             w = (Ad @ np.asarray(w) + Bd * r).tolist()
-    arrays = {k: np.array(v, dtype=bool if k.endswith("saturated") else float) for k, v in cols.items()}
     meta = {"mode": mode, "T": T, "method": method, "epsilon": ctrl.observer.epsilon,
             "theta": list(theta), "param_names": list(design.plant.param_names), "substeps": substeps}
+    result = rec.result(meta)
     if error:
         meta["error"] = error
-    return Result.from_columns(arrays, meta)
+        result.meta["error"] = error
+        raise SimulationError(error, partial=result)
+    return result

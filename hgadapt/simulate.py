@@ -42,6 +42,35 @@ def signal_names(n, p):
             + ["v_saturated", "phi_saturated"])
 
 
+class Recorder:
+    """Collects closed-loop signals row by row (fields :func:`signal_names`) into a :class:`Result`."""
+
+    def __init__(self, n, p):
+        self.n, self.p = n, p
+        self.cols = {k: [] for k in signal_names(n, p)}
+
+    def add(self, t, y, yr, u, v, theta_hat, e_true, e_used, v_saturated, phi_saturated):
+        c = self.cols
+        c["time"].append(t)
+        c["y"].append(y)
+        c["yr"].append(yr)
+        c["e"].append(y - yr)
+        c["u"].append(u)
+        c["v"].append(v)
+        for i in range(self.p):
+            c[f"theta_hat_{i + 1}"].append(theta_hat[i])
+        for i in range(self.n):
+            c[f"e_{i + 1}"].append(e_true[i])
+            c[f"e_hat_{i + 1}"].append(e_used[i])
+        c["v_saturated"].append(bool(v_saturated))
+        c["phi_saturated"].append(bool(phi_saturated))
+
+    def result(self, meta):
+        arrays = {k: np.array(v, dtype=bool if k.endswith("saturated") else float)
+                  for k, v in self.cols.items()}
+        return Result.from_columns(arrays, meta)
+
+
 def simulate(design, physical, theta, reference, *, t_end, mode="output", xi0=None, y0=0.0,
              z0=None, q0=None, theta_hat0=None, epsilon=None, adapt=None, saturate=True,
              t_eval=None, method="LSODA", rtol=1e-7, atol=1e-9, max_step=np.inf, params=None):
@@ -134,7 +163,16 @@ def simulate(design, physical, theta, reference, *, t_end, mode="output", xi0=No
         v, thdot, vs, ps, _ = law.evaluate(e_used, z, yR, th)
         return xi, z, q, th, w, yR, x, e_true, e_used, v, thdot, vs, ps
 
+    failure = []
+
     def rhs(t, X, tc):
+        try:
+            return _rhs(t, X, tc)
+        except Exception as exc:  # a user's function failed: stop cleanly, keep what was computed
+            failure.append(f"{type(exc).__name__} in the closed-loop right-hand side at t = {t:g} s: {exc}")
+            return [math.nan] * len(X)
+
+    def _rhs(t, X, tc):
         xi, z, q, th, w, yR, x, e_true, e_used, v, thdot, _, _ = evaluate(t, X, tc)
         u = z[0] if m else v
         d = f_rhs(xi, u, prm)
@@ -164,38 +202,29 @@ def simulate(design, physical, theta, reference, *, t_end, mode="output", xi0=No
                         atol=atol, max_step=max_step)
         nfev += sol.nfev
         keep = min(len(sel), sol.t.size)
+        bad = np.nonzero(~np.all(np.isfinite(sol.y), axis=0))[0]
+        if bad.size:
+            keep = min(keep, int(bad[0]))  # a failed evaluation leaves NaN rows: never record them
         rows_t.extend(sol.t[:keep].tolist())
         rows_X.extend(sol.y[:, :keep].T.tolist())
+        if failure:
+            error = failure[0]
+            break
         if sol.status < 0 or sol.t.size < ask.size or not np.all(np.isfinite(sol.y)):
             error = f"solver {method} failed on [{a:g}, {b:g}] s at t = {sol.t[-1] if sol.t.size else a:g} s: {sol.message}"
             break
         X = sol.y[:, -1]
     meta["nfev"] = int(nfev)
 
-    names = signal_names(n, p)
-    cols = {k: [] for k in names}
+    rec = Recorder(n, p)
     for t, Xr in zip(rows_t, rows_X):
         # The command is read at t itself: at a switching time, its new value (the square
         # wave's convention), so that recorded signals at a breakpoint are those after it.
         xi, z, q, th, w, yR, x, e_true, e_used, v, thdot, vs, ps = evaluate(t, Xr, None)
-        y = f_out(xi)
-        cols["time"].append(t)
-        cols["y"].append(y)
-        cols["yr"].append(yR[0])
-        cols["e"].append(y - yR[0])
-        cols["u"].append(z[0] if m else v)
-        cols["v"].append(v)
-        for i in range(p):
-            cols[f"theta_hat_{i + 1}"].append(th[i])
-        for i in range(n):
-            cols[f"e_{i + 1}"].append(e_true[i])
-            cols[f"e_hat_{i + 1}"].append(e_used[i])
-        cols["v_saturated"].append(bool(vs))
-        cols["phi_saturated"].append(bool(ps))
-    arrays = {k: np.array(v, dtype=bool if k.endswith("saturated") else float) for k, v in cols.items()}
+        rec.add(t, f_out(xi), yR[0], z[0] if m else v, v, th, e_true, e_used, vs, ps)
     if error:
         meta["error"] = error
-    result = Result.from_columns(arrays, meta)
+    result = rec.result(meta)
     if error:
         raise SimulationError(error, partial=result)
     return result

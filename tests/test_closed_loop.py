@@ -155,3 +155,27 @@ def test_discrete_update_keeps_estimate_in_omega_delta_for_large_T(ex3, d3):
     lo, hi = d3.plant.omega.bounds(enlarged=True)
     assert np.all(s["theta_hat_1"] >= lo[0] - 1e-12) and np.all(s["theta_hat_1"] <= hi[0] + 1e-12)
     assert np.all(np.abs(s["v"]) <= d3.S + 1e-12)
+
+
+def test_failing_plant_keeps_what_was_computed(ex2, d2):
+    """A plant function that fails halfway stops the run cleanly with the partial result kept."""
+    import dataclasses
+
+    from hgadapt import SimulationError
+
+    def broken_rhs(xi, u, prm):
+        if xi[0] > 0.5:
+            raise OverflowError("sensor model out of range")
+        return ex2.physical.rhs(xi, u, prm)
+
+    plant = dataclasses.replace(ex2.physical, rhs=broken_rhs)
+    with pytest.raises(SimulationError, match="OverflowError .* sensor model out of range") as info:
+        simulate(d2, plant, ex2.theta, ex2.reference, t_end=20.0, adapt=[True, False])
+    part = info.value.partial
+    assert part.failed and "sensor model" in part.meta["error"]
+    assert 0.5 < part.time[-1] < 20.0 and np.all(np.isfinite(part["y"]))
+    assert part["y"].max() <= 0.5 + 1e-6
+    with pytest.raises(SimulationError, match="non-finite") as info:
+        simulate_sampled(d2, dataclasses.replace(ex2.physical, rhs=lambda xi, u, prm: [xi[1], float("inf")]),
+                         ex2.theta, ex2.reference, T=1e-3, t_end=1.0)
+    assert len(info.value.partial) >= 1
