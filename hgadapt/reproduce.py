@@ -14,8 +14,9 @@ and the results so that tests can inspect them.
 - ``fig7``: ``v_saturation_intervals_0_0p5s`` (maximal intervals in 0-0.5 s with
   |v| at its level; a jump from +S to -S starts a new interval)
 - ``fig8``: ``max_abs_y_state_minus_output``
-- ``example1``: ``max_abs_e_last_5s``, ``v_max_abs``, ``saturation_levels``
-  (``S``, ``S_i``), ``t_end``
+- ``example1``: ``max_abs_e_last_5s``, ``max_abs_e``, ``v_max_abs``, ``saturation_levels``
+  (``S``, ``S_i``), ``t_end``, ``observer_start``, and ``with_q0_zero`` (the same three
+  error/control figures for the run whose observer starts at q(0) = 0)
 - ``levels``: for Examples 2 and 3 the paper's saturation levels beside the
   numerically computed ones (``paper``, ``computed``, ``max_found``, ``check_passed``)
 - ``seconds``: wall time of each case
@@ -30,7 +31,7 @@ import time
 import numpy as np
 
 from .examples import get_example
-from .simulate import simulate
+from .simulate import consistent_q0, simulate
 
 __all__ = ["reproduce", "saturation_intervals", "saturated_seconds"]
 
@@ -109,17 +110,25 @@ def run_cases():
     ex1 = get_example("example1")
     d1 = ex1.design()
     designs["example1"] = d1
-    c = ex1.cases["tracking"]
-    t = time.perf_counter()
-    results["example1"] = simulate(d1, ex1.physical, ex1.theta, ex1.reference, t_end=c["t_end"],
-                                   y0=c["y0"], theta_hat0=c["theta_hat0"],
-                                   method=c.get("method", "LSODA"))
-    seconds["example1"] = time.perf_counter() - t
-    r = results["example1"]
-    metrics["example1"] = {"max_abs_e_last_5s": float(np.max(np.abs(r.window(c["t_end"] - 5, c["t_end"])["e"]))),
-                           "v_max_abs": float(np.max(np.abs(r["v"]))),
-                           "saturation_levels": {"S": d1.S, "S_i": list(d1.S_i)},
-                           "t_end": c["t_end"]}
+    ex1_metrics = {}
+    for key in ("tracking", "tracking_q0_zero"):
+        c = ex1.cases[key]
+        q0 = None
+        if c["q0"] == "consistent":
+            q0 = consistent_q0(d1, ex1.physical, ex1.reference, ex1.physical.initial_state(c["y0"]))
+        t = time.perf_counter()
+        name = "example1" if key == "tracking" else "example1_q0_zero"
+        r = results[name] = simulate(d1, ex1.physical, ex1.theta, ex1.reference, t_end=c["t_end"],
+                                     y0=c["y0"], theta_hat0=c["theta_hat0"], q0=q0)
+        seconds[name] = time.perf_counter() - t
+        ex1_metrics[key] = {"max_abs_e_last_5s": float(np.max(np.abs(r.window(c["t_end"] - 5, c["t_end"])["e"]))),
+                            "max_abs_e": float(np.max(np.abs(r["e"]))),
+                            "v_max_abs": float(np.max(np.abs(r["v"])))}
+    metrics["example1"] = dict(ex1_metrics["tracking"])
+    metrics["example1"].update({"observer_start": "consistent (the rig starts at rest)",
+                                "saturation_levels": {"S": d1.S, "S_i": list(d1.S_i)},
+                                "t_end": ex1.cases["tracking"]["t_end"],
+                                "with_q0_zero": ex1_metrics["tracking_q0_zero"]})
     metrics["levels"] = {"example2": _levels(d2), "example3": _levels(d3)}
     metrics["seconds"] = seconds
     return metrics, results, designs
@@ -133,7 +142,7 @@ def _figures(results, out):
 
     r12, r35 = results["fig1_2"], results["fig3_5"]
     r45, r1, rs = results["fig6_y0_0p45"], results["fig6_y0_1"], results["fig8_state"]
-    r_ex1 = results["example1"]
+    r_ex1, r_q0 = results["example1"], results["example1_q0_zero"]
     t1 = float(r_ex1.time[-1])
     sf_of = lambda nm: [(rs, nm, "state feedback", "-"), (r1, nm, "output feedback", "--")]
     figures = [
@@ -162,9 +171,11 @@ def _figures(results, out):
         ("fig8.png", "Fig. 8 - Example 3, state (solid) and output (dashed) feedback, y(0) = 1", [
             ((0, 14), "output y", sf_of("y")), ((0, 14), "control u", sf_of("u"))]),
         ("example1.png", "Example 1 - flexible-joint link, output feedback, computed saturation levels", [
-            ((0, t1), "link angle (rad)", [(r_ex1, "y", "y = q1", "-"), (r_ex1, "yr", "y_r", "--")]),
-            ((0, t1), "tracking error (rad)", [(r_ex1, "e", "e", "-")]),
-            ((0, t1), "motor torque u (N m)", [(r_ex1, "u", "u", "-")])]),
+            ((0, t1), "link angle (rad)", [(r_ex1, "y", "y, observer started at e(0)", "-"),
+                                           (r_ex1, "yr", "y_r", "--")]),
+            ((0, t1), "tracking error (rad)", [(r_ex1, "e", "observer started at e(0)", "-")]),
+            ((0, t1), "motor torque u (N m)", [(r_ex1, "u", "u", "-")]),
+            ((0, t1), "tracking error (rad)", [(r_q0, "e", "observer started at q(0) = 0 (peaking)", "-")])]),
     ]
     for name, title, panels in figures:
         fig, axes = plt.subplots(len(panels), 1, figsize=(7, 2.4 * len(panels) + 0.4), squeeze=False)
@@ -175,7 +186,7 @@ def _figures(results, out):
             ax.set_xlim(*t_range)
             ax.set_ylabel(ylabel)
             ax.grid(True, alpha=0.3)
-            if len(lines) > 1:
+            if len(lines) > 1 or lines[0][2] != lines[0][1]:
                 ax.legend(loc="best", fontsize=8)
         axes[-1, 0].set_xlabel("time (s)")
         fig.suptitle(title)

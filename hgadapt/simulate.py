@@ -23,7 +23,7 @@ from .errors import SimulationError
 from .observer import observer_rhs
 from .result import Result
 
-__all__ = ["simulate", "default_time_grid", "signal_names"]
+__all__ = ["simulate", "default_time_grid", "signal_names", "consistent_q0", "Recorder"]
 
 
 def default_time_grid(t_end, fine_until=1.0, fine=1e-3, coarse=1e-2):
@@ -40,6 +40,22 @@ def signal_names(n, p):
     return (["time", "y", "yr", "e", "u", "v"] + [f"theta_hat_{i + 1}" for i in range(p)]
             + [f"e_{i + 1}" for i in range(n)] + [f"e_hat_{i + 1}" for i in range(n)]
             + ["v_saturated", "phi_saturated"])
+
+
+def consistent_q0(design, physical, reference, xi0, z0=None, epsilon=None, params=None):
+    """Observer start q(0) = [e_1(0), eps e_2(0), ..., eps^(n-1) e_n(0)] from a known initial state.
+
+    When the plant's initial state is known (a rig at rest, say), starting the
+    observer at the true tracking error removes the initial peaking altogether;
+    q(0) = 0 (the default) makes e_hat(0) = 0 and lets the observer peak.
+    """
+    prm = dict(physical.params)
+    prm.update(params or {})
+    eps = design.epsilon if epsilon is None else float(epsilon)
+    z0 = [0.0] * design.m if z0 is None else list(z0)
+    x = physical.io_state(list(xi0), z0, prm)
+    yR = reference.output(0.0, reference.initial_state(), 0.0)
+    return [(x[i] - yR[i]) * eps ** i for i in range(design.n)]
 
 
 class Recorder:

@@ -29,7 +29,8 @@ def reproduced(tmp_path_factory):
 
 def test_reproduce_writes_figures_and_metrics(reproduced):
     out, metrics = reproduced
-    for name in [f"fig{i}.png" for i in range(1, 9)] + ["example1.png", "fig3_5.csv", "design_example3.json"]:
+    for name in [f"fig{i}.png" for i in range(1, 9)] + ["example1.png", "fig3_5.csv", "design_example3.json",
+                                                         "example1_q0_zero.csv"]:
         assert (out / name).stat().st_size > 1000, name
     for group, keys in KEYS.items():
         assert keys <= set(metrics[group]), group
@@ -45,7 +46,10 @@ def test_reproduced_numbers_tell_the_papers_story(reproduced):
     assert m["fig6"]["max_abs_e_10_14s_y0_1"] < 0.01
     # Fig. 7: "four cycles of saturation" = alternating +S/-S intervals.
     assert 7 <= m["fig7"]["v_saturation_intervals_0_0p5s"] <= 10
-    assert m["example1"]["max_abs_e_last_5s"] < 0.05
+    assert m["example1"]["max_abs_e_last_5s"] < 0.01
+    # Started at the known initial error the observer does not peak; from q(0) = 0 it does, and the
+    # conservative levels of this design do not stop the transient (documented in the README).
+    assert m["example1"]["max_abs_e"] < 0.2 < m["example1"]["with_q0_zero"]["max_abs_e"]
     assert m["example1"]["v_max_abs"] <= m["example1"]["saturation_levels"]["S"]
 
 

@@ -106,7 +106,10 @@ def make(I=PHYSICAL["I"], J=PHYSICAL["J"], k=PHYSICAL["k"], MgL=PHYSICAL["MgL"],
     defaults = dict(poles=[-3.0] * 4, Q=None, gamma=[0.2, 2e-3, 2e-5, 2e-7], alpha=None, epsilon=0.001,
                     E0=Box.symmetric([0.1, 0.3, 0.3, 0.3]), reference=reference.bounds(),
                     theta_hat0=[1.0, 1.0, 1.0, 1.0])
-    cases = {"tracking": {"y0": 0.0, "theta_hat0": [1.0] * 4, "t_end": 30.0}}
+    # The rig starts at rest at y = 0, so the initial tracking error is known and the observer is
+    # started at it ("consistent"); "tracking_q0_zero" is the same run with q(0) = 0 (peaking).
+    cases = {"tracking": {"y0": 0.0, "theta_hat0": [1.0] * 4, "t_end": 30.0, "q0": "consistent"},
+             "tracking_q0_zero": {"y0": 0.0, "theta_hat0": [1.0] * 4, "t_end": 30.0, "q0": None}}
     return Example(name="example1", title="Example 1: single-link flexible-joint manipulator",
                    citation="H. K. Khalil, IEEE TAC 41(2), 1996, Section II (model); physical values: "
                             "Quanser rotary flexible joint (vertical plane), public teaching material",
