@@ -44,6 +44,8 @@ def _fmt_level(name, value, prov, search, idx):
     if search:
         line += (f"   numerical max over the set {search['max_found'][idx]:.6g}, "
                  f"finer-cover check {'passed' if search['check_passed'][idx] else 'FAILED'}")
+        if prov == "given" and value < search["max_found"][idx]:
+            line += "\n         WARNING: the given level is below the maximum over the set; the saturation can act inside E1"
     return line
 
 

@@ -77,3 +77,12 @@ def test_unknown_example_is_a_clear_error(capsys):
 def test_console_script_is_installed():
     res = subprocess.run([sys.executable, "-m", "hgadapt.cli", "--help"], capture_output=True, text=True)
     assert res.returncode == 0 and "reproduce" in res.stdout
+
+
+def test_design_command_warns_when_given_levels_are_below_the_maxima(tmp_path, capsys):
+    """Example 2's hand levels with the reconstructed P (Q = I) do not cover E1: say so."""
+    assert main(["design", "example2", "--out", str(tmp_path / "d.json")]) == 0
+    text = capsys.readouterr().out
+    assert text.count("WARNING: the given level is below the maximum") == 3
+    assert main(["design", "example3", "--out", str(tmp_path / "d3.json")]) == 0
+    assert "WARNING" not in capsys.readouterr().out
