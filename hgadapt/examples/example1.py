@@ -83,10 +83,9 @@ def io_state(xi, z, prm):
     return [q1, w1, acc, jerk]
 
 
-def initial_state(y0):
-    # At rest with y = y0 the spring holds the link against gravity: k (q2 - q1) = MgL sin q1.
-    q2 = y0 + PHYSICAL["MgL"] * math.sin(y0) / PHYSICAL["k"]
-    return [float(y0), 0.0, q2, 0.0]
+def rest_state(y0, k, MgL):
+    """At rest with y = y0 the spring holds the link against gravity: k (q2 - q1) = MgL sin q1."""
+    return [float(y0), 0.0, y0 + MgL * math.sin(y0) / k, 0.0]
 
 
 def make(I=PHYSICAL["I"], J=PHYSICAL["J"], k=PHYSICAL["k"], MgL=PHYSICAL["MgL"], amplitude=0.2,
@@ -98,7 +97,8 @@ def make(I=PHYSICAL["I"], J=PHYSICAL["J"], k=PHYSICAL["k"], MgL=PHYSICAL["MgL"],
                     source={"example": "example1"})
     params = {"I": float(I), "J": float(J), "k": float(k), "MgL": float(MgL)}
     physical = PhysicalPlant(name="example1", state_names=("q1", "q1_d1", "q2", "q2_d1"), rhs=rhs,
-                             output=output, io_state=io_state, initial_state=initial_state,
+                             output=output, io_state=io_state,
+                             initial_state=lambda y0: rest_state(y0, params["k"], params["MgL"]),
                              params=params, state_units=("rad", "rad/s", "rad", "rad/s"),
                              input_unit="N.m", output_unit="rad")
     theta = [a / b for a, b in zip(nominal_theta(**params), NOMINAL)]
