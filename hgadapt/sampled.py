@@ -228,15 +228,16 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
     for k in range(steps + 1):
         t = k * T
         tc = t + 0.5 * T
+        if not all(math.isfinite(s) for s in xi):
+            # As in the continuous simulator: a non-finite row is reported, never recorded.
+            error = f"plant state became non-finite at t = {t:g} s"
+            break
         yR = reference.output(t, w, tc if disc is not None else None)
         y = physical.output(xi)
         x = physical.io_state(xi, ctrl.z, prm)
         u, v = ctrl.sample(y, yR, x if mode == "state" else None)
         rec.add(t, y, yR[0], u, v, ctrl.theta_hat, [x[i] - yR[i] for i in range(n)], ctrl.e_hat,
                 ctrl.v_saturated, ctrl.phi_saturated)
-        if not all(math.isfinite(s) for s in xi):
-            error = f"plant state became non-finite at t = {t:g} s"
-            break
         if k == steps:
             break
         # u is held on [t_k, t_k+1): with m > 0 the plant sees z_1(t_k) held (zero-order hold).
@@ -249,9 +250,9 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
             w = (Ad @ np.asarray(w) + Bd * r).tolist()
     meta = {"mode": mode, "T": T, "method": method, "epsilon": ctrl.observer.epsilon,
             "theta": list(theta), "param_names": list(design.plant.param_names), "substeps": substeps}
-    result = rec.result(meta)
     if error:
         meta["error"] = error
-        result.meta["error"] = error
+    result = rec.result(meta)
+    if error:
         raise SimulationError(error, partial=result)
     return result

@@ -178,4 +178,5 @@ def test_failing_plant_keeps_what_was_computed(ex2, d2):
     with pytest.raises(SimulationError, match="non-finite") as info:
         simulate_sampled(d2, dataclasses.replace(ex2.physical, rhs=lambda xi, u, prm: [xi[1], float("inf")]),
                          ex2.theta, ex2.reference, T=1e-3, t_end=1.0)
-    assert len(info.value.partial) >= 1
+    part = info.value.partial
+    assert len(part) >= 1 and np.all(np.isfinite(part["y"])) and "non-finite" in part.meta["error"]
