@@ -4,21 +4,40 @@ H. K. Khalil, "Adaptive output feedback control of nonlinear systems represented
 by input-output models", IEEE Trans. Automatic Control 41(2), 1996.
 
 The mathematics (plant, design, observer, adaptation, controller, simulation)
-uses numpy and scipy only; FMI support lives in ``fmu_src/`` and optional extras.
+uses numpy and scipy only; FMI support lives in :mod:`hgadapt.fmu` and
+``fmu_src/``.  The names below are loaded on first use, so that the modules the
+FMUs run (the plant, the parameter set, the control law, the observer's
+discretization, the sampled controller) import without numpy or scipy.
 """
 
-from .design import Design, design, gain_from_poles
-from .errors import DesignError, HgadaptError, PlantError, SimulationError
-from .examples import get_example
-from .parameter_set import Ball, Hypercube
-from .plant import IOPlant
-from .result import Result
-from .sampled import SampledController
-from .sets import Box, Ellipsoid, LevelSet
-from .simulate import simulate
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = ["Design", "design", "gain_from_poles", "DesignError", "HgadaptError", "PlantError",
-           "SimulationError", "get_example", "Ball", "Hypercube", "IOPlant", "Result",
-           "SampledController", "Box", "Ellipsoid", "LevelSet", "simulate", "__version__"]
+_EXPORTS = {
+    "Design": "design", "design": "design", "gain_from_poles": "design",
+    "DesignError": "errors", "HgadaptError": "errors", "PlantError": "errors",
+    "SimulationError": "errors",
+    "get_example": "examples",
+    "Ball": "parameter_set", "Hypercube": "parameter_set",
+    "IOPlant": "plant",
+    "Result": "result",
+    "SampledController": "sampled",
+    "Box": "sets", "Ellipsoid": "sets", "LevelSet": "sets",
+    "simulate": "simulate",
+}
+
+__all__ = sorted(_EXPORTS) + ["__version__"]
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'hgadapt' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return __all__

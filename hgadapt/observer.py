@@ -19,20 +19,20 @@ r < r* (|1 + r lambda_i| < 1 over the eigenvalues of A_o) and its errors shrink 
 eps at fixed r; ``zoh`` is stable for every r but is biased: at fixed r its
 estimates do not converge as eps -> 0 (the sampled output is treated as a
 staircase); backward Euler and bilinear are stable for every r with errors
-shrinking like eps.  The matrices are computed once, at design time, with numpy
-and scipy; the per-step update works on plain floats.
+shrinking like eps.  The matrices are computed once per (eps, T, method) with the
+plain-Python :mod:`hgadapt._linalg` (so that the FMU runs without numpy and
+scipy; see there why), and the per-step update works on plain floats.  The
+design-time helpers (poles, the forward-Euler limit) use numpy.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-from scipy.linalg import expm
-
+from . import _linalg as la
 from .errors import DesignError
 
-__all__ = ["METHODS", "companion", "observer_poles", "forward_euler_limit",
+__all__ = ["METHODS", "companion", "companion_lists", "observer_poles", "forward_euler_limit",
            "ObserverDiscretization", "binomial_alpha", "check_alpha"]
 
 METHODS = ("forward_euler", "backward_euler", "bilinear", "zoh")
@@ -53,27 +53,34 @@ def check_alpha(alpha, n):
         raise DesignError(f"observer alpha has {len(a)} entries; the observer needs n = {n}")
     if not all(math.isfinite(v) for v in a):
         raise DesignError(f"observer alpha must be finite, got {a}")
-    roots = np.roots([1.0] + a)
-    if not np.all(roots.real < 0):
+    if not la.is_hurwitz(a):
         raise DesignError(
-            f"observer polynomial s^{n} + ... with alpha = {a} is not Hurwitz (roots {np.round(roots, 6).tolist()}); "
+            f"observer polynomial s^{n} + ... with alpha = {a} is not Hurwitz; "
             "choose alpha_i so that every root has a negative real part")
     return a
 
 
-def companion(alpha):
-    """A_o (n x n) and H (n) of eps q' = A_o q + H e1."""
+def companion_lists(alpha):
+    """A_o (list of n rows) and H (list) of eps q' = A_o q + H e1; plain floats."""
     n = len(alpha)
-    A = np.zeros((n, n))
-    for i in range(n - 1):
-        A[i, i + 1] = 1.0
-    A[:, 0] = -np.asarray(alpha, dtype=float)
-    H = np.asarray(alpha, dtype=float).copy()
-    return A, H
+    A = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        if i + 1 < n:
+            A[i][i + 1] = 1.0
+        A[i][0] = -float(alpha[i])
+    return A, [float(a) for a in alpha]
+
+
+def companion(alpha):
+    """A_o (n x n) and H (n) of eps q' = A_o q + H e1, as numpy arrays."""
+    import numpy as np
+    A, H = companion_lists(alpha)
+    return np.array(A), np.array(H)
 
 
 def observer_poles(alpha, epsilon):
     """Poles of the continuous estimation error dynamics: eigenvalues of A_o / eps."""
+    import numpy as np
     A, _ = companion(alpha)
     return np.linalg.eigvals(A) / epsilon
 
@@ -84,6 +91,7 @@ def forward_euler_limit(alpha):
     For lambda = -a + j b (a > 0), |1 + r lambda|^2 < 1 iff r < 2 a / |lambda|^2.
     Example 2 (s^2 + s + 1): 1.  Example 3 (s^3 + 2 s^2 + 4 s + 3): 1/3.
     """
+    import numpy as np
     A, _ = companion(alpha)
     lam = np.linalg.eigvals(A)
     return float(np.min(-2.0 * lam.real / np.abs(lam) ** 2))
@@ -115,29 +123,34 @@ class ObserverDiscretization:
         self.T = float(T)
         self.method = method
         self.ratio = self.T / self.epsilon
-        A, H = companion(self.alpha)
+        A, H = companion_lists(self.alpha)
         n, r = self.n, self.ratio
-        eye = np.eye(n)
+        eye = la.identity(n)
+        zero = [0.0] * n
         if method == "forward_euler":
-            F, G0, G1 = eye + r * A, np.zeros(n), r * H
+            F, G0, G1 = la.add(eye, A, r), zero, [r * h for h in H]
         elif method == "backward_euler":
-            M = np.linalg.inv(eye - r * A)
-            F, G0, G1 = M, r * (M @ H), np.zeros(n)
+            M = la.solve(la.add(eye, A, -r), eye)
+            MH = la.matvec(M, H)
+            F, G0, G1 = M, [r * v for v in MH], zero
         elif method == "bilinear":
-            M = np.linalg.inv(eye - 0.5 * r * A)
-            F, G0, G1 = M @ (eye + 0.5 * r * A), 0.5 * r * (M @ H), 0.5 * r * (M @ H)
+            M = la.solve(la.add(eye, A, -0.5 * r), eye)
+            MH = la.matvec(M, H)
+            F = la.matmul(M, la.add(eye, A, 0.5 * r))
+            G0 = G1 = [0.5 * r * v for v in MH]
         else:
-            Phi = expm(A * r)
-            F, G0, G1 = Phi, np.zeros(n), np.linalg.solve(A, (Phi - eye) @ H)
-        self.F_array, self.G0_array, self.G1_array = F, G0, G1
-        self.F = F.tolist()
-        self.G0 = G0.tolist()
-        self.G1 = G1.tolist()
+            Phi = la.expm(la.scale(A, r))
+            F, G0 = Phi, zero
+            G1 = la.solve(A, la.matvec(la.add(Phi, eye, -1.0), H))
+        self.F = [list(row) for row in F]
+        self.G0 = list(G0)
+        self.G1 = list(G1)
         self.scale = [self.epsilon ** -i for i in range(n)]
 
     def spectral_radius(self):
-        """Largest |eigenvalue| of F: below 1 iff the discrete observer is stable."""
-        return float(np.max(np.abs(np.linalg.eigvals(self.F_array))))
+        """Largest |eigenvalue| of F: below 1 iff the discrete observer is stable (uses numpy)."""
+        import numpy as np
+        return float(np.max(np.abs(np.linalg.eigvals(np.array(self.F)))))
 
     def step(self, q, e1_now, e1_prev):
         """q_k from q_{k-1}, e1_k and e1_{k-1}; plain floats."""

@@ -7,16 +7,15 @@ compact convex set Omega, a hypercube ``{a_i <= theta_i <= b_i}`` or a ball
 for the ball.  The smoothed projection keeps the estimate theta-hat in
 Omega_delta.
 
-Everything here is design-time code and may use numpy; the per-step clipping
-helpers work on plain Python floats.
+Construction, ``contains``, ``clip`` and ``to_dict`` are plain Python (they run
+inside the FMUs, which avoid numpy); the design-time helpers (``bounds``,
+``sample``, ``c2``) use numpy.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-import numpy as np
 
 from .errors import DesignError
 
@@ -25,13 +24,13 @@ __all__ = ["Hypercube", "Ball", "parameter_set_from_dict"]
 
 def _finite_vector(name, values):
     try:
-        arr = np.asarray(values, dtype=float).reshape(-1)
+        arr = [float(v) for v in (values if hasattr(values, "__iter__") else [values])]
     except (TypeError, ValueError) as exc:
         raise DesignError(f"{name} must be a sequence of numbers, got {values!r}") from exc
-    if arr.size == 0:
+    if not arr:
         raise DesignError(f"{name} must not be empty")
-    if not np.all(np.isfinite(arr)):
-        raise DesignError(f"{name} must be finite, got {arr.tolist()}")
+    if not all(math.isfinite(v) for v in arr):
+        raise DesignError(f"{name} must be finite, got {arr}")
     return arr
 
 
@@ -56,19 +55,19 @@ class Hypercube:
     def __init__(self, lower, upper, delta):
         lo = _finite_vector("Omega lower bounds", lower)
         hi = _finite_vector("Omega upper bounds", upper)
-        if lo.shape != hi.shape:
+        if len(lo) != len(hi):
             raise DesignError(
-                f"Omega lower and upper bounds differ in length ({lo.size} and {hi.size}): "
+                f"Omega lower and upper bounds differ in length ({len(lo)} and {len(hi)}): "
                 "give one bound of each kind per parameter")
-        bad = np.nonzero(lo > hi)[0]
-        if bad.size:
-            i = int(bad[0])
+        bad = [i for i, (a, b) in enumerate(zip(lo, hi)) if a > b]
+        if bad:
+            i = bad[0]
             raise DesignError(
                 f"Omega: lower bound {lo[i]} exceeds upper bound {hi[i]} for theta_{i + 1}; "
                 "swap them")
         _check_delta(delta)
-        object.__setattr__(self, "lower", tuple(lo.tolist()))
-        object.__setattr__(self, "upper", tuple(hi.tolist()))
+        object.__setattr__(self, "lower", tuple(lo))
+        object.__setattr__(self, "upper", tuple(hi))
         object.__setattr__(self, "delta", float(delta))
 
     @property
@@ -78,14 +77,16 @@ class Hypercube:
 
     def bounds(self, enlarged=True):
         """Lower and upper bounds of Omega_delta (``enlarged``) or Omega, as numpy arrays."""
+        import numpy as np
         d = self.delta if enlarged else 0.0
         return np.array(self.lower) - d, np.array(self.upper) + d
 
     def contains(self, theta, enlarged=False, tol=0.0):
         """True if theta lies in Omega (or Omega_delta when ``enlarged``), within ``tol``."""
-        lo, hi = self.bounds(enlarged)
-        th = np.asarray(theta, dtype=float)
-        return bool(np.all(th >= lo - tol) and np.all(th <= hi + tol))
+        d = (self.delta if enlarged else 0.0) + tol
+        th = [float(t) for t in theta]
+        return len(th) == self.p and all(a - d <= t <= b + d
+                                         for t, a, b in zip(th, self.lower, self.upper))
 
     def clip(self, theta):
         """Nearest point of Omega_delta to theta (component-wise clipping); plain floats.
@@ -102,6 +103,7 @@ class Hypercube:
 
         A convex quadratic attains its maximum over the box of differences at a vertex.
         """
+        import numpy as np
         width = np.array(self.upper) - np.array(self.lower) + self.delta
         best = 0.0
         for signs in _sign_vertices(self.p):
@@ -150,8 +152,8 @@ class Ball:
         object.__setattr__(self, "delta", float(delta))
 
     def contains(self, theta, enlarged=False, tol=0.0):
-        th = np.asarray(theta, dtype=float)
-        return bool(th @ th <= self.k + (self.delta if enlarged else 0.0) + tol)
+        th = [float(t) for t in theta]
+        return len(th) == self.p and sum(t * t for t in th) <= self.k + (self.delta if enlarged else 0.0) + tol
 
     def clip(self, theta):
         """Nearest point of Omega_delta to theta (radial scaling); plain floats."""
@@ -164,11 +166,13 @@ class Ball:
 
     def c2(self, gamma_inv):
         """max of (1/2) theta_tilde^T Gamma^-1 theta_tilde: antipodal points on the largest eigenvector."""
+        import numpy as np
         lam = float(np.max(np.linalg.eigvalsh(gamma_inv)))
         return 0.5 * lam * (math.sqrt(self.k + self.delta) + math.sqrt(self.k)) ** 2
 
     def sample(self, rng, count, enlarged=True):
         """``count`` points spread over the ball (uniform in volume), shape (count, p)."""
+        import numpy as np
         r = math.sqrt(self.k + (self.delta if enlarged else 0.0))
         d = rng.standard_normal((count, self.p))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -189,6 +193,7 @@ def _check_delta(delta):
 
 
 def _sign_vertices(p):
+    import numpy as np
     for code in range(2 ** p):
         yield np.array([1.0 if (code >> i) & 1 else -1.0 for i in range(p)])
 

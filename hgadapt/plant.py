@@ -15,10 +15,10 @@ what makes the bound Z on z used by the design meaningful.
 from __future__ import annotations
 
 import math
+import numbers
+import random
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
-
-import numpy as np
 
 from .errors import PlantError
 from .parameter_set import Ball, Hypercube
@@ -75,9 +75,9 @@ class IOPlant:
 
     def __post_init__(self):
         n, m = self.n, self.m
-        if not (isinstance(n, (int, np.integer)) and n >= 1):
+        if not (isinstance(n, numbers.Integral) and n >= 1):
             raise PlantError(f"n must be a positive integer (the order of y^(n)), got {n!r}")
-        if not (isinstance(m, (int, np.integer)) and m >= 0):
+        if not (isinstance(m, numbers.Integral) and m >= 0):
             raise PlantError(f"m must be a non-negative integer (the order of u^(m)), got {m!r}")
         if m >= n:
             raise PlantError(
@@ -113,10 +113,11 @@ class IOPlant:
 
     # ------------------------------------------------------------------ checks
     def _probe_points(self):
-        rng = np.random.default_rng(12345)
+        rng = random.Random(12345)
         pts = [([0.0] * self.n, [0.0] * self.m)]
         for _ in range(4):
-            pts.append((rng.uniform(-1, 1, self.n).tolist(), rng.uniform(-1, 1, self.m).tolist()))
+            pts.append(([rng.uniform(-1, 1) for _ in range(self.n)],
+                        [rng.uniform(-1, 1) for _ in range(self.m)]))
         return pts
 
     def _check_functions(self):
@@ -152,17 +153,21 @@ class IOPlant:
 
     def gain_range(self):
         """(min, max) of g0 + theta^T g over Omega_delta, with the minimising and maximising theta."""
-        g = np.array(self.g)
+        g = list(self.g)
         if isinstance(self.omega, Hypercube):
-            lo, hi = self.omega.bounds(enlarged=True)
-            th_min = np.where(g >= 0, lo, hi)
-            th_max = np.where(g >= 0, hi, lo)
+            d = self.omega.delta
+            lo = [a - d for a in self.omega.lower]
+            hi = [b + d for b in self.omega.upper]
+            th_min = [a if gi >= 0 else b for gi, a, b in zip(g, lo, hi)]
+            th_max = [b if gi >= 0 else a for gi, a, b in zip(g, lo, hi)]
         else:
             r = math.sqrt(self.omega.k + self.omega.delta)
-            norm = float(np.linalg.norm(g))
-            direction = g / norm if norm > 0 else np.zeros_like(g)
-            th_min, th_max = -r * direction, r * direction
-        return (self.g0 + float(g @ th_min), self.g0 + float(g @ th_max), th_min, th_max)
+            norm = math.sqrt(sum(gi * gi for gi in g))
+            direction = [gi / norm if norm > 0 else 0.0 for gi in g]
+            th_min = [-r * di for di in direction]
+            th_max = [r * di for di in direction]
+        dot = lambda th: sum(gi * t for gi, t in zip(g, th))  # noqa: E731
+        return (self.g0 + dot(th_min), self.g0 + dot(th_max), th_min, th_max)
 
     def _check_assumption1(self):
         gmin, gmax, th_min, th_max = self.gain_range()
@@ -173,10 +178,10 @@ class IOPlant:
             zero = th_min
         else:
             s = (0.0 - gmin) / (gmax - gmin)
-            zero = th_min + s * (th_max - th_min)
+            zero = [a + s * (b - a) for a, b in zip(th_min, th_max)]
         raise PlantError(
             "Assumption 1 fails: g0 + theta^T g = 0 at theta = "
-            f"{_fmt(zero.tolist())} in Omega_delta (the gain ranges over [{gmin:.6g}, {gmax:.6g}]); "
+            f"{_fmt(zero)} in Omega_delta (the gain ranges over [{gmin:.6g}, {gmax:.6g}]); "
             "shrink Omega or delta so that the input gain keeps one sign")
 
     # ---------------------------------------------------------- constructors

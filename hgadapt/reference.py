@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
+from . import _linalg as la
 from .errors import DesignError
 from .sets import Box
 
@@ -104,8 +103,7 @@ class ReferenceModel:
         self.c = [float(v) for v in coefficients]
         self.n = len(self.c)
         self.n_states = self.n
-        roots = np.roots([1.0] + self.c)
-        if not np.all(roots.real < 0):
+        if not la.is_hurwitz(self.c):
             raise DesignError(f"reference model s^n + ... with {self.c} is not Hurwitz")
         self.command = command
 
@@ -138,22 +136,23 @@ class ReferenceModel:
         """Exact zero-order-hold step matrices (Ad, Bd) of the reference state for period T.
 
         Exact when the command is constant over each step (square-wave switching
-        times on multiples of T).
+        times on multiples of T).  Plain lists (Ad: n rows, Bd: n entries), computed
+        without numpy, so the reference FMU can use them:
+        w_{k+1} = Ad w_k + Bd r_k.
         """
-        from scipy.linalg import expm
         n = self.n
-        A = np.diag(np.ones(n - 1), 1)
-        A[-1, :] = -np.asarray(self.c[::-1])
-        B = np.zeros(n)
-        B[-1] = self.c[-1]
-        M = np.zeros((n + 1, n + 1))
-        M[:n, :n] = A * T
-        M[:n, n] = B * T
-        E = expm(M)
-        return E[:n, :n], E[:n, n]
+        M = [[0.0] * (n + 1) for _ in range(n + 1)]
+        for i in range(n - 1):
+            M[i][i + 1] = T
+        for j in range(n):
+            M[n - 1][j] = -self.c[n - 1 - j] * T
+        M[n - 1][n] = self.c[-1] * T
+        E = la.expm(M)
+        return [row[:n] for row in E[:n]], [row[n] for row in E[:n]]
 
     def bounds(self, t_end=None):
         """A box over yR from a simulated period of the square-wave response, 5 % padded."""
+        import numpy as np
         from scipy.integrate import solve_ivp
         per = getattr(self.command, "period", 20.0)
         t_end = 3 * per if t_end is None else t_end

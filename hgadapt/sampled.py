@@ -208,8 +208,6 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
     SimulationError
         When the plant state turns non-finite; ``.partial`` holds the rows recorded so far.
     """
-    import numpy as np
-
     from .physical import rk4_step
     from .simulate import Recorder
 
@@ -247,7 +245,7 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
         if disc is not None:
             Ad, Bd = disc
             r = reference.command(tc)
-            w = (Ad @ np.asarray(w) + Bd * r).tolist()
+            w = [sum(a * b for a, b in zip(row, w)) + bd * r for row, bd in zip(Ad, Bd)]
     meta = {"mode": mode, "T": T, "method": method, "epsilon": ctrl.observer.epsilon,
             "theta": list(theta), "param_names": list(design.plant.param_names), "substeps": substeps}
     if error:

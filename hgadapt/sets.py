@@ -11,8 +11,6 @@ import itertools
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from .errors import DesignError
 
 __all__ = ["Box", "LevelSet", "Ellipsoid", "set_from_dict"]
@@ -54,6 +52,7 @@ class Box:
         return len(self.lower)
 
     def vertices(self):
+        import numpy as np
         return [np.array(v) for v in itertools.product(*zip(self.lower, self.upper))]
 
     def max_quadratic(self, P):
@@ -89,6 +88,7 @@ class Ellipsoid:
     r: float
 
     def __init__(self, M, r):
+        import numpy as np
         Ma = np.asarray(M, dtype=float)
         if Ma.ndim != 2 or Ma.shape[0] != Ma.shape[1]:
             raise DesignError(f"ellipsoid M must be a square matrix, got shape {Ma.shape}")
@@ -101,6 +101,7 @@ class Ellipsoid:
 
     def max_quadratic(self, P):
         """r * lambda_max(M^-1/2 P M^-1/2) = r * lambda_max(M^-1 P)."""
+        import numpy as np
         Ma = np.array(self.M)
         lam = np.linalg.eigvals(np.linalg.solve(Ma, P))
         return float(self.r * np.max(lam.real))

@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
-from ..design import design as _design
 from ..errors import DesignError
 
 __all__ = ["Example", "get_example", "EXAMPLES"]
@@ -52,6 +51,7 @@ class Example:
 
     def design(self, **overrides):
         """:func:`hgadapt.design.design` with the example's defaults, ``overrides`` winning."""
+        from ..design import design as _design  # numpy and scipy: design time only
         kw = dict(self.design_defaults)
         kw.update(overrides)
         return _design(self.plant, **kw)
