@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 
-from .control_law import ControlLaw
+from .design_data import DesignData
 from .errors import DesignError
-from .observer import (ObserverDiscretization, binomial_alpha, check_alpha, forward_euler_limit,
+from .observer import (binomial_alpha, check_alpha, forward_euler_limit,
                        observer_poles)
 from .saturation_levels import DEFAULT_MARGIN, search_maxima
 from .sets import Box, Ellipsoid, LevelSet
@@ -119,15 +119,17 @@ class Design:
     def Pb(self):
         return np.asarray(self.P)[:, -1].tolist()
 
+    def data(self):
+        """The :class:`~hgadapt.design_data.DesignData` (plain numbers) the sampled controller and the FMU use."""
+        return DesignData.from_design(self)
+
     def law(self, saturate=True, adapt=None):
         """The :class:`ControlLaw` of this design (saturated unless ``saturate`` is False)."""
-        return ControlLaw(self.plant, self.K, self.Pb, self.S if saturate else None,
-                          self.S_i if saturate else None, self.gamma,
-                          self.adapt if adapt is None else adapt)
+        return self.data().law(saturate, adapt)
 
     def observer(self, T, method="forward_euler", epsilon=None):
         """The discrete observer for sampling period T."""
-        return ObserverDiscretization(self.alpha, self.epsilon if epsilon is None else epsilon, T, method)
+        return self.data().observer(T, method, epsilon)
 
     def lyapunov(self, e, theta_tilde):
         """V = e^T P e + (1/2) theta_tilde^T Gamma^-1 theta_tilde."""

@@ -19,10 +19,15 @@ reference vector yR_k = [y_r .. y_r^(n)](t_k):
    polynomial in t).
 
 A measurement or reference that is NaN or infinite is not used: the controller
-holds its last outputs (u, v), skips the observer and adaptation updates for that
-sample, still advances z with the held v, counts the sample in
-``invalid_samples`` and sets ``measurement_invalid`` until a finite sample
-arrives.  |v| <= S and theta_hat in Omega_delta hold whatever comes in.
+holds its last outputs (v, the estimates and the flags; u = v when m = 0, and
+u = z_1, which keeps integrating the held v, when m > 0), skips the observer and
+adaptation updates for that sample, counts it in ``invalid_samples`` and sets
+``measurement_invalid`` until a finite sample arrives.  |v| <= S and theta_hat
+in Omega_delta hold whatever comes in.
+
+:meth:`SampledController.sample` computes a sample's outputs without changing the
+committed state and :meth:`SampledController.advance` commits it, so a master
+may set the inputs at one instant more than once.
 
 Per-step code: plain Python floats and lists, no numpy.
 """
@@ -80,6 +85,14 @@ class SampledController:
         self.reset()
 
     # ------------------------------------------------------------------ state
+    # Committed state: what the controller holds between sampling instants.
+    # sample() computes the outputs of sample k from it and the inputs without
+    # changing it (so it can be called again with corrected inputs at the same
+    # instant, as an FMU's master may do); advance() commits.
+    _STATE_FIELDS = ("k", "q", "theta_hat", "z", "e1_prev", "_have_prev", "_invalid_count",
+                     "e_hat", "v", "u", "v_saturated", "phi_saturated", "projecting",
+                     "measurement_invalid")
+
     def reset(self):
         """Back to the initial state (k = 0)."""
         self.k = 0
@@ -87,6 +100,8 @@ class SampledController:
         self.theta_hat = list(self._theta_hat0)
         self.z = list(self._z0)
         self.e1_prev = 0.0
+        self._have_prev = False
+        self._invalid_count = 0
         self.e_hat = self.observer.estimate(self.q)
         self.v = 0.0
         self.u = self.z[0] if self.m else 0.0
@@ -94,12 +109,17 @@ class SampledController:
         self.phi_saturated = False
         self.projecting = False
         self.measurement_invalid = False
-        self.invalid_samples = 0
-        self._have_prev = False
-        self._thdot = None
+        self._held = self._outputs()
+        self._pending = None
 
-    _STATE_FIELDS = ("k", "q", "theta_hat", "z", "e1_prev", "e_hat", "v", "u", "v_saturated",
-                     "phi_saturated", "projecting", "measurement_invalid", "invalid_samples", "_have_prev")
+    def _outputs(self):
+        return (list(self.e_hat), self.v, self.u, self.v_saturated, self.phi_saturated, self.projecting)
+
+    @property
+    def invalid_samples(self):
+        """Samples refused so far (NaN or infinite inputs, or a non-finite law output), this one included."""
+        pend = self._pending
+        return self._invalid_count + (1 if pend is not None and not pend[0] else 0)
 
     def get_state(self):
         """The complete internal state as a JSON-ready dict (copies)."""
@@ -107,17 +127,21 @@ class SampledController:
         for k in self._STATE_FIELDS:
             v = getattr(self, k)
             out[k] = list(v) if isinstance(v, list) else v
+        out["held"] = [list(self._held[0])] + list(self._held[1:])
         return out
 
     def set_state(self, state):
-        """Restore a state from :meth:`get_state`."""
+        """Restore a state from :meth:`get_state` (a sample in progress is discarded)."""
         for k in self._STATE_FIELDS:
             v = state[k]
             setattr(self, k, list(v) if isinstance(v, list) else v)
+        held = state["held"]
+        self._held = (list(held[0]),) + tuple(held[1:])
+        self._pending = None
 
     # ------------------------------------------------------------------- step
     def sample(self, y, yR, x_meas=None):
-        """Process the sample at t_k and return (u_k, v_k) to hold over [t_k, t_{k+1}).
+        """Compute the outputs of the sample at t_k; return (u_k, v_k) to hold over [t_k, t_{k+1}).
 
         Parameters
         ----------
@@ -128,7 +152,9 @@ class SampledController:
         x_meas : sequence of float, length n, optional
             [y, y', .., y^(n-1)] at t_k; required in state-feedback mode.
 
-        Call :meth:`advance` after it to move to t_{k+1}.
+        The committed state is not changed, so calling it again at the same instant
+        (with corrected inputs) gives the outputs for those inputs.  Call
+        :meth:`advance` after it to commit and move to t_{k+1}.
         """
         n = self.n
         valid = math.isfinite(y) and all(math.isfinite(r) for r in yR)
@@ -136,48 +162,56 @@ class SampledController:
             if x_meas is None:
                 raise DesignError("state-feedback mode needs the measured derivatives x_meas")
             valid = valid and all(math.isfinite(v) for v in x_meas)
+        if valid:
+            e1 = y - yR[0]
+            if self.mode == "output":
+                q = self.observer.step(self.q, e1, self.e1_prev) if self._have_prev else list(self.q)
+                e_used = self.observer.estimate(q)
+            else:
+                q = self.q
+                e_used = [x_meas[i] - yR[i] for i in range(n)]
+            v, thdot, vs, ps, pr = self.law.evaluate(e_used, self.z, list(yR), self.theta_hat)
+            # A non-finite law output (an estimate that overflowed) is refused like a bad sample.
+            valid = math.isfinite(v) and all(math.isfinite(t) for t in thdot)
         if not valid:
             self.measurement_invalid = True
-            self.invalid_samples += 1
-            self._thdot = None
+            self._pending = (False,)
+            self.e_hat, self.v, _, self.v_saturated, self.phi_saturated, self.projecting = (
+                list(self._held[0]),) + self._held[1:]
+            self.u = self.z[0] if self.m else self.v
             return self.u, self.v
         self.measurement_invalid = False
-        e1 = y - yR[0]
-        if self.mode == "output":
-            if self._have_prev:
-                self.q = self.observer.step(self.q, e1, self.e1_prev)
-            self.e_hat = self.observer.estimate(self.q)
-            e_used = self.e_hat
-        else:
-            e_used = [x_meas[i] - yR[i] for i in range(n)]
-            self.e_hat = e_used
-        self.e1_prev = e1
-        self._have_prev = True
-        v, thdot, vs, ps, pr = self.law.evaluate(e_used, self.z, list(yR), self.theta_hat)
-        if not (math.isfinite(v) and all(math.isfinite(t) for t in thdot)):
-            # Non-finite law output (an estimate that overflowed): hold, never pass it on.
-            self.measurement_invalid = True
-            self.invalid_samples += 1
-            self._thdot = None
-            return self.u, self.v
+        self._pending = (True, q, e1, thdot)
+        self.e_hat = e_used
         self.v = v
         self.v_saturated, self.phi_saturated, self.projecting = vs, ps, pr
-        self._thdot = thdot
         self.u = self.z[0] if self.m else v
         return self.u, self.v
 
     def advance(self):
-        """Move the controller's own states from t_k to t_{k+1} with v_k held."""
-        T = self.T
-        if self._thdot is not None:
-            th = [a + T * b for a, b in zip(self.theta_hat, self._thdot)]
-            self.theta_hat = self.omega.clip(th)
+        """Commit the sample and move the controller's own states from t_k to t_{k+1} with v_k held.
+
+        Without a sample since the last advance (or after a refused one) the
+        observer and theta_hat keep their values and z integrates the held v.
+        """
+        pend = self._pending
+        if pend is not None:
+            if pend[0]:
+                _, q, e1, thdot = pend
+                self.q = q
+                self.e1_prev = e1
+                self._have_prev = True
+                th = [a + self.T * b for a, b in zip(self.theta_hat, thdot)]
+                self.theta_hat = self.omega.clip(th)
+            else:
+                self._invalid_count += 1
         m = self.m
         if m:
             tp, z, v = self._tpow, self.z, self.v
             self.z = [sum(z[j] * tp[j - i] for j in range(i, m)) + v * tp[m - i] for i in range(m)]
         self.k += 1
-        self._thdot = None
+        self._pending = None
+        self._held = self._outputs()
 
     def step(self, y, yR, x_meas=None):
         """:meth:`sample` then :meth:`advance`; returns (u_k, v_k)."""

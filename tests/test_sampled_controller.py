@@ -58,7 +58,6 @@ def test_z_update_is_exact_for_held_v(d3):
     c = SampledController(d3, 0.01)
     c.z = [0.5]
     c.v = 2.0
-    c._thdot = None
     c.advance()
     assert c.z == pytest.approx([0.5 + 2.0 * 0.01])
 
