@@ -2,6 +2,7 @@
 
     hgadapt design EXAMPLE|FILE [--out PATH] [--epsilon EPS] [--compute-levels]
     hgadapt reproduce [--out DIR]
+    hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS]
 
 EXAMPLE is a catalogue name (example1, example2, example3).  FILE is a Python
 file that defines ``make()`` returning a :class:`hgadapt.examples.Example`
@@ -94,6 +95,26 @@ def cmd_reproduce(args):
     return 0
 
 
+def cmd_build(args):
+    from .fmu.build import build
+    targets = args.targets or ["example1", "example2", "example3"]
+    overrides = {"epsilon": args.epsilon} if args.epsilon is not None else None
+    results = build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
+                    design_overrides=overrides)
+    bad = 0
+    for r in results:
+        probs = r["problems"]
+        if probs is None:
+            status = "not validated (install fmpy to validate)"
+        elif probs:
+            bad += 1
+            status = f"{len(probs)} problems: " + "; ".join(probs)
+        else:
+            status = "fmpy validate: 0 problems"
+        print(f"{r['path']}  ({r['kind']}, model identifier {r['model_identifier']}): {status}")
+    return 1 if bad else 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer")
     sub = p.add_subparsers(dest="command", required=True)
@@ -107,6 +128,14 @@ def build_parser():
     r = sub.add_parser("reproduce", help="rerun the paper's Figs. 1-8 and Example 1")
     r.add_argument("--out", default="results", help="output folder (default results/)")
     r.set_defaults(func=cmd_reproduce)
+    b = sub.add_parser("build", help="build controller, plant and reference FMUs (needs hgadapt[fmu])")
+    b.add_argument("targets", nargs="*", help="example1 | example2 | example3 | path/to/plant.py "
+                   "(default: the three examples)")
+    b.add_argument("--out", default="build", help="output folder (default build/)")
+    b.add_argument("--kind", action="append", choices=("controller", "plant", "reference"),
+                   help="build only this kind (repeatable; default all three)")
+    b.add_argument("--epsilon", type=float, help="observer epsilon of the design (default the example's)")
+    b.set_defaults(func=cmd_build)
     return p
 
 

@@ -1,0 +1,11 @@
+"""Controller FMU of Example 2: y'' = -a y' + c u (Astrom & Wittenmark Ex. 4.8).
+
+A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.controller;
+``hgadapt build`` writes controller_example2.json (the model's data) into the FMU's resources.
+"""
+
+from hgadapt.fmu.controller import ControllerSlave as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
+
+
+class ControllerExample2(Fmi2Slave):
+    data_file = "controller_example2.json"

@@ -1,0 +1,11 @@
+"""Controller FMU of Example 3: Kanellakopoulos-Kokotovic-Morse (1991) third-order plant.
+
+A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.controller;
+``hgadapt build`` writes controller_example3.json (the model's data) into the FMU's resources.
+"""
+
+from hgadapt.fmu.controller import ControllerSlave as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
+
+
+class ControllerExample3(Fmi2Slave):
+    data_file = "controller_example3.json"

@@ -1,0 +1,11 @@
+"""Plant FMU of Example 2: y'' = -a y' + c u (Astrom & Wittenmark Ex. 4.8).
+
+A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.plant;
+``hgadapt build`` writes plant_example2.json (the model's data) into the FMU's resources.
+"""
+
+from hgadapt.fmu.plant import PlantSlave as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
+
+
+class PlantExample2(Fmi2Slave):
+    data_file = "plant_example2.json"

@@ -1,0 +1,11 @@
+"""Plant FMU of Example 3: Kanellakopoulos-Kokotovic-Morse (1991) third-order plant.
+
+A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.plant;
+``hgadapt build`` writes plant_example3.json (the model's data) into the FMU's resources.
+"""
+
+from hgadapt.fmu.plant import PlantSlave as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
+
+
+class PlantExample3(Fmi2Slave):
+    data_file = "plant_example3.json"

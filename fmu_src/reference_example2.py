@@ -1,0 +1,11 @@
+"""Reference FMU of Example 2: y'' = -a y' + c u (Astrom & Wittenmark Ex. 4.8).
+
+A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.reference;
+``hgadapt build`` writes reference_example2.json (the model's data) into the FMU's resources.
+"""
+
+from hgadapt.fmu.reference import ReferenceSlave as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
+
+
+class ReferenceExample2(Fmi2Slave):
+    data_file = "reference_example2.json"

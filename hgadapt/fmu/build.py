@@ -1,0 +1,200 @@
+"""``hgadapt build``: designs into controller, plant and reference FMUs (pythonfmu).
+
+For each target (a catalogue example, or a user's design file whose ``make()``
+returns a :class:`hgadapt.examples.Example`) this writes three FMUs::
+
+    controller_<name>.fmu   the adaptive controller of the example's default design
+    plant_<name>.fmu        the physical plant model
+    reference_<name>.fmu    y_r and its derivatives
+
+Each FMU carries in ``resources/``: its adapter script (one module per FMU, with
+a name of its own, so several FMUs run side by side in one process), the
+``hgadapt`` package, pythonfmu's Python part, one JSON data file (the design's
+numbers, the default step, the units, where the plant comes from) and, for a
+user's design, a copy of the design file under a module name that includes a
+hash of its content.
+
+The adapter scripts of the catalogue examples are ``fmu_src/<kind>_<example>.py``;
+a user's design gets the same script, written from :data:`SCRIPT_TEMPLATE`.
+
+Build time (this module) uses numpy and scipy for the design; the FMUs do not.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+
+from ..errors import HgadaptError
+
+__all__ = ["build", "build_target", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step"]
+
+KINDS = ("controller", "plant", "reference")
+_BASES = {"controller": "ControllerSlave", "plant": "PlantSlave", "reference": "ReferenceSlave"}
+_WHAT = {"controller": "Controller", "plant": "Plant", "reference": "Reference"}
+
+SCRIPT_TEMPLATE = '''"""{what} FMU of {title}.
+
+A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.{kind};
+``hgadapt build`` writes {module}.json (the model's data) into the FMU's resources.
+"""
+
+from hgadapt.fmu.{kind} import {base} as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
+
+
+class {cls}(Fmi2Slave):
+    data_file = "{module}.json"
+'''
+
+DEFAULT_INTERNAL_STEP = 1e-3
+
+
+def _camel(name):
+    return "".join(part[:1].upper() + part[1:] for part in re.split(r"[^0-9A-Za-z]+", name) if part)
+
+
+def render_script(kind, name, title):
+    """The adapter script of one FMU (the text of ``fmu_src/<kind>_<name>.py``)."""
+    module = f"{kind}_{name}"
+    return SCRIPT_TEMPLATE.format(what=_WHAT[kind], title=title, kind=kind, module=module,
+                                  base=_BASES[kind], cls=_WHAT[kind] + _camel(name))
+
+
+def default_step(epsilon, forward_euler_limit):
+    """A tenth of the forward-Euler limit T < r* epsilon, rounded down to 1, 2 or 5 times a power of ten."""
+    target = 0.1 * min(1.0, forward_euler_limit) * epsilon
+    exp = math.floor(math.log10(target))
+    for mant in (5.0, 2.0, 1.0):
+        if mant * 10.0 ** exp <= target * (1 + 1e-12):
+            return float(f"{mant}e{exp}")
+    return target
+
+
+def _resolve(target):
+    """(Example, name, source dict, user file path or None)."""
+    from ..cli import load_example
+    ex = load_example(target)
+    if target.endswith(".py") or os.path.sep in target:
+        path = Path(target).resolve()
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:10]
+        name = re.sub(r"[^0-9A-Za-z_]+", "_", ex.name).strip("_").lower() or "user"
+        module = f"hgadapt_user_{name}_{digest}"
+        return ex, name, {"kind": "file", "file": module + ".py", "module": module}, path
+    return ex, ex.name, {"kind": "example", "name": ex.name}, None
+
+
+def _fmu_src_dir():
+    import importlib.util
+    spec = importlib.util.find_spec("fmu_src")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    return Path(list(spec.submodule_search_locations)[0])
+
+
+def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True):
+    """Build the FMUs of one target.
+
+    Parameters
+    ----------
+    target : str
+        ``example1`` .. ``example3``, or the path of a design file defining ``make()``.
+    out : path
+        Output folder (created).
+    kinds : sequence of {"controller", "plant", "reference"}
+    design_overrides : dict, optional
+        Keywords of :func:`hgadapt.design.design` (for instance ``epsilon``).
+    validate : bool
+        Run ``fmpy.validate_fmu`` on each FMU when fmpy is installed.
+
+    Returns
+    -------
+    list of dict
+        Per FMU: ``path``, ``kind``, ``model_identifier``, ``problems`` (a list, or
+        None when fmpy is missing).
+
+    Raises
+    ------
+    HgadaptError
+        When pythonfmu is missing, or the target cannot be designed.
+    """
+    try:
+        from pythonfmu.builder import FmuBuilder
+    except ImportError:
+        raise HgadaptError("building FMUs needs pythonfmu: pip install 'hgadapt[fmu]'") from None
+    import hgadapt
+    from ..design_data import DesignData
+    from ..observer import forward_euler_limit
+
+    bad = [k for k in kinds if k not in KINDS]
+    if bad:
+        raise HgadaptError(f"unknown FMU kind {bad[0]!r}: choose from {', '.join(KINDS)}")
+    ex, name, source, user_file = _resolve(target)
+    design = ex.design(**(design_overrides or {}))
+    data = DesignData.from_design(design)
+    lim = forward_euler_limit(design.alpha)
+    step = default_step(design.epsilon, lim)
+    stop = float(next(iter(ex.cases.values()), {}).get("t_end", 10.0)) if ex.cases else 10.0
+    ph = ex.physical
+    common = {"hgadapt_version": hgadapt.__version__, "title": ex.title, "source": source,
+              "default_step": step, "stop_time": stop, "y_unit": ph.output_unit, "u_unit": ph.input_unit}
+    payload = {
+        "controller": dict(common, kind="controller", design=data.to_dict(), forward_euler_limit=lim,
+                           method="forward_euler"),
+        "plant": dict(common, kind="plant", internal_step=DEFAULT_INTERNAL_STEP),
+        "reference": dict(common, kind="reference", reference=ex.reference.to_dict()),
+    }
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    pkg_dir = Path(hgadapt.__file__).parent
+    src_dir = _fmu_src_dir() if source["kind"] == "example" else None
+    results = []
+    for kind in kinds:
+        module = f"{kind}_{name}" if source["kind"] == "example" else f"{kind}_user_{name}"
+        with tempfile.TemporaryDirectory(prefix="hgadapt_build_") as tmp:
+            tmp = Path(tmp)
+            script = tmp / f"{module}.py"
+            committed = src_dir / f"{module}.py" if src_dir else None
+            if committed is not None and committed.is_file():
+                shutil.copy2(committed, script)
+            else:
+                script.write_text(render_script(kind, name if source["kind"] == "example" else f"user_{name}",
+                                                ex.title))
+            data_file = tmp / f"{module}.json"
+            data_file.write_text(json.dumps(payload[kind], indent=2) + "\n")
+            pkg_copy = tmp / "pkg" / "hgadapt"
+            shutil.copytree(pkg_dir, pkg_copy, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+            project = [pkg_copy, data_file]
+            if user_file is not None:
+                copied = tmp / source["file"]
+                shutil.copy2(user_file, copied)
+                project.append(copied)
+            dest = out / f"{module}.fmu"
+            try:
+                path = FmuBuilder.build_FMU(script, dest=dest, project_files=project)
+            except Exception as exc:
+                raise HgadaptError(f"building {dest} failed: {type(exc).__name__}: {exc}") from exc
+        problems = None
+        if validate:
+            try:
+                from fmpy.validation import validate_fmu
+            except ImportError:
+                problems = None
+            else:
+                problems = validate_fmu(str(path))
+        results.append({"path": str(path), "kind": kind, "model_identifier": _WHAT[kind] + _camel(
+            name if source["kind"] == "example" else f"user_{name}"), "problems": problems})
+    return results
+
+
+def build(targets=("example1", "example2", "example3"), out="build", **kwargs):
+    """:func:`build_target` for each target; returns the concatenated list."""
+    results = []
+    for t in targets:
+        results.extend(build_target(t, out, **kwargs))
+    return results

@@ -1,0 +1,144 @@
+"""The reference FMU: y_r and its n derivatives, from a sinusoid or a reference model driven by a square wave.
+
+A thin adapter over :class:`hgadapt.reference.Sinusoid` and
+:class:`hgadapt.reference.ReferenceModel`.  The sinusoid is evaluated exactly
+at each communication point.  The reference model's state is advanced exactly
+(its zero-order-hold matrices, computed without numpy) over each step, split at
+the square wave's switching times when one falls inside a step; the command is
+read at the communication point itself (at a switching time: the new value).
+
+Interface
+---------
+outputs
+    ``yr``, ``yr_d1`` .. ``yr_dn`` (no inputs, so no dependencies).
+parameters
+    sinusoid: ``amplitude``, ``omega``, ``phase``, ``offset``;
+    reference model: ``c_1`` .. ``c_n`` (s^n + c_1 s^(n-1) + ... + c_n, unit DC
+    gain), ``amplitude``, ``period`` of the square wave.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..reference import ReferenceModel, Sinusoid, SquareWave
+from .slave import DefaultExperiment, HgadaptSlave
+from .source import read_data
+
+__all__ = ["ReferenceSlave"]
+
+
+class ReferenceSlave(HgadaptSlave):
+    """Reference FMU adapter; a subclass sets ``data_file``."""
+
+    data_file = None
+    author = "hgadapt"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        data = read_data(self.resources, self.data_file)
+        self.data = data
+        ref = data["reference"]
+        self.kind = ref["kind"]
+        yu = data.get("y_unit", "1")
+        self.description = f"{data['title']}: reference y_r and its derivatives (hgadapt reference FMU)"
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=data["stop_time"],
+                                                    step_size=data["default_step"])
+        if self.kind == "sinusoid":
+            self.n = int(ref["n"])
+            for name, what in (("amplitude", "amplitude A of y_r = A sin(omega t + phase) + offset"),
+                               ("omega", "angular frequency omega (rad/s)"), ("phase", "phase (rad)"),
+                               ("offset", "offset")):
+                unit = {"amplitude": yu, "omega": "rad/s", "phase": "rad", "offset": yu}[name]
+                self.add(name, "real", "parameter", start=float(ref[name]), unit=unit, description=what)
+        elif self.kind == "reference_model":
+            self.n = len(ref["coefficients"])
+            for i, c in enumerate(ref["coefficients"]):
+                self.add(f"c_{i + 1}", "real", "parameter", start=float(c), unit="1",
+                         description=f"coefficient c_{i + 1} of s^n + c_1 s^(n-1) + ... + c_n (Hurwitz)")
+            cmd = ref["command"]
+            self.add("amplitude", "real", "parameter", start=float(cmd["amplitude"]), unit=yu,
+                     description="square-wave command amplitude")
+            self.add("period", "real", "parameter", start=float(cmd["period"]), unit="s",
+                     description="square-wave command period (> 0)")
+        else:
+            raise ValueError(f"reference kind {self.kind!r} has no FMU adapter")
+        names = ["yr"] + [f"yr_d{k}" for k in range(1, self.n + 1)]
+        for k, name in enumerate(names):
+            unit = yu if k == 0 else (f"{'' if yu == '1' else yu}/s{k if k > 1 else ''}"
+                                      if yu != "1" else f"1/s{k if k > 1 else ''}")
+            self.add(name, "real", "output", unit=unit, getter=lambda k=k: self._outputs()[k],
+                     depends=[], init_depends=None,
+                     description="reference y_r" + (f", derivative {k}" if k else ""))
+        self.ref = None
+        self.w = []
+        self._disc = None
+        self._cache = (None, None)
+
+    def _build(self):
+        v = self.values
+        if self.kind == "sinusoid":
+            for name in ("amplitude", "omega", "phase", "offset"):
+                if not math.isfinite(float(v[name])):
+                    raise ValueError(f"{name} = {v[name]!r} is refused: it must be finite")
+            return Sinusoid(self.n, v["amplitude"], v["omega"], v["phase"], v["offset"])
+        period = float(v["period"])
+        if not (math.isfinite(period) and period > 0):
+            raise ValueError(f"period = {period!r} is refused: it must be finite and > 0")
+        if not math.isfinite(float(v["amplitude"])):
+            raise ValueError(f"amplitude = {v['amplitude']!r} is refused: it must be finite")
+        coeffs = [float(v[f"c_{i + 1}"]) for i in range(self.n)]
+        try:
+            return ReferenceModel(coeffs, SquareWave(float(v["amplitude"]), period))
+        except Exception as exc:
+            raise ValueError(f"c_1..c_{self.n} = {coeffs} are refused: {exc}") from None
+
+    def _configure(self):
+        try:
+            self.ref = self._build()
+        except ValueError as exc:
+            self.ref = None
+            return str(exc)
+        self.w = list(self.ref.initial_state())
+        self._disc = None
+        self._cache = (None, None)
+        return None
+
+    def _outputs(self):
+        if self.phase != "stepping" or self.ref is None:
+            # Before the run (or when refused): the initial outputs for the parameters as they stand.
+            try:
+                ref = self._build()
+            except ValueError:
+                return [math.nan] * (self.n + 1)
+            return ref.output(self.t0, ref.initial_state())
+        if self._cache[0] != self.k:
+            self._cache = (self.k, self.ref.output(self.time(), self.w))
+        return self._cache[1]
+
+    def _step(self, t, h):
+        ref = self.ref
+        if ref.n_states:
+            if self._disc is None:
+                self._disc = ref.discrete(h)
+            edges = [t] + ref.breakpoints(t, t + h) + [t + h]
+            if len(edges) == 2:
+                segments = [(self._disc, ref.command(t + 0.5 * h))]
+            else:
+                segments = [(ref.discrete(b - a), ref.command(0.5 * (a + b)))
+                            for a, b in zip(edges[:-1], edges[1:]) if b > a]
+            w = self.w
+            for (Ad, Bd), r in segments:
+                w = [sum(a * b for a, b in zip(row, w)) + bd * r for row, bd in zip(Ad, Bd)]
+            self.w = w
+        self._cache = (None, None)
+        return True
+
+    def _save(self):
+        return {"w": list(self.w)}
+
+    def _restore(self, data):
+        self.ref = self._build()
+        self.w = list(data["w"])
+        self._disc = None
+        self._cache = (None, None)

@@ -1,0 +1,354 @@
+"""The FMI plumbing shared by hgadapt's FMUs, on top of pythonfmu's ``Fmi2Slave``.
+
+What pythonfmu leaves to the model, and this class supplies once:
+
+- **No exception reaches the C side.**  pythonfmu turns a Python exception in any
+  callback into ``fmi2Fatal`` (after which the instance may not be used).  Every
+  callback here catches, logs with status ``fmi2Error`` and carries on: a refused
+  ``fmi2DoStep`` returns ``fmi2Discard`` (pythonfmu's status for a step that
+  returns False) and leaves the instance as it was, so the master may retry or
+  terminate cleanly.
+- **Calling-sequence and step checks.**  Steps before ``fmi2ExitInitializationMode``,
+  a step size that is not finite and > 0, a step size other than the first one
+  (the FMUs declare ``canHandleVariableCommunicationStepSize="false"``) and a
+  communication point that does not continue the last one are refused with a
+  logged message.  Time inside the FMU is ``t_start + k h`` (an integer step
+  count), never accumulated.
+- **Parameters are checked at ``fmi2ExitInitializationMode``**, by the subclass's
+  ``_configure``; a refused value is logged naming the variable, and the
+  instance refuses to step (every ``fmi2DoStep`` returns ``fmi2Discard`` with the
+  reason) until ``fmi2Reset``.  Setting a fixed parameter after initialization
+  is refused and logged; the value is not changed.
+- **The model description tells the truth**: units (with their
+  ``UnitDefinitions``) and descriptions on every variable, ``ModelStructure``
+  output dependencies as the subclass declares them, ``InitialUnknowns`` for
+  every calculated output, and the capability flags this class implements
+  (``canGetAndSetFMUstate``, ``canSerializeFMUstate``; no variable step; no
+  input interpolation).
+- **FMU state** holds the parameters, inputs, the step count and the subclass's
+  own state (``_save``/``_restore``), as JSON-ready data, so a state serialized in
+  one process restores bit-identically in another.
+
+Subclasses register variables with :meth:`HgadaptSlave.add`, and implement
+``_configure()``, ``_step(t, h)``, ``_save()`` and ``_restore(data)``, and
+optionally ``_first_step(h)`` and ``_before_get()``.
+"""
+
+from __future__ import annotations
+
+import math
+from xml.etree.ElementTree import SubElement
+
+from pythonfmu import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
+from pythonfmu.variables import Boolean, Integer, Real, String
+
+__all__ = ["HgadaptSlave", "DefaultExperiment"]
+
+_KINDS = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
+_CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
+              "output": Fmi2Causality.output}
+_CAPABILITIES = {"canHandleVariableCommunicationStepSize": "false", "canInterpolateInputs": "false",
+                 "canBeInstantiatedOnlyOncePerProcess": "false", "canGetAndSetFMUstate": "true",
+                 "canSerializeFMUstate": "true", "needsExecutionTool": "true"}
+
+
+class HgadaptSlave(Fmi2Slave):
+    """Base of the hgadapt FMUs (see the module docstring for what it guarantees)."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.values = {}            # parameters and inputs, by name
+        self._meta = {}             # name -> (kind, causality, unit, depends, init_depends)
+        self._real_get, self._real_set = {}, {}
+        self._int_get, self._bool_get, self._str_get = {}, {}, {}
+        self._other_set = {}
+        self._fixed = set()
+        self._inputs = set()
+        self.phase = "instantiated"
+        self.t0 = 0.0
+        self.k = 0
+        self.h = None
+        self.refused = None
+        self._inputs_dirty = False
+
+    # --------------------------------------------------------------- variables
+    def add(self, name, kind, causality, *, start=None, unit=None, description, getter=None,
+            depends=None, init_depends=None, discrete=False):
+        """Register one variable.
+
+        Parameters
+        ----------
+        name : str
+        kind : {"real", "integer", "boolean", "string"}
+        causality : {"parameter", "input", "output"}
+        start : value, required for parameters and inputs
+        unit : str, optional (Real only)
+        description : str
+        getter : callable, required for outputs
+        depends : list of str or None
+            Outputs only: the inputs this output depends on at a communication
+            point (ModelStructure/Outputs); ``[]`` for none, None for all.
+        init_depends : list of str or None
+            Outputs only: the inputs and parameters its initial value depends on
+            (ModelStructure/InitialUnknowns); None for all.
+        discrete : bool
+            Real outputs only: the value changes only at communication points
+            (a sampled, held signal) rather than continuously.
+        """
+        cls = _KINDS[kind]
+        caus = _CAUSALITY[causality]
+        if causality == "output":
+            var = cls(name, causality=caus, variability=Fmi2Variability.discrete
+                      if (kind != "real" or discrete) else Fmi2Variability.continuous,
+                      initial=Fmi2Initial.calculated,
+                      description=description, getter=getter)
+        else:
+            self.values[name] = start
+            variability = (Fmi2Variability.fixed if causality == "parameter"
+                           else (Fmi2Variability.continuous if kind == "real" else Fmi2Variability.discrete))
+            var = cls(name, causality=caus, variability=variability, start=start,
+                      description=description, getter=lambda n=name: self.values[n],
+                      setter=lambda v, n=name: self._set_value(n, v))
+            if causality == "parameter":
+                self._fixed.add(name)
+            else:
+                self._inputs.add(name)
+        self.register_variable(var, nested=False)
+        vr = var.value_reference
+        self._meta[name] = (kind, causality, unit, depends, init_depends)
+        if kind == "real":
+            self._real_get[vr] = var.getter
+            if causality != "output":
+                self._real_set[vr] = var.setter
+        else:
+            {"integer": self._int_get, "boolean": self._bool_get, "string": self._str_get}[kind][vr] = var.getter
+            if causality != "output":
+                self._other_set[vr] = var.setter
+        return vr
+
+    def _set_value(self, name, value):
+        if name in self._fixed and self.phase not in ("instantiated", "initialization"):
+            self.log_error(f"{name} is a fixed parameter: set it before fmi2ExitInitializationMode "
+                           f"(the value {value!r} was not used; {name} stays {self.values[name]!r})")
+            return
+        self.values[name] = value
+        if name in self._inputs:
+            self._inputs_dirty = True
+
+    # ----------------------------------------------------------------- logging
+    def log_error(self, msg):
+        self.log(msg, Fmi2Status.error)
+
+    def log_warning(self, msg):
+        self.log(msg, Fmi2Status.warning)
+
+    # --------------------------------------------------------- value transfer
+    def set_real(self, vrs, values):
+        setters = self._real_set
+        try:
+            for vr, v in zip(vrs, values):
+                s = setters.get(vr)
+                if s is None:
+                    self.log_error(f"fmi2SetReal: value reference {vr} is not a real parameter or input")
+                else:
+                    s(v)
+        except Exception as exc:  # never let an exception become fmi2Fatal
+            self.log_error(f"fmi2SetReal failed: {type(exc).__name__}: {exc}")
+
+    def _set_other(self, vrs, values, what):
+        try:
+            for vr, v in zip(vrs, values):
+                s = self._other_set.get(vr)
+                if s is None:
+                    self.log_error(f"{what}: value reference {vr} is not a settable variable of that type")
+                else:
+                    s(v)
+        except Exception as exc:
+            self.log_error(f"{what} failed: {type(exc).__name__}: {exc}")
+
+    def set_integer(self, vrs, values):
+        self._set_other(vrs, [int(v) for v in values], "fmi2SetInteger")
+
+    def set_boolean(self, vrs, values):
+        self._set_other(vrs, [bool(v) for v in values], "fmi2SetBoolean")
+
+    def set_string(self, vrs, values):
+        self._set_other(vrs, [str(v) for v in values], "fmi2SetString")
+
+    def _get(self, table, vrs, convert, bad, what):
+        try:
+            self._before_get()
+        except Exception as exc:
+            self.log_error(f"{what}: could not update the outputs: {type(exc).__name__}: {exc}")
+        out = []
+        for vr in vrs:
+            g = table.get(vr)
+            if g is None:
+                self.log_error(f"{what}: unknown value reference {vr}")
+                out.append(bad)
+                continue
+            try:
+                out.append(convert(g()))
+            except Exception as exc:
+                self.log_error(f"{what}: value reference {vr}: {type(exc).__name__}: {exc}")
+                out.append(bad)
+        return out
+
+    def get_real(self, vrs):
+        return self._get(self._real_get, vrs, float, math.nan, "fmi2GetReal")
+
+    def get_integer(self, vrs):
+        return self._get(self._int_get, vrs, int, 0, "fmi2GetInteger")
+
+    def get_boolean(self, vrs):
+        return self._get(self._bool_get, vrs, bool, False, "fmi2GetBoolean")
+
+    def get_string(self, vrs):
+        return self._get(self._str_get, vrs, str, "", "fmi2GetString")
+
+    def _before_get(self):
+        """Hook: bring the outputs up to date with the inputs set so far."""
+
+    # -------------------------------------------------------------- lifecycle
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        try:
+            t0 = float(start_time)
+            if not math.isfinite(t0):
+                self.log_error(f"start time {start_time!r} is not finite; using 0")
+                t0 = 0.0
+            self.t0 = t0
+        except Exception as exc:
+            self.log_error(f"fmi2SetupExperiment: {type(exc).__name__}: {exc}")
+
+    def enter_initialization_mode(self):
+        self.phase = "initialization"
+
+    def exit_initialization_mode(self):
+        self.phase = "stepping"
+        try:
+            self.refused = self._configure()
+        except Exception as exc:
+            self.refused = f"{type(exc).__name__}: {exc}"
+        if self.refused:
+            self.log_error(f"parameters refused: {self.refused}. The FMU will not step; set valid "
+                           "values after fmi2Reset.")
+        # The first sample uses the inputs as they stand (their start values if none was set).
+        self._inputs_dirty = True
+
+    def terminate(self):
+        self.phase = "terminated"
+
+    def do_step(self, current_time, step_size):
+        try:
+            if self.refused:
+                self.log_error(f"doStep refused: {self.refused}")
+                return False
+            if self.phase != "stepping":
+                self.log_error(f"doStep refused: called in the {self.phase} state; call "
+                               "fmi2ExitInitializationMode first")
+                return False
+            h = float(step_size)
+            if not (math.isfinite(h) and h > 0.0):
+                self.log_error(f"doStep refused: communication step size {step_size!r} must be finite and > 0")
+                return False
+            if self.h is None:
+                msg = self._first_step(h)
+                if msg:
+                    self.log_error(f"doStep refused: {msg}")
+                    return False
+                self.h = h
+            elif abs(h - self.h) > 1e-9 * self.h:
+                self.log_error(f"doStep refused: step size {h!r} differs from the first one, {self.h!r}; "
+                               "this FMU needs a fixed communication step "
+                               "(canHandleVariableCommunicationStepSize is false)")
+                return False
+            expected = self.t0 + self.k * self.h
+            t = float(current_time)
+            if not abs(t - expected) <= 1e-6 * self.h + 1e-12 * abs(expected):
+                self.log_error(f"doStep refused: communication point {current_time!r} does not continue "
+                               f"the last one (expected t = {expected!r} after {self.k} steps of {self.h!r})")
+                return False
+            ok = self._step(expected, self.h)
+            if ok:
+                self.k += 1
+            return bool(ok)
+        except Exception as exc:
+            self.log_error(f"doStep failed at t = {current_time!r}: {type(exc).__name__}: {exc}")
+            return False
+
+    def _first_step(self, h):
+        """Hook: accept (return None) or refuse (return a message) the communication step h."""
+        return None
+
+    def time(self):
+        """The current communication point t_start + k h."""
+        return self.t0 + self.k * (self.h or 0.0)
+
+    # ------------------------------------------------------------------ state
+    def _get_fmu_state(self):
+        try:
+            return {"values": dict(self.values), "phase": self.phase, "t0": self.t0, "k": self.k,
+                    "h": self.h, "refused": self.refused, "slave": self._save()}
+        except Exception as exc:
+            self.log_error(f"fmi2GetFMUstate failed: {type(exc).__name__}: {exc}")
+            return {}
+
+    def _set_fmu_state(self, state):
+        try:
+            if not state:
+                self.log_error("fmi2SetFMUstate: empty state (its fmi2GetFMUstate had failed)")
+                return
+            self.values.update(state["values"])
+            self.phase, self.t0, self.k, self.h = state["phase"], state["t0"], state["k"], state["h"]
+            self.refused = state["refused"]
+            self._restore(state["slave"])
+        except Exception as exc:
+            self.log_error(f"fmi2SetFMUstate failed: {type(exc).__name__}: {exc}")
+
+    def _save(self):
+        return {}
+
+    def _restore(self, data):
+        pass
+
+    # ------------------------------------------------------- model description
+    def to_xml(self, model_options=dict()):
+        root = super().to_xml(model_options)
+        cs = root.find("CoSimulation")
+        for key, value in _CAPABILITIES.items():
+            cs.set(key, value)
+        index = {}
+        units = []
+        for i, sv in enumerate(root.find("ModelVariables")):
+            name = sv.get("name")
+            index[name] = i + 1
+            unit = self._meta[name][2]
+            if unit:
+                sv[0].set("unit", unit)
+                if unit not in units:
+                    units.append(unit)
+        if units:
+            ud = root.makeelement("UnitDefinitions", {})
+            for u in units:
+                SubElement(ud, "Unit", {"name": u})
+            root.insert(list(root).index(cs) + 1, ud)
+        structure = root.find("ModelStructure")
+        for child in list(structure):
+            structure.remove(child)
+        outputs = [n for n, m in self._meta.items() if m[1] == "output"]
+        if outputs:
+            out_el = SubElement(structure, "Outputs")
+            init_el = SubElement(structure, "InitialUnknowns")
+            for name in outputs:
+                _, _, _, dep, init_dep = self._meta[name]
+                attrib = {"index": str(index[name])}
+                if dep is not None:
+                    attrib["dependencies"] = " ".join(str(index[d]) for d in dep)
+                SubElement(out_el, "Unknown", attrib)
+                attrib = {"index": str(index[name])}
+                if init_dep is not None:
+                    attrib["dependencies"] = " ".join(str(index[d]) for d in init_dep)
+                SubElement(init_el, "Unknown", attrib)
+        return root
