@@ -25,3 +25,33 @@ def d2(ex2):
 @pytest.fixture(scope="session")
 def d3(ex3):
     return ex3.design(search=False)
+
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+USER_DESIGN = os.path.join(REPO, "examples", "my_plant.py")
+TARGETS = {"example1": "example1", "example2": "example2", "example3": "example3", "pendulum": USER_DESIGN}
+
+
+@pytest.fixture(scope="session")
+def prepared():
+    """Each target designed once: name -> hgadapt.fmu.build.Prepared."""
+    from hgadapt.fmu.build import Prepared
+    return {key: Prepared(target) for key, target in TARGETS.items()}
+
+
+@pytest.fixture(scope="session")
+def built(tmp_path_factory):
+    """Every FMU `hgadapt build` writes for the three examples and the worked user design.
+
+    name -> {kind: path}; built once per test session into a temporary folder.
+    """
+    from hgadapt.fmu.build import build
+    out = tmp_path_factory.mktemp("fmus")
+    results = build(list(TARGETS.values()), str(out))
+    table = {}
+    for r in results:
+        stem = os.path.basename(r["path"])[:-4]
+        kind, name = stem.split("_", 1)
+        key = "pendulum" if name.startswith("user_") else name
+        table.setdefault(key, {})[kind] = r
+    return table

@@ -33,7 +33,7 @@ from pathlib import Path
 
 from ..errors import HgadaptError
 
-__all__ = ["build", "build_target", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step"]
+__all__ = ["build", "build_target", "Prepared", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step"]
 
 KINDS = ("controller", "plant", "reference")
 _BASES = {"controller": "ControllerSlave", "plant": "PlantSlave", "reference": "ReferenceSlave"}
@@ -97,6 +97,73 @@ def _fmu_src_dir():
     return Path(list(spec.submodule_search_locations)[0])
 
 
+class Prepared:
+    """One target, designed: the data of its three FMUs.
+
+    Attributes
+    ----------
+    example : Example
+    name : str
+        ``example3``, or ``user_<name>`` for a design file.
+    source : dict
+        Where the FMUs find the plant (see :mod:`hgadapt.fmu.source`).
+    user_file : Path or None
+    payload : dict
+        kind -> the JSON data of that FMU.
+    """
+
+    def __init__(self, target, design_overrides=None):
+        import hgadapt
+        from ..design_data import DesignData
+        from ..observer import forward_euler_limit
+
+        ex, name, source, user_file = _resolve(target)
+        self.example, self.source, self.user_file = ex, source, user_file
+        self.name = name if source["kind"] == "example" else f"user_{name}"
+        design = ex.design(**(design_overrides or {}))
+        self.design = design
+        lim = forward_euler_limit(design.alpha)
+        step = default_step(design.epsilon, lim)
+        stop = float(next(iter(ex.cases.values())).get("t_end", 10.0)) if ex.cases else 10.0
+        ph = ex.physical
+        common = {"hgadapt_version": hgadapt.__version__, "title": ex.title, "source": source,
+                  "default_step": step, "stop_time": stop, "y_unit": ph.output_unit,
+                  "u_unit": ph.input_unit}
+        self.payload = {
+            "controller": dict(common, kind="controller", design=DesignData.from_design(design).to_dict(),
+                               forward_euler_limit=lim, method="forward_euler"),
+            "plant": dict(common, kind="plant", internal_step=DEFAULT_INTERNAL_STEP),
+            "reference": dict(common, kind="reference", reference=ex.reference.to_dict()),
+        }
+
+    def module(self, kind):
+        return f"{kind}_{self.name}"
+
+    def class_name(self, kind):
+        return _WHAT[kind] + _camel(self.name)
+
+    def stage(self, kind, folder):
+        """Write the data file (and a user's design file) of one FMU into ``folder``; return its path."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        data_file = folder / f"{self.module(kind)}.json"
+        data_file.write_text(json.dumps(self.payload[kind], indent=2) + "\n")
+        staged = [data_file]
+        if self.user_file is not None:
+            copied = folder / self.source["file"]
+            shutil.copy2(self.user_file, copied)
+            staged.append(copied)
+        return staged
+
+    def script(self, kind):
+        """The adapter script: the committed ``fmu_src`` file of a catalogue example, else the template."""
+        src_dir = _fmu_src_dir() if self.source["kind"] == "example" else None
+        committed = src_dir / f"{self.module(kind)}.py" if src_dir else None
+        if committed is not None and committed.is_file():
+            return committed.read_text()
+        return render_script(kind, self.name, self.example.title)
+
+
 def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True):
     """Build the FMUs of one target.
 
@@ -128,52 +195,24 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
     except ImportError:
         raise HgadaptError("building FMUs needs pythonfmu: pip install 'hgadapt[fmu]'") from None
     import hgadapt
-    from ..design_data import DesignData
-    from ..observer import forward_euler_limit
 
     bad = [k for k in kinds if k not in KINDS]
     if bad:
         raise HgadaptError(f"unknown FMU kind {bad[0]!r}: choose from {', '.join(KINDS)}")
-    ex, name, source, user_file = _resolve(target)
-    design = ex.design(**(design_overrides or {}))
-    data = DesignData.from_design(design)
-    lim = forward_euler_limit(design.alpha)
-    step = default_step(design.epsilon, lim)
-    stop = float(next(iter(ex.cases.values()), {}).get("t_end", 10.0)) if ex.cases else 10.0
-    ph = ex.physical
-    common = {"hgadapt_version": hgadapt.__version__, "title": ex.title, "source": source,
-              "default_step": step, "stop_time": stop, "y_unit": ph.output_unit, "u_unit": ph.input_unit}
-    payload = {
-        "controller": dict(common, kind="controller", design=data.to_dict(), forward_euler_limit=lim,
-                           method="forward_euler"),
-        "plant": dict(common, kind="plant", internal_step=DEFAULT_INTERNAL_STEP),
-        "reference": dict(common, kind="reference", reference=ex.reference.to_dict()),
-    }
+    prep = Prepared(target, design_overrides)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pkg_dir = Path(hgadapt.__file__).parent
-    src_dir = _fmu_src_dir() if source["kind"] == "example" else None
     results = []
     for kind in kinds:
-        module = f"{kind}_{name}" if source["kind"] == "example" else f"{kind}_user_{name}"
+        module = prep.module(kind)
         with tempfile.TemporaryDirectory(prefix="hgadapt_build_") as tmp:
             tmp = Path(tmp)
             script = tmp / f"{module}.py"
-            committed = src_dir / f"{module}.py" if src_dir else None
-            if committed is not None and committed.is_file():
-                shutil.copy2(committed, script)
-            else:
-                script.write_text(render_script(kind, name if source["kind"] == "example" else f"user_{name}",
-                                                ex.title))
-            data_file = tmp / f"{module}.json"
-            data_file.write_text(json.dumps(payload[kind], indent=2) + "\n")
+            script.write_text(prep.script(kind))
             pkg_copy = tmp / "pkg" / "hgadapt"
             shutil.copytree(pkg_dir, pkg_copy, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
-            project = [pkg_copy, data_file]
-            if user_file is not None:
-                copied = tmp / source["file"]
-                shutil.copy2(user_file, copied)
-                project.append(copied)
+            project = [pkg_copy] + prep.stage(kind, tmp / "data")
             dest = out / f"{module}.fmu"
             try:
                 path = FmuBuilder.build_FMU(script, dest=dest, project_files=project)
@@ -187,8 +226,8 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
                 problems = None
             else:
                 problems = validate_fmu(str(path))
-        results.append({"path": str(path), "kind": kind, "model_identifier": _WHAT[kind] + _camel(
-            name if source["kind"] == "example" else f"user_{name}"), "problems": problems})
+        results.append({"path": str(path), "kind": kind, "model_identifier": prep.class_name(kind),
+                        "problems": problems})
     return results
 
 

@@ -17,7 +17,10 @@ What pythonfmu leaves to the model, and this class supplies once:
 - **Parameters are checked at ``fmi2ExitInitializationMode``**, by the subclass's
   ``_configure``; a refused value is logged naming the variable, and the
   instance refuses to step (every ``fmi2DoStep`` returns ``fmi2Discard`` with the
-  reason) until ``fmi2Reset``.  Setting a fixed parameter after initialization
+  reason) until ``fmi2Reset``.
+- **Errors are never silent.**  pythonfmu passes log messages to the host only when
+  it instantiated the FMU with ``loggingOn`` (or called ``fmi2SetDebugLogging``);
+  error messages therefore also go to the process's standard error.  Setting a fixed parameter after initialization
   is refused and logged; the value is not changed.
 - **The model description tells the truth**: units (with their
   ``UnitDefinitions``) and descriptions on every variable, ``ModelStructure``
@@ -37,6 +40,7 @@ optionally ``_first_step(h)`` and ``_before_get()``.
 from __future__ import annotations
 
 import math
+import sys
 from xml.etree.ElementTree import SubElement
 
 from pythonfmu import Fmi2Slave
@@ -139,7 +143,13 @@ class HgadaptSlave(Fmi2Slave):
 
     # ----------------------------------------------------------------- logging
     def log_error(self, msg):
+        # pythonfmu delivers log messages only to a host that enabled logging; errors also go
+        # to the process's standard error so that a refused call is never silent.
         self.log(msg, Fmi2Status.error)
+        try:
+            sys.stderr.write(f"[{self.instance_name}] error: {msg}\n")
+        except Exception:
+            pass
 
     def log_warning(self, msg):
         self.log(msg, Fmi2Status.warning)

@@ -16,6 +16,7 @@
  *     -r           after the run, fmi2Reset and run again (both runs printed)
  *     -k           keep the library loaded at exit (no dlclose), as many tools do
  *     -L LIBPYTHON dlopen LIBPYTHON with RTLD_GLOBAL first, instead of LD_PRELOAD
+ *     -l           instantiate with loggingOn = true (pythonfmu delivers log messages only then)
  *
  * Exit status: 0 when every call returned fmi2OK (or fmi2Warning), 1 on a
  * failed call, 2 on bad usage or a library that does not load.
@@ -88,7 +89,7 @@ static int check(fmi2Status s, const char *what) {
 
 int main(int argc, char **argv) {
     if (argc < 6) {
-        fprintf(stderr, "usage: fmu_host DIR IDENTIFIER GUID STEP NSTEPS [-p VR=V] [-i VR=A,W,B] [-o VR] [-r] [-k] [-L LIBPYTHON]\n");
+        fprintf(stderr, "usage: fmu_host DIR IDENTIFIER GUID STEP NSTEPS [-p VR=V] [-i VR=A,W,B] [-o VR] [-r] [-k] [-l] [-L LIBPYTHON]\n");
         return 2;
     }
     const char *dir = argv[1], *ident = argv[2], *guid = argv[3];
@@ -96,13 +97,15 @@ int main(int argc, char **argv) {
     long nsteps = atol(argv[5]);
     fmi2ValueReference pvr[MAXV], ivr[MAXV], ovr[MAXV];
     double pval[MAXV], ia[MAXV], iw[MAXV], ib[MAXV];
-    int np = 0, ni = 0, no = 0, rerun = 0, keep = 0;
+    int np = 0, ni = 0, no = 0, rerun = 0, keep = 0, logging = 0;
     const char *libpython = NULL;
     for (int k = 6; k < argc; k++) {
         if (!strcmp(argv[k], "-r")) {
             rerun = 1;
         } else if (!strcmp(argv[k], "-k")) {
             keep = 1;
+        } else if (!strcmp(argv[k], "-l")) {
+            logging = 1;
         } else if (k + 1 < argc && !strcmp(argv[k], "-L")) {
             libpython = argv[++k];
         } else if (k + 1 < argc && !strcmp(argv[k], "-p") && np < MAXV) {
@@ -143,7 +146,7 @@ int main(int argc, char **argv) {
     DoStepFn doStep = (DoStepFn)sym(lib, "fmi2DoStep");
 
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
-    fmi2Component c = instantiate("host", fmi2CoSimulation, guid, uri, &cb, 0, 0);
+    fmi2Component c = instantiate("host", fmi2CoSimulation, guid, uri, &cb, 0, logging);
     if (!c) {
         fprintf(stderr, "fmu_host: fmi2Instantiate returned NULL\n");
         return 1;

@@ -1,0 +1,137 @@
+"""One co-simulation FMU instance on fmpy's ``FMU2Slave``: names resolved once, log messages kept.
+
+The explicit-loop level of fmpy's API, with what a master needs around it:
+value references and types resolved once by name, parameters and start values
+set in the right FMI state, and every log message the FMU sends (status, text)
+kept in :attr:`FMUInstance.messages` instead of printed.  Needs fmpy
+(``pip install 'hgadapt[cosim]'``).
+"""
+
+from __future__ import annotations
+
+from ctypes import byref
+
+__all__ = ["FMUInstance", "STATUS_NAMES"]
+
+STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+
+class FMUInstance:
+    """A co-simulation FMU, extracted and instantiated.
+
+    Parameters
+    ----------
+    path : str
+        The ``.fmu`` file.
+    instance_name : str, optional
+    logging : bool
+        ``loggingOn`` at instantiation (pythonfmu delivers messages only when it is on).
+    unzip_dir : str, optional
+        An already extracted copy (reuse it across instances to extract once).
+
+    Attributes
+    ----------
+    fmu : fmpy.fmi2.FMU2Slave
+    md : fmpy.model_description.ModelDescription
+    vr : dict
+        name -> value reference.
+    messages : list of (int, str)
+        Log messages received, status first.
+    """
+
+    def __init__(self, path, instance_name=None, logging=True, unzip_dir=None):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi1 import calloc, free
+        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.logging import addLoggerProxy
+
+        self.path = str(path)
+        self.md = read_model_description(self.path)
+        self.unzip_dir = unzip_dir or extract(self.path)
+        self.name = instance_name or self.md.coSimulation.modelIdentifier
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.vr = {n: v.valueReference for n, v in self.variables.items()}
+        self.messages = []
+
+        def on_log(env, name, status, category, message):
+            self.messages.append((int(status), message.decode("utf-8", "replace")))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(on_log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(cb))
+        self._keep = (on_log, cb)  # the C side holds pointers to these
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier,
+                             instanceName=self.name)
+        self.fmu.instantiate(callbacks=cb, loggingOn=logging)
+        self.freed = False
+
+    # ---------------------------------------------------------------- values
+    def _refs(self, names):
+        try:
+            return [self.vr[n] for n in names]
+        except KeyError as exc:
+            raise KeyError(f"{self.name} has no variable {exc.args[0]!r}; it has "
+                           f"{', '.join(sorted(self.vr))}") from None
+
+    def set(self, values):
+        """Set variables by name (dict), dispatching on their FMI type."""
+        by_type = {}
+        for name, value in values.items():
+            var = self.variables.get(name)
+            if var is None:
+                self._refs([name])
+            by_type.setdefault(var.type, ([], []))
+            by_type[var.type][0].append(var.valueReference)
+            by_type[var.type][1].append(value)
+        for typ, (vrs, vals) in by_type.items():
+            if typ == "Real":
+                self.fmu.setReal(vrs, [float(v) for v in vals])
+            elif typ in ("Integer", "Enumeration"):
+                self.fmu.setInteger(vrs, [int(v) for v in vals])
+            elif typ == "Boolean":
+                self.fmu.setBoolean(vrs, [bool(v) for v in vals])
+            elif typ == "String":
+                self.fmu.setString(vrs, [str(v) for v in vals])
+
+    def get(self, names):
+        """Values by name (list), in the order given."""
+        out = []
+        for name in names:
+            var = self.variables.get(name)
+            if var is None:
+                self._refs([name])
+            if var.type == "Real":
+                out.append(self.fmu.getReal([var.valueReference])[0])
+            elif var.type == "Boolean":
+                out.append(bool(self.fmu.getBoolean([var.valueReference])[0]))
+            elif var.type == "String":
+                out.append(self.fmu.getString([var.valueReference])[0])
+            else:
+                out.append(self.fmu.getInteger([var.valueReference])[0])
+        return out
+
+    # ------------------------------------------------------------- lifecycle
+    def initialize(self, start_time=0.0, parameters=None, inputs=None):
+        """setupExperiment, the parameters and inputs in initialization mode, exitInitializationMode."""
+        self.fmu.setupExperiment(startTime=start_time)
+        self.fmu.enterInitializationMode()
+        if parameters:
+            self.set(parameters)
+        if inputs:
+            self.set(inputs)
+        self.fmu.exitInitializationMode()
+
+    def free(self):
+        """Terminate (when possible) and free the instance; safe to call twice."""
+        if self.freed:
+            return
+        try:
+            self.fmu.terminate()
+        except Exception:
+            pass
+        self.fmu.freeInstance()
+        self.freed = True
