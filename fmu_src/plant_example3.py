@@ -6,6 +6,10 @@ A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.pla
 
 from hgadapt.fmu.plant import PlantSlave as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
 
+# pythonfmu 0.7.0's loader releases one reference to this module's namespace per instantiation
+# too many; this one keeps it alive (see hgadapt.fmu.slave).
+_namespace = globals()
+
 
 class PlantExample3(Fmi2Slave):
     data_file = "plant_example3.json"

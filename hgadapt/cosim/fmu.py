@@ -66,7 +66,11 @@ class FMUInstance:
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=self.name)
-        self.fmu.instantiate(callbacks=cb, loggingOn=logging)
+        try:
+            self.fmu.instantiate(callbacks=cb, loggingOn=logging)
+        except Exception as exc:
+            said = "; ".join(m for _, m in self.messages) or "no message"
+            raise RuntimeError(f"{self.path}: fmi2Instantiate failed ({said})") from exc
         self.freed = False
 
     # ---------------------------------------------------------------- values

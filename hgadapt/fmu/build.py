@@ -47,6 +47,10 @@ A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.{ki
 
 from hgadapt.fmu.{kind} import {base} as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
 
+# pythonfmu 0.7.0's loader releases one reference to this module's namespace per instantiation
+# too many; this one keeps it alive (see hgadapt.fmu.slave).
+_namespace = globals()
+
 
 class {cls}(Fmi2Slave):
     data_file = "{module}.json"

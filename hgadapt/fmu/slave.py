@@ -53,6 +53,13 @@ __all__ = ["HgadaptSlave", "DefaultExperiment"]
 _KINDS = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
               "output": Fmi2Causality.output}
+# pythonfmu 0.7.0's C++ loader releases one reference too many to the namespace of the FMU's
+# script module each time it instantiates the FMU.  A script with no functions of its own (our
+# adapters) then loses its namespace at the first instantiation, and the next instantiation of
+# the same FMU in that process fails or crashes.  The adapter scripts hold one extra reference
+# (``_namespace = globals()``) and every instance adds one here, so the count never reaches zero.
+_PINNED = []
+
 _CAPABILITIES = {"canHandleVariableCommunicationStepSize": "false", "canInterpolateInputs": "false",
                  "canBeInstantiatedOnlyOncePerProcess": "false", "canGetAndSetFMUstate": "true",
                  "canSerializeFMUstate": "true", "needsExecutionTool": "true"}
@@ -63,6 +70,9 @@ class HgadaptSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        module = sys.modules.get(type(self).__module__)
+        if module is not None:
+            _PINNED.append(vars(module))
         self.values = {}            # parameters and inputs, by name
         self._meta = {}             # name -> (kind, causality, unit, depends, init_depends)
         self._real_get, self._real_set = {}, {}
