@@ -12,6 +12,7 @@ the design's saturation-level search all call it.  Per-step code: plain floats.
 from __future__ import annotations
 
 import math
+from operator import add as _add, mul as _mul
 
 from .projection import make_projection
 
@@ -55,6 +56,7 @@ class ControlLaw:
         self.adapt = [True] * self.p if adapt is None else [bool(a) for a in adapt]
         self.gamma = [[float(v) for v in row] for row in gamma]
         self.proj = make_projection(plant.omega, self.gamma)
+        self._adapt_all = all(self.adapt)
 
     def psi_phi(self, e, z, yR, th):
         """Unsaturated psi (float) and phi (list of p floats) at one point.
@@ -66,23 +68,12 @@ class ControlLaw:
         yR : list of n + 1 floats, [y_r .. y_r^(n)]
         th : list of p floats, theta_hat
         """
-        n = self.n
-        x = [e[i] + yR[i] for i in range(n)]
+        x = list(map(_add, e, yR))
         fv = self.f(x, z)
-        f0 = self.f0(x, z)
-        num = yR[n] - f0
-        for i in range(n):
-            num -= self.K[i] * e[i]
-        gain = self.g0
-        for i in range(self.p):
-            num -= th[i] * fv[i]
-            gain += th[i] * self.g[i]
-        psi = num / gain
-        ePb = 0.0
-        for i in range(n):
-            ePb += e[i] * self.Pb[i]
-        two_ePb = 2.0 * ePb
-        phi = [two_ePb * (fv[i] + self.g[i] * psi) for i in range(self.p)]
+        num = yR[self.n] - self.f0(x, z) - sum(map(_mul, self.K, e)) - sum(map(_mul, th, fv))
+        psi = num / (self.g0 + sum(map(_mul, th, self.g)))
+        two_ePb = 2.0 * sum(map(_mul, e, self.Pb))
+        phi = [two_ePb * (fi + gi * psi) for fi, gi in zip(fv, self.g)]
         return psi, phi
 
     def evaluate(self, e, z, yR, th):
@@ -102,34 +93,22 @@ class ControlLaw:
             The projection changed some component (theta_hat outside Omega, pushing out).
         """
         psi, phi = self.psi_phi(e, z, yR, th)
-        if not (math.isfinite(psi) and all(math.isfinite(v) for v in phi)):
+        isfinite = math.isfinite
+        if not (isfinite(psi) and all(map(isfinite, phi))):
             # Let NaN through to the caller's checks; never let it pretend to be saturated.
             return psi, [float("nan")] * self.p, False, False, False
         v_sat = False
         S = self.S
-        if S is not None and abs(psi) > S:
+        if S is not None and (psi > S or psi < -S):
             psi = S if psi > 0 else -S
             v_sat = True
         phi_sat = False
         if self.S_i is not None:
             for i, Si in enumerate(self.S_i):
-                if abs(phi[i]) > Si:
+                if phi[i] > Si or phi[i] < -Si:
                     phi[i] = Si if phi[i] > 0 else -Si
                     phi_sat = True
-        thdot = self.proj(th, phi)
-        projecting = False
-        if self.plant.omega.kind == "hypercube":
-            lower, upper = self.plant.omega.lower, self.plant.omega.upper
-            for i in range(self.p):
-                if (th[i] > upper[i] and phi[i] > 0) or (th[i] < lower[i] and phi[i] < 0):
-                    projecting = True
-                    break
-        else:
-            if sum(t * t for t in th) > self.plant.omega.k:
-                G = self.gamma
-                th_gphi = sum(th[i] * G[i][j] * phi[j] for i in range(self.p) for j in range(self.p))
-                projecting = th_gphi > 0.0
-        for i in range(self.p):
-            if not self.adapt[i]:
-                thdot[i] = 0.0
+        thdot, projecting = self.proj(th, phi)
+        if not self._adapt_all:
+            thdot = [t if a else 0.0 for t, a in zip(thdot, self.adapt)]
         return psi, thdot, v_sat, phi_sat, projecting

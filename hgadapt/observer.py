@@ -28,6 +28,7 @@ design-time helpers (poles, the forward-Euler limit) use numpy.
 from __future__ import annotations
 
 import math
+from operator import mul as _mul
 
 from . import _linalg as la
 from .errors import DesignError
@@ -154,19 +155,12 @@ class ObserverDiscretization:
 
     def step(self, q, e1_now, e1_prev):
         """q_k from q_{k-1}, e1_k and e1_{k-1}; plain floats."""
-        n, F, G0, G1 = self.n, self.F, self.G0, self.G1
-        out = []
-        for i in range(n):
-            Fi = F[i]
-            acc = G0[i] * e1_now + G1[i] * e1_prev
-            for j in range(n):
-                acc += Fi[j] * q[j]
-            out.append(acc)
-        return out
+        return [sum(map(_mul, Fi, q)) + g0 * e1_now + g1 * e1_prev
+                for Fi, g0, g1 in zip(self.F, self.G0, self.G1)]
 
     def estimate(self, q):
         """e_hat = [q_1, q_2 / eps, ..., q_n / eps^(n-1)]."""
-        return [qi * s for qi, s in zip(q, self.scale)]
+        return list(map(_mul, q, self.scale))
 
 
 def observer_rhs(alpha, epsilon, q, e1):

@@ -69,6 +69,9 @@ class Hypercube:
         object.__setattr__(self, "lower", tuple(lo))
         object.__setattr__(self, "upper", tuple(hi))
         object.__setattr__(self, "delta", float(delta))
+        d = float(delta)
+        object.__setattr__(self, "_lo_d", tuple(a - d for a in lo))   # Omega_delta, for clip
+        object.__setattr__(self, "_hi_d", tuple(b + d for b in hi))
 
     @property
     def p(self):
@@ -95,8 +98,7 @@ class Hypercube:
         theta in Omega, so with a diagonal Gamma it never increases the parameter
         part of the Lyapunov function.
         """
-        d = self.delta
-        return [min(max(t, a - d), b + d) for t, a, b in zip(theta, self.lower, self.upper)]
+        return list(map(min, map(max, theta, self._lo_d), self._hi_d))
 
     def c2(self, gamma_inv):
         """max over theta_hat in Omega_delta, theta in Omega of (1/2) theta_tilde^T Gamma^-1 theta_tilde.

@@ -28,16 +28,21 @@ def proj_hypercube(theta_hat, phi, gamma, lower, upper, delta):
         Proj(theta_hat, phi); its i-th entry is gamma_i phi_i scaled by
         ``1 + (b_i - th_i)/delta`` when th_i > b_i and phi_i > 0, by
         ``1 + (th_i - a_i)/delta`` when th_i < a_i and phi_i < 0.
+    active : bool
+        Some entry was scaled (theta_hat outside Omega and phi pushing it out).
     """
     out = []
+    active = False
     for th, ph, gm, a, b in zip(theta_hat, phi, gamma, lower, upper):
         gp = gm * ph
         if th > b and ph > 0.0:
             gp *= 1.0 + (b - th) / delta
+            active = True
         elif th < a and ph < 0.0:
             gp *= 1.0 + (th - a) / delta
+            active = True
         out.append(gp)
-    return out
+    return out, active
 
 
 def proj_ball(theta_hat, phi, gamma, k, delta):
@@ -54,21 +59,23 @@ def proj_ball(theta_hat, phi, gamma, k, delta):
     list of float
         Gamma phi when th^T th <= k or th^T Gamma phi <= 0, else
         Gamma phi - ((th^T th - k) / (delta th^T Gamma th)) (th^T Gamma phi) Gamma th.
+    active : bool
+        The second case.
     """
     p = len(theta_hat)
     gphi = [sum(gamma[i][j] * phi[j] for j in range(p)) for i in range(p)]
     r2 = sum(t * t for t in theta_hat)
     th_gphi = sum(t * v for t, v in zip(theta_hat, gphi))
     if r2 <= k or th_gphi <= 0.0:
-        return gphi
+        return gphi, False
     gth = [sum(gamma[i][j] * theta_hat[j] for j in range(p)) for i in range(p)]
     th_gth = sum(t * v for t, v in zip(theta_hat, gth))
     c = (r2 - k) / (delta * th_gth) * th_gphi
-    return [a - c * b for a, b in zip(gphi, gth)]
+    return [a - c * b for a, b in zip(gphi, gth)], True
 
 
 def make_projection(omega, gamma):
-    """A closure ``proj(theta_hat, phi) -> list`` for a parameter set and a gain.
+    """A closure ``proj(theta_hat, phi) -> (list, active)`` for a parameter set and a gain.
 
     Parameters
     ----------

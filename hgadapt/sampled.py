@@ -113,7 +113,8 @@ class SampledController:
         self._pending = None
 
     def _outputs(self):
-        return (list(self.e_hat), self.v, self.u, self.v_saturated, self.phi_saturated, self.projecting)
+        # e_hat is never changed in place (each sample makes a new list), so no copy is needed.
+        return (self.e_hat, self.v, self.u, self.v_saturated, self.phi_saturated, self.projecting)
 
     @property
     def invalid_samples(self):
@@ -157,11 +158,12 @@ class SampledController:
         :meth:`advance` after it to commit and move to t_{k+1}.
         """
         n = self.n
-        valid = math.isfinite(y) and all(math.isfinite(r) for r in yR)
+        isfinite = math.isfinite
+        valid = isfinite(y) and all(map(isfinite, yR))
         if self.mode == "state":
             if x_meas is None:
                 raise DesignError("state-feedback mode needs the measured derivatives x_meas")
-            valid = valid and all(math.isfinite(v) for v in x_meas)
+            valid = valid and all(map(isfinite, x_meas))
         if valid:
             e1 = y - yR[0]
             if self.mode == "output":
@@ -170,9 +172,9 @@ class SampledController:
             else:
                 q = self.q
                 e_used = [x_meas[i] - yR[i] for i in range(n)]
-            v, thdot, vs, ps, pr = self.law.evaluate(e_used, self.z, list(yR), self.theta_hat)
+            v, thdot, vs, ps, pr = self.law.evaluate(e_used, self.z, yR, self.theta_hat)
             # A non-finite law output (an estimate that overflowed) is refused like a bad sample.
-            valid = math.isfinite(v) and all(math.isfinite(t) for t in thdot)
+            valid = isfinite(v) and all(map(isfinite, thdot))
         if not valid:
             self.measurement_invalid = True
             self._pending = (False,)
@@ -201,12 +203,14 @@ class SampledController:
                 self.q = q
                 self.e1_prev = e1
                 self._have_prev = True
-                th = [a + self.T * b for a, b in zip(self.theta_hat, thdot)]
-                self.theta_hat = self.omega.clip(th)
+                T = self.T
+                self.theta_hat = self.omega.clip([a + T * b for a, b in zip(self.theta_hat, thdot)])
             else:
                 self._invalid_count += 1
         m = self.m
-        if m:
+        if m == 1:
+            self.z = [self.z[0] + self.v * self.T]
+        elif m:
             tp, z, v = self._tpow, self.z, self.v
             self.z = [sum(z[j] * tp[j - i] for j in range(i, m)) + v * tp[m - i] for i in range(m)]
         self.k += 1

@@ -86,3 +86,18 @@ def test_design_command_warns_when_given_levels_are_below_the_maxima(tmp_path, c
     assert text.count("WARNING: the given level is below the maximum") == 3
     assert main(["design", "example3", "--out", str(tmp_path / "d3.json")]) == 0
     assert "WARNING" not in capsys.readouterr().out
+
+
+def test_build_command_writes_valid_fmus(tmp_path, capsys):
+    user = os.path.join(os.path.dirname(os.path.dirname(__file__)), "examples", "my_plant.py")
+    assert main(["build", "example2", user, "--kind", "controller", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert sorted(os.listdir(tmp_path)) == ["controller_example2.fmu", "controller_user_pendulum.fmu"]
+    assert out.count("fmpy validate: 0 problems") == 2
+
+
+def test_build_command_names_a_bad_target(tmp_path, capsys):
+    assert main(["build", "example9", "--out", str(tmp_path)]) == 2
+    assert "unknown example 'example9'" in capsys.readouterr().err
+    assert main(["build", "no/such/plant.py", "--out", str(tmp_path)]) == 2
+    assert "does not exist" in capsys.readouterr().err

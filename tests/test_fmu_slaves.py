@@ -269,3 +269,38 @@ print("ok")
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def test_plant_adapter_refuses_a_bad_internal_step_and_a_diverging_step(prepared, tmp_path):
+    d = Driver(prepared["example3"], "plant", tmp_path / "a").init(internal_step=0.0)
+    assert "internal_step = 0.0 is refused" in d.messages(ERROR)[-1]
+    assert d.step(0.0, 1e-3) is False
+    # Example 3 open loop escapes in finite time (xi1' = xi2 + theta xi1^2): the step that
+    # overflows is refused and the state stays at the last communication point.
+    d = Driver(prepared["example3"], "plant", tmp_path / "b").init(y0=50.0)
+    h, k = 0.01, 0
+    while d.step(k * h, h):
+        k += 1
+        assert k < 10000
+    assert "became non-finite" in d.messages(ERROR)[-1]
+    y = d.get("y")
+    assert math.isfinite(y) and d.s.k == k
+    d.set(u=math.nan)
+    assert d.step(k * h, h) is False and "is not finite" in d.messages(ERROR)[-1]
+
+
+def test_plant_adapter_matches_the_in_process_plant(prepared, tmp_path):
+    from hgadapt.physical import rk4_step
+    ex = prepared["example1"].example
+    d = Driver(prepared["example1"], "plant", tmp_path).init(y0=0.2, internal_step=2.5e-4)
+    ph, prm = ex.physical, dict(ex.physical.params)
+    xi = ph.initial_state(0.2)
+    h = 1e-3
+    for k in range(500):
+        u = 0.01 * math.sin(3 * k * h)
+        d.set(u=u)
+        assert d.step(k * h, h)
+        for _ in range(4):
+            xi = rk4_step(ph.rhs, xi, u, prm, h / 4)
+        assert d.get("y") == ph.output(xi)
+    assert d.get(*ph.state_names) == xi

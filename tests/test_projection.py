@@ -15,8 +15,8 @@ def _integrate(proj, th0, rng, steps=8000, h=1e-4, scale=5.0):
     for k in range(steps):
         if k % 400 == 0:
             phi = rng.normal(0, scale, th.size)
-        k1 = np.array(proj(th.tolist(), phi.tolist()))
-        k2 = np.array(proj((th + h * k1).tolist(), phi.tolist()))
+        k1 = np.array(proj(th.tolist(), phi.tolist())[0])
+        k2 = np.array(proj((th + h * k1).tolist(), phi.tolist())[0])
         th = th + 0.5 * h * (k1 + k2)
         path.append(th.copy())
     return np.array(path)
@@ -65,10 +65,13 @@ def test_projection_does_not_increase_lyapunov(kind):
     worst = -np.inf
     active = 0
     for a, b, c in zip(th_hat, theta, phi):
-        pr = np.array(proj(a.tolist(), c.tolist()))
+        out, flag = proj(a.tolist(), c.tolist())
+        pr = np.array(out)
         val = (a - b) @ ginv @ (pr - gamma @ c)
         worst = max(worst, val)
-        active += not np.allclose(pr, gamma @ c)
+        changed = not np.allclose(pr, gamma @ c)
+        assert flag or not changed          # the 'active' flag reports every change
+        active += changed
     assert worst <= 1e-9
     assert active > 50  # the projection was active in a good share of the samples
 

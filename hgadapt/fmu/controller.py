@@ -264,7 +264,7 @@ class ControllerSlave(HgadaptSlave):
         yR = [val[nm] for nm in self.yr_names]
         x = [val["y"]] + [val[nm] for nm in self.yd_names] if c.mode == "state" else None
         c.sample(val["y"], yR, x)
-        self.out = (list(c.e_hat), c.v, c.v_saturated, c.phi_saturated, c.projecting,
+        self.out = (c.e_hat, c.v, c.v_saturated, c.phi_saturated, c.projecting,
                     c.measurement_invalid, c.invalid_samples)
         self.sampled_at = self.k
         self._inputs_dirty = False

@@ -80,6 +80,7 @@ class HgadaptSlave(Fmi2Slave):
         self._other_set = {}
         self._fixed = set()
         self._inputs = set()
+        self._real_inputs = {}      # vr -> name: the fast path of fmi2SetReal
         self.phase = "instantiated"
         self.t0 = 0.0
         self.k = 0
@@ -131,6 +132,8 @@ class HgadaptSlave(Fmi2Slave):
                 self._inputs.add(name)
         self.register_variable(var, nested=False)
         vr = var.value_reference
+        if causality == "input" and kind == "real":
+            self._real_inputs[vr] = name
         self._meta[name] = (kind, causality, unit, depends, init_depends)
         if kind == "real":
             self._real_get[vr] = var.getter
@@ -166,10 +169,15 @@ class HgadaptSlave(Fmi2Slave):
 
     # --------------------------------------------------------- value transfer
     def set_real(self, vrs, values):
-        setters = self._real_set
+        inputs, vals = self._real_inputs, self.values
         try:
             for vr, v in zip(vrs, values):
-                s = setters.get(vr)
+                name = inputs.get(vr)
+                if name is not None:          # an input: no checks needed, the common case
+                    vals[name] = v
+                    self._inputs_dirty = True
+                    continue
+                s = self._real_set.get(vr)
                 if s is None:
                     self.log_error(f"fmi2SetReal: value reference {vr} is not a real parameter or input")
                 else:
@@ -202,6 +210,10 @@ class HgadaptSlave(Fmi2Slave):
             self._before_get()
         except Exception as exc:
             self.log_error(f"{what}: could not update the outputs: {type(exc).__name__}: {exc}")
+        try:
+            return [convert(table[vr]()) for vr in vrs]
+        except Exception:
+            pass                              # find and report the bad reference, one by one
         out = []
         for vr in vrs:
             g = table.get(vr)
