@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 
-from .design_data import DesignData
+from .design_data import DesignData, PlantSizes
 from .errors import DesignError
 from .observer import (binomial_alpha, check_alpha, forward_euler_limit,
                        observer_poles)
@@ -48,7 +48,7 @@ def gain_from_poles(poles):
 
 
 @dataclass
-class Design:
+class Design(PlantSizes):
     """A complete design for one plant.
 
     Attributes
@@ -95,18 +95,6 @@ class Design:
     provenance: dict = field(default_factory=dict)
     saturation_search: dict = None
     comparison: dict = field(default_factory=dict)
-
-    @property
-    def n(self):
-        return self.plant.n
-
-    @property
-    def m(self):
-        return self.plant.m
-
-    @property
-    def p(self):
-        return self.plant.p
 
     @property
     def A_m(self):

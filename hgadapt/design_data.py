@@ -23,7 +23,23 @@ from .errors import DesignError
 from .observer import ObserverDiscretization, check_alpha
 from .parameter_set import parameter_set_from_dict
 
-__all__ = ["DesignData", "check_positive", "check_gamma"]
+__all__ = ["DesignData", "PlantSizes", "check_positive", "check_gamma"]
+
+
+class PlantSizes:
+    """n, m and p of ``self.plant`` (shared by Design and DesignData)."""
+
+    @property
+    def n(self):
+        return self.plant.n
+
+    @property
+    def m(self):
+        return self.plant.m
+
+    @property
+    def p(self):
+        return self.plant.p
 
 
 def check_positive(name, value):
@@ -67,7 +83,7 @@ def check_gamma(gamma, p):
     return G
 
 
-class DesignData:
+class DesignData(PlantSizes):
     """The numbers of one design that the sampled controller uses.
 
     Parameters
@@ -111,18 +127,6 @@ class DesignData:
         if not plant.omega.contains(th, tol=1e-12):
             raise DesignError(f"theta_hat0 = {th} lies outside Omega {plant.omega.to_dict()}: start it inside Omega")
         self.theta_hat0 = th
-
-    @property
-    def n(self):
-        return self.plant.n
-
-    @property
-    def m(self):
-        return self.plant.m
-
-    @property
-    def p(self):
-        return self.plant.p
 
     @classmethod
     def from_design(cls, design):

@@ -66,40 +66,28 @@ from ..design_data import DesignData, check_positive
 from ..errors import DesignError
 from ..observer import METHODS
 from ..sampled import SampledController
-from .slave import DefaultExperiment, HgadaptSlave
-from .source import load_example, read_data
+from .slave import HgadaptSlave, derivative_unit
+from .source import load_example
 
 __all__ = ["ControllerSlave"]
-
-
-def _deriv_unit(unit, k):
-    if k == 0:
-        return unit
-    base = "" if unit == "1" else unit
-    return f"{base}/s{k if k > 1 else ''}" if base else f"1/s{k if k > 1 else ''}"
 
 
 class ControllerSlave(HgadaptSlave):
     """Controller FMU adapter; a subclass sets ``data_file`` (the JSON in its resources)."""
 
-    data_file = None
-    author = "hgadapt"
+    kind_title = "controller FMU, Khalil (1996) adaptive output feedback"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        data = read_data(self.resources, self.data_file)
-        self.data = data
+        data = self.data
         self.example = load_example(self.resources, data["source"])
         self.plant = self.example.plant
         d = data["design"]
         self.base = DesignData.from_dict(d, self.plant)
         n, m, p = self.plant.n, self.plant.m, self.plant.p
         self.n, self.m, self.p = n, m, p
-        self.description = f"{data['title']}: hgadapt controller FMU (Khalil 1996)"
-        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=data["stop_time"],
-                                                    step_size=data["default_step"])
         yu, uu = data.get("y_unit", "1"), data.get("u_unit", "1")
-        vu = _deriv_unit(uu, m)
+        vu = derivative_unit(uu, m)
         names = self.plant.param_names
 
         # inputs
@@ -107,11 +95,11 @@ class ControllerSlave(HgadaptSlave):
         self.add("y", "real", "input", start=0.0, unit=yu, description="measured plant output y(t_k)")
         yr_names = ["yr"] + [f"yr_d{k}" for k in range(1, n + 1)]
         for k, nm in enumerate(yr_names):
-            self.add(nm, "real", "input", start=0.0, unit=_deriv_unit(yu, k),
+            self.add(nm, "real", "input", start=0.0, unit=derivative_unit(yu, k),
                      description="reference y_r" + (f", derivative {k}" if k else ""))
         yd_names = [f"y_d{k}" for k in range(1, n)]
         for k, nm in enumerate(yd_names, start=1):
-            self.add(nm, "real", "input", start=0.0, unit=_deriv_unit(yu, k),
+            self.add(nm, "real", "input", start=0.0, unit=derivative_unit(yu, k),
                      description=f"measured derivative {k} of y (state-feedback mode only)")
         self.yr_names, self.yd_names = yr_names, yd_names
         all_inputs = ["y"] + yr_names + yd_names
@@ -142,7 +130,7 @@ class ControllerSlave(HgadaptSlave):
             self.add(f"adapt_{i + 1}", "boolean", "parameter", start=self.base.adapt[i],
                      description=f"adapt {names[i]} (false: theta_hat_{i + 1} stays at its initial value)")
         for i in range(n):
-            self.add(f"e_hat0_{i + 1}", "real", "parameter", start=0.0, unit=_deriv_unit(yu, i),
+            self.add(f"e_hat0_{i + 1}", "real", "parameter", start=0.0, unit=derivative_unit(yu, i),
                      description=f"initial observer estimate of e_{i + 1} = y^({i}) - y_r^({i})")
 
         # outputs
@@ -157,7 +145,7 @@ class ControllerSlave(HgadaptSlave):
                      getter=lambda i=i: self.theta_out[i], depends=[], init_depends=params, discrete=True,
                      description=f"estimate of {names[i]} (stays in Omega_delta)")
         for i in range(n):
-            self.add(f"e_hat_{i + 1}", "real", "output", unit=_deriv_unit(yu, i),
+            self.add(f"e_hat_{i + 1}", "real", "output", unit=derivative_unit(yu, i),
                      getter=lambda i=i: self.out[0][i], depends=e_deps, discrete=True,
                      description=f"estimate of e_{i + 1} = y^({i}) - y_r^({i}) (measured error in state feedback)")
         for j, (nm, what) in enumerate((("v_saturated", "|psi| > S: the control saturation is active"),

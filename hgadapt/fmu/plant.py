@@ -31,36 +31,24 @@ from __future__ import annotations
 import math
 
 from ..physical import rk4_step
-from .slave import DefaultExperiment, HgadaptSlave
-from .source import load_example, read_data
+from .slave import HgadaptSlave, derivative_unit
+from .source import load_example
 
 __all__ = ["PlantSlave"]
-
-
-def _deriv_unit(unit, k):
-    base = "" if unit == "1" else unit
-    if k == 0:
-        return unit
-    return f"{base}/s{k if k > 1 else ''}" if base else f"1/s{k if k > 1 else ''}"
 
 
 class PlantSlave(HgadaptSlave):
     """Plant FMU adapter; a subclass sets ``data_file``."""
 
-    data_file = None
-    author = "hgadapt"
+    kind_title = "physical plant model, plant FMU"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        data = read_data(self.resources, self.data_file)
-        self.data = data
+        data = self.data
         ex = load_example(self.resources, data["source"])
         self.physical = ph = ex.physical
         n, m = ex.plant.n, ex.plant.m
         self.n, self.m = n, m
-        self.description = f"{data['title']}: physical plant model (hgadapt plant FMU)"
-        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=data["stop_time"],
-                                                    step_size=data["default_step"])
         yu, uu = ph.output_unit, ph.input_unit
         self.add("u", "real", "input", start=0.0, unit=uu, description="plant input u, held over the step")
         self.param_names = list(ph.params)
@@ -77,7 +65,7 @@ class PlantSlave(HgadaptSlave):
         self.offer_derivatives = m <= 1
         if self.offer_derivatives:
             for k in range(1, n):
-                self.add(f"y_d{k}", "real", "output", unit=_deriv_unit(yu, k),
+                self.add(f"y_d{k}", "real", "output", unit=derivative_unit(yu, k),
                          getter=lambda k=k: self._io()[k], depends=["u"] if k >= n - m else [],
                          init_depends=None, description=f"derivative {k} of y")
         units = list(ph.state_units) or ["1"] * ph.n_states

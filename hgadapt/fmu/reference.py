@@ -22,8 +22,7 @@ from __future__ import annotations
 import math
 
 from ..reference import ReferenceModel, Sinusoid, SquareWave
-from .slave import DefaultExperiment, HgadaptSlave
-from .source import read_data
+from .slave import HgadaptSlave, derivative_unit
 
 __all__ = ["ReferenceSlave"]
 
@@ -31,19 +30,14 @@ __all__ = ["ReferenceSlave"]
 class ReferenceSlave(HgadaptSlave):
     """Reference FMU adapter; a subclass sets ``data_file``."""
 
-    data_file = None
-    author = "hgadapt"
+    kind_title = "reference y_r and its derivatives, reference FMU"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        data = read_data(self.resources, self.data_file)
-        self.data = data
+        data = self.data
         ref = data["reference"]
         self.kind = ref["kind"]
         yu = data.get("y_unit", "1")
-        self.description = f"{data['title']}: reference y_r and its derivatives (hgadapt reference FMU)"
-        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=data["stop_time"],
-                                                    step_size=data["default_step"])
         if self.kind == "sinusoid":
             self.n = int(ref["n"])
             for name, what in (("amplitude", "amplitude A of y_r = A sin(omega t + phase) + offset"),
@@ -65,9 +59,7 @@ class ReferenceSlave(HgadaptSlave):
             raise ValueError(f"reference kind {self.kind!r} has no FMU adapter")
         names = ["yr"] + [f"yr_d{k}" for k in range(1, self.n + 1)]
         for k, name in enumerate(names):
-            unit = yu if k == 0 else (f"{'' if yu == '1' else yu}/s{k if k > 1 else ''}"
-                                      if yu != "1" else f"1/s{k if k > 1 else ''}")
-            self.add(name, "real", "output", unit=unit, getter=lambda k=k: self._outputs()[k],
+            self.add(name, "real", "output", unit=derivative_unit(yu, k), getter=lambda k=k: self._outputs()[k],
                      depends=[], init_depends=None,
                      description="reference y_r" + (f", derivative {k}" if k else ""))
         self.ref = None

@@ -48,7 +48,9 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
-__all__ = ["HgadaptSlave", "DefaultExperiment"]
+from .source import read_data
+
+__all__ = ["HgadaptSlave", "derivative_unit"]
 
 _KINDS = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
@@ -65,11 +67,32 @@ _CAPABILITIES = {"canHandleVariableCommunicationStepSize": "false", "canInterpol
                  "canSerializeFMUstate": "true", "needsExecutionTool": "true"}
 
 
+def derivative_unit(unit, k):
+    """The unit of the k-th time derivative of a signal in ``unit`` ("1" for dimensionless)."""
+    if k == 0:
+        return unit
+    power = "" if k == 1 else str(k)
+    return f"{unit}/s{power}" if unit != "1" else f"1/s{power}"
+
+
 class HgadaptSlave(Fmi2Slave):
-    """Base of the hgadapt FMUs (see the module docstring for what it guarantees)."""
+    """Base of the hgadapt FMUs (see the module docstring for what it guarantees).
+
+    A subclass (the adapter script's class) sets ``data_file``, the JSON file in the
+    FMU's resources; its contents are :attr:`data` (with ``title``, ``stop_time``
+    and ``default_step``, which give the description and the DefaultExperiment).
+    """
+
+    data_file = None
+    author = "hgadapt"
+    kind_title = "FMU"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        self.data = read_data(self.resources, self.data_file)
+        self.description = f"{self.data['title']}: {self.kind_title} (hgadapt)"
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=self.data["stop_time"],
+                                                    step_size=self.data["default_step"])
         module = sys.modules.get(type(self).__module__)
         if module is not None:
             _PINNED.append(vars(module))
