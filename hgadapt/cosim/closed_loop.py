@@ -1,0 +1,320 @@
+"""The standard loop: controller, plant and reference FMUs of one design, wired and run by the master.
+
+    controller.u  ->  plant.u            (delay d steps, default 0)
+    plant.y       ->  controller.y       (additive measurement noise, seeded)
+    reference.yr, yr_d1 .. yr_dn  ->  controller.yr, ...
+    plant.y_d1 .. y_d(n-1)  ->  controller.y_d1 ...   (state feedback only)
+
+The communication step is the sampling period T (the controller samples at
+every step).  The plant may be a third-party co-simulation FMU, given a mapping
+of its variable names to y, u (and y_d1 .. for state feedback).
+
+:class:`LoopSpec` is one run, plain data (what a sweep sends to a worker);
+:func:`run_loop` runs it and returns the :class:`~hgadapt.cosim.master.CosimRun`
+with the result in the core's field names (``time, y, yr, e, u, v,
+theta_hat_*, e_1.., e_hat_*, v_saturated, phi_saturated``) and its metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+
+from ..errors import HgadaptError
+from .fmu import FMUInstance
+from .master import Connection, Master
+
+__all__ = ["LoopSpec", "run_loop", "ensure_fmus", "FMUPool", "loop_metrics", "METRIC_KEYS"]
+
+
+@dataclass
+class LoopSpec:
+    """One closed-loop co-simulation.
+
+    Attributes
+    ----------
+    target : str
+        ``example1`` .. ``example3`` or a design file (its FMUs are built when missing).
+    fmu_dir : str
+        Where the FMUs are (and are built).
+    epsilon, T : float
+        Observer epsilon and sampling period = communication step (s). None: the
+        design's epsilon and the FMU's default step.
+    stop : float or None
+        Stop time (s); None: the FMU's default.
+    method : str
+        Observer discretization.
+    delay : int
+        Steps of computation delay on controller.u -> plant.u.
+    noise : float
+        Standard deviation of the measurement noise on y.
+    seed : int
+    y0 : float
+        Initial plant output (our plant FMUs start at rest there).
+    mode : {"output", "state"}
+    controller, plant, reference : dict
+        Further FMU parameters (for instance ``theta_hat0_1``, ``theta``).
+    plant_fmu : dict or None
+        A third-party plant: ``path``, ``y``, ``u``, optional ``y_d`` (list), ``parameters``.
+    record : {"full", "minimal"}
+        ``full``: every signal, the true errors e_2.. and all flags; ``minimal`` (what a
+        sweep's metrics need, and faster: no Boolean reads): y, yr, u, v, theta_hat;
+        ``v_saturated`` is then |v| = S (v sits exactly at +-S when saturated).
+    """
+
+    target: str = "example3"
+    fmu_dir: str = "build"
+    epsilon: float = None
+    T: float = None
+    stop: float = None
+    method: str = "forward_euler"
+    delay: int = 0
+    noise: float = 0.0
+    seed: int = 0
+    y0: float = 0.0
+    mode: str = "output"
+    controller: dict = field(default_factory=dict)
+    plant: dict = field(default_factory=dict)
+    reference: dict = field(default_factory=dict)
+    plant_fmu: dict = None
+    record: str = "full"
+
+    def to_dict(self):
+        return asdict(self)
+
+
+def _names(target):
+    from ..fmu.build import _resolve
+    if target.endswith(".py") or os.path.sep in target:
+        _, name, _, _ = _resolve(target)
+        return f"user_{name}"
+    key = str(target).lower().replace("-", "").replace("_", "")
+    return {"ex1": "example1", "ex2": "example2", "ex3": "example3"}.get(key, key)
+
+
+def ensure_fmus(target, fmu_dir="build"):
+    """Paths of the controller, plant and reference FMUs of ``target``, built when missing or stale.
+
+    An FMU counts as stale when it was built by another hgadapt version.
+    """
+    import zipfile
+
+    import hgadapt
+    name = _names(target)
+    paths = {kind: os.path.join(fmu_dir, f"{kind}_{name}.fmu") for kind in ("controller", "plant", "reference")}
+    stale = []
+    for kind, path in paths.items():
+        if not os.path.isfile(path):
+            stale.append(kind)
+            continue
+        try:
+            with zipfile.ZipFile(path) as zf:
+                data = json.loads(zf.read(f"resources/{kind}_{name}.json"))
+            if data.get("hgadapt_version") != hgadapt.__version__:
+                stale.append(kind)
+        except (KeyError, ValueError, zipfile.BadZipFile):
+            stale.append(kind)
+    if stale:
+        from ..fmu.build import build_target
+        build_target(target, fmu_dir, kinds=stale, validate=False)
+    return paths
+
+
+class FMUPool:
+    """FMU instances kept per process and reused with ``fmi2Reset`` (fmpy's advice for sweeps)."""
+
+    def __init__(self):
+        self.free = {}
+
+    def acquire(self, path, name):
+        """A fresh-state instance of the FMU at ``path``: a pooled one after fmi2Reset, or a new one."""
+        stack = self.free.get(path)
+        while stack:
+            inst = stack.pop()
+            try:
+                inst.fmu.reset()
+                inst.messages.clear()
+                return inst
+            except Exception:
+                inst.broken = True
+        unzip = getattr(self, "_unzip", {}).get(path)
+        inst = FMUInstance(path, name, unzip_dir=unzip)
+        self.__dict__.setdefault("_unzip", {})[path] = inst.unzip_dir
+        return inst
+
+    def release(self, path, inst):
+        if getattr(inst, "broken", False) or inst.freed:
+            return
+        self.free.setdefault(path, []).append(inst)
+
+
+def _controller_params(spec, n, p):
+    prm = {"sampling_period": 0.0, "observer_method": spec.method, "state_feedback": spec.mode == "state"}
+    if spec.epsilon is not None:
+        prm["epsilon"] = float(spec.epsilon)
+    prm.update(spec.controller)
+    return prm
+
+
+def run_loop(spec, pool=None):
+    """Run one :class:`LoopSpec`; returns ``(CosimRun, info)``.
+
+    ``info`` has ``n``, ``p``, ``T``, ``stop``, ``paths``, ``theta`` (the true
+    parameters, for the metrics) and ``example`` (the catalogue entry or the user's).
+    Failures of the run are in the CosimRun's report, not raised.
+    """
+    from ..fmu.source import read_data  # noqa: F401  (documentation of where the data comes from)
+
+    if spec.mode not in ("output", "state"):
+        raise HgadaptError(f"mode must be 'output' or 'state', got {spec.mode!r}")
+    paths = ensure_fmus(spec.target, spec.fmu_dir)
+    own = pool is None
+    pool = pool or FMUPool()
+    ctrl = pool.acquire(paths["controller"], "controller")
+    n = len([v for v in ctrl.vr if v.startswith("yr")]) - 1
+    p = len([v for v in ctrl.vr if v.startswith("theta_hat_")])
+    T = float(spec.T) if spec.T is not None else float(ctrl.md.defaultExperiment.stepSize)
+    stop = float(spec.stop) if spec.stop is not None else float(ctrl.md.defaultExperiment.stopTime)
+    stop = round(stop / T) * T
+    third = spec.plant_fmu
+    if third:
+        plant_path = third["path"]
+        plant = pool.acquire(plant_path, "plant")
+        y_name, u_name = third["y"], third["u"]
+        yd_names = list(third.get("y_d", []))
+        plant_params = dict(third.get("parameters", {}))
+    else:
+        plant_path = paths["plant"]
+        plant = pool.acquire(plant_path, "plant")
+        y_name, u_name = "y", "u"
+        yd_names = [f"y_d{k}" for k in range(1, n) if f"y_d{k}" in plant.vr]
+        plant_params = {"y0": float(spec.y0)}
+        plant_params.update(spec.plant)
+    ref = pool.acquire(paths["reference"], "reference")
+    fmus = {"controller": ctrl, "plant": plant, "reference": ref}
+    yr_names = ["yr"] + [f"yr_d{k}" for k in range(1, n + 1)]
+    conns = [Connection(f"plant.{y_name}", "controller.y", noise=float(spec.noise)),
+             Connection("controller.u", f"plant.{u_name}", delay=int(spec.delay))]
+    conns += [Connection(f"reference.{nm}", f"controller.{nm}") for nm in yr_names]
+    if spec.mode == "state":
+        if len(yd_names) < n - 1:
+            raise HgadaptError(f"state feedback needs y_d1 .. y_d{n - 1} from the plant; it offers {yd_names}")
+        conns += [Connection(f"plant.{nm}", f"controller.y_d{k}") for k, nm in enumerate(yd_names, start=1)]
+    if spec.record not in ("full", "minimal"):
+        raise HgadaptError(f"record must be 'full' or 'minimal', got {spec.record!r}")
+    full = spec.record == "full"
+    record = {"y": f"plant.{y_name}", "yr": "reference.yr", "u": "controller.u", "v": "controller.v"}
+    record.update({f"theta_hat_{i + 1}": f"controller.theta_hat_{i + 1}" for i in range(p)})
+    if full:
+        record.update({f"e_hat_{i + 1}": f"controller.e_hat_{i + 1}" for i in range(n)})
+        record.update({nm: f"reference.{nm}" for nm in yr_names[1:]})
+        record.update({f"y_d{k}": f"plant.{nm}" for k, nm in enumerate(yd_names, start=1)})
+        record.update({"y_measured": "controller.y"})
+    if full:
+        for flag in ("v_saturated", "phi_saturated", "projecting", "measurement_invalid"):
+            record[flag] = f"controller.{flag}"
+    params = {"controller": _controller_params(spec, n, p), "plant": plant_params,
+              "reference": dict(spec.reference)}
+    try:
+        master = Master(fmus, conns, T, record, seed=spec.seed)
+        run = master.run(stop, parameters=params, free=own)
+    except Exception:
+        for inst in fmus.values():
+            try:
+                inst.free()
+            except Exception:
+                pass
+        raise
+    if not own:
+        for path, inst in ((paths["controller"], ctrl), (plant_path, plant), (paths["reference"], ref)):
+            pool.release(path, inst)
+    S = float(params["controller"].get("S", ctrl.variables["S"].start))
+    run.result = _with_errors(run.result, n, len(yd_names) if full else 0, S)
+    run.result.meta.update({"spec": spec.to_dict(), "T": T, "epsilon": params["controller"].get("epsilon")})
+    info = {"n": n, "p": p, "T": T, "stop": stop, "paths": paths}
+    return run, info
+
+
+def _with_errors(result, n, n_yd, S):
+    """Add e = y - yr, the true errors e_1 .. e_n (where the plant gives y's derivatives), v_saturated."""
+    import numpy as np
+
+    from ..result import Result
+    d = result.data
+    cols = {k: d[k] for k in d.dtype.names}
+    cols["e"] = d["y"] - d["yr"]
+    cols["e_1"] = cols["e"]
+    for k in range(1, min(n, n_yd + 1)):
+        cols[f"e_{k + 1}"] = d[f"y_d{k}"] - d[f"yr_d{k}"]
+    if "v_saturated" not in cols:
+        cols["v_saturated"] = np.abs(d["v"]) >= S * (1.0 - 1e-12)
+    order = ["time", "y", "yr", "e", "u", "v"] + [c for c in cols if c.startswith("theta_hat_")]
+    order += [f"e_{i + 1}" for i in range(n) if f"e_{i + 1}" in cols]
+    order += [c for c in cols if c not in order]
+    return Result.from_columns({k: np.asarray(cols[k]) for k in order}, result.meta)
+
+
+METRIC_KEYS = ("diverged", "rms_e", "max_e", "peak_u", "peak_v", "saturated_time", "theta_error_final",
+               "sf_distance_y", "sf_distance_theta")
+
+
+def loop_metrics(result, theta, T, transient, sf=None, divergence=100.0):
+    """The sweep's metrics of one run (keys :data:`METRIC_KEYS`).
+
+    Parameters
+    ----------
+    result : Result
+        A co-simulation (or simulation) result with the core's field names.
+    theta : sequence of float
+        True parameters.
+    T : float
+        Sampling period (the time each saturated sample counts).
+    transient : float
+        Tracking errors are measured on t >= transient.
+    sf : Result, optional
+        The continuous-time state-feedback solution (Theorem 2's benchmark); the
+        distances are max |y - y_sf| and max ||theta_hat - theta_hat_sf|| over the run.
+    divergence : float
+        A run diverged when it failed, or when |e| exceeds this after the transient.
+
+    Returns
+    -------
+    dict
+        ``diverged`` (bool), ``rms_e`` and ``max_e`` (after the transient), ``peak_u``,
+        ``peak_v``, ``saturated_time`` (s with |psi| > S), ``theta_error_final``
+        (Euclidean, at the last row), ``sf_distance_y``, ``sf_distance_theta``
+        (None without ``sf``).  Values are NaN where the run has no rows.
+    """
+    import numpy as np
+    d = result.data
+    out = dict.fromkeys(METRIC_KEYS, math.nan)
+    out["diverged"] = bool(result.failed)
+    if len(d) == 0:
+        out["diverged"] = True
+        return out
+    t = d["time"]
+    late = t >= transient - 1e-12
+    e = d["e"][late]
+    if e.size:
+        out["rms_e"] = float(np.sqrt(np.mean(e ** 2)))
+        out["max_e"] = float(np.max(np.abs(e)))
+    out["peak_u"] = float(np.max(np.abs(d["u"])))
+    out["peak_v"] = float(np.max(np.abs(d["v"])))
+    out["saturated_time"] = float(np.count_nonzero(d["v_saturated"]) * T)
+    p = len(theta)
+    th = np.array([d[f"theta_hat_{i + 1}"][-1] for i in range(p)])
+    out["theta_error_final"] = float(np.linalg.norm(th - np.asarray(theta, dtype=float)))
+    if sf is not None:
+        ys = np.interp(t, sf.time, sf["y"])
+        out["sf_distance_y"] = float(np.max(np.abs(d["y"] - ys)))
+        dth = np.zeros_like(t)
+        for i in range(p):
+            dth += (d[f"theta_hat_{i + 1}"] - np.interp(t, sf.time, sf[f"theta_hat_{i + 1}"])) ** 2
+        out["sf_distance_theta"] = float(np.sqrt(np.max(dth)))
+    else:
+        out["sf_distance_y"] = out["sf_distance_theta"] = None
+    if not out["diverged"] and not (math.isfinite(out["max_e"]) and out["max_e"] <= divergence):
+        out["diverged"] = True
+    return out
