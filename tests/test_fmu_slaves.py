@@ -145,10 +145,10 @@ def test_non_finite_measurements_never_reach_u(prepared, tmp_path):
         assert d.get("v") == v_held and math.isfinite(d.get("u"))
         assert d.get("measurement_invalid") is True and d.get("invalid_samples") == k + 1
         assert d.step(t, h)
-    assert sum("non-finite input" in m for m in d.messages(WARNING)) == 1
+    assert sum("sample refused: a non-finite input" in m for m in d.messages(WARNING)) == 1
     drive(d, 3, [0.3], h, t0=53 * h)
     assert d.get("measurement_invalid") is False
-    assert "finite inputs again after 3 refused samples" in d.messages(WARNING)[-1]
+    assert "samples accepted again after 3 refused samples" in d.messages(WARNING)[-1]
     # Garbage of every size: |v| <= S and theta_hat in Omega_delta.
     rng = np.random.default_rng(3)
     ys = rng.normal(0, 1e8, 3000)

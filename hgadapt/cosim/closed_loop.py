@@ -57,7 +57,9 @@ class LoopSpec:
     controller, plant, reference : dict
         Further FMU parameters (for instance ``theta_hat0_1``, ``theta``).
     plant_fmu : dict or None
-        A third-party plant: ``path``, ``y``, ``u``, optional ``y_d`` (list), ``parameters``.
+        A third-party plant: ``path``, ``y``, ``u``, optional ``y_d`` (list), ``parameters``,
+        ``y_depends_on_u`` (default: what its ModelStructure says; false declares y and
+        y_d independent of u at the same instant, as for any plant of relative degree >= 1).
     record : {"full", "minimal"}
         ``full``: every signal, the true errors e_2.. and all flags; ``minimal`` (what a
         sweep's metrics need, and faster: no Boolean reads): y, yr, u, v, theta_hat;
@@ -218,7 +220,10 @@ def run_loop(spec, pool=None):
     params = {"controller": _controller_params(spec, n, p), "plant": plant_params,
               "reference": dict(spec.reference)}
     try:
-        master = Master(fmus, conns, T, record, seed=spec.seed)
+        independent = ()
+        if third and third.get("y_depends_on_u") is False:
+            independent = [f"plant.{y_name}"] + [f"plant.{nm}" for nm in yd_names]
+        master = Master(fmus, conns, T, record, seed=spec.seed, independent=independent)
         run = master.run(stop, parameters=params, free=own)
     except Exception:
         for inst in fmus.values():

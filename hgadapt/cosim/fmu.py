@@ -9,11 +9,43 @@ kept in :attr:`FMUInstance.messages` instead of printed.  Needs fmpy
 
 from __future__ import annotations
 
+import itertools
+import weakref
 from ctypes import byref
 
 __all__ = ["FMUInstance", "STATUS_NAMES"]
 
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+# fmpy's logger proxy (which formats the variadic message) keeps one Python callback per
+# process, not one per FMU: the last one registered receives every FMU's messages.  So one
+# callback serves all instances and hands each message to the instance it names.
+_REGISTRY = weakref.WeakValueDictionary()
+_COUNTER = itertools.count()
+_CALLBACKS = None
+
+
+def _callbacks():
+    global _CALLBACKS
+    if _CALLBACKS is None:
+        from fmpy.fmi1 import calloc, free
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.logging import addLoggerProxy
+
+        def on_log(env, name, status, category, message):
+            inst = _REGISTRY.get(name.decode("utf-8", "replace") if name else "")
+            text = message.decode("utf-8", "replace") if message else ""
+            if inst is not None:
+                inst.messages.append((int(status), text))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(on_log)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(cb))
+        _CALLBACKS = (cb, on_log)          # kept for the life of the process: the C side points here
+    return _CALLBACKS[0]
 
 
 class FMUInstance:
@@ -26,6 +58,7 @@ class FMUInstance:
     instance_name : str, optional
     logging : bool
         ``loggingOn`` at instantiation (pythonfmu delivers messages only when it is on).
+        Instance names are made unique in the process (messages are routed by name).
     unzip_dir : str, optional
         An already extracted copy (reuse it across instances to extract once).
 
@@ -41,28 +74,18 @@ class FMUInstance:
 
     def __init__(self, path, instance_name=None, logging=True, unzip_dir=None):
         from fmpy import extract, read_model_description
-        from fmpy.fmi1 import calloc, free
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
-        from fmpy.logging import addLoggerProxy
+        from fmpy.fmi2 import FMU2Slave
 
         self.path = str(path)
         self.md = read_model_description(self.path)
         self.unzip_dir = unzip_dir or extract(self.path)
-        self.name = instance_name or self.md.coSimulation.modelIdentifier
+        base = instance_name or self.md.coSimulation.modelIdentifier
+        self.name = base if base not in _REGISTRY else f"{base}#{next(_COUNTER)}"
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.vr = {n: v.valueReference for n, v in self.variables.items()}
         self.messages = []
-
-        def on_log(env, name, status, category, message):
-            self.messages.append((int(status), message.decode("utf-8", "replace")))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(on_log)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(cb))
-        self._keep = (on_log, cb)  # the C side holds pointers to these
+        _REGISTRY[self.name] = self
+        cb = _callbacks()
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=self.name)

@@ -139,6 +139,10 @@ class Master:
         column name -> "fmu.variable" (Real, Boolean or Integer).
     seed : int
         Seed of the measurement noise.
+    independent : iterable of str
+        "fmu.variable" outputs to treat as depending on no input, whatever the FMU's
+        ModelStructure says (for third-party FMUs that declare no dependencies: a
+        physical plant's y does not depend on u at the same instant).
 
     Raises
     ------
@@ -148,7 +152,7 @@ class Master:
         For a loop of undelayed connections through direct feedthrough.
     """
 
-    def __init__(self, fmus, connections, step, record, seed=0):
+    def __init__(self, fmus, connections, step, record, seed=0, independent=()):
         if not (math.isfinite(step) and step > 0):
             raise HgadaptError(f"communication step must be finite and > 0, got {step!r}")
         self.fmus = dict(fmus)
@@ -156,6 +160,7 @@ class Master:
         self.step = float(step)
         self.record = dict(record)
         self.seed = seed
+        self.independent = set(independent)
         self._plan()
 
     # ------------------------------------------------------------------ plan
@@ -205,7 +210,9 @@ class Master:
         for name, inst in self.fmus.items():
             table = {u.variable.name: u.dependencies for u in inst.md.outputs}
             for var in needed[name]:
-                if var not in table:          # a parameter or another non-output: no input dependency
+                if f"{name}.{var}" in self.independent:
+                    depends = False
+                elif var not in table:        # a parameter or another non-output: no input dependency
                     depends = False
                 elif table[var] is None:      # no dependencies given: depends on every input
                     depends = bool(connected_inputs[name])
@@ -229,7 +236,8 @@ class Master:
             stuck = sorted(self.fmus)
             raise AlgebraicLoopError(
                 f"algebraic loop through {', '.join(stuck)}: outputs that depend on inputs feed each other "
-                "without delay; give one connection delay = 1")
+                "without delay; give one connection delay = 1, or, if an FMU declares no output "
+                "dependencies but has no direct feedthrough, name those outputs as independent")
         # Read an FMU's independent outputs after its inputs too (one call instead of two)
         # wherever the order allows it.
         early = {n: True for n in self.fmus}

@@ -221,12 +221,16 @@ class ControllerSlave(HgadaptSlave):
         except DesignError as exc:
             self.ctrl = None
             return str(exc)
+        if float(self.values["sampling_period"]) > 0:
+            self._check_forward_euler()
+        return None
+
+    def _check_forward_euler(self):
         ratio = self.ctrl.T / self.ctrl.observer.epsilon
         lim = self.data.get("forward_euler_limit")
         if self.values["observer_method"] == "forward_euler" and lim and ratio >= lim:
             self.log_warning(f"forward-Euler observer unstable: T/epsilon = {ratio:.4g} >= {lim:.4g}; "
                              "shorten the sampling period, raise epsilon or choose backward_euler, bilinear or zoh")
-        return None
 
     def _first_step(self, h):
         ts = float(self.values["sampling_period"])
@@ -244,6 +248,7 @@ class ControllerSlave(HgadaptSlave):
                 self.ctrl = self._make_controller(h)
                 if saved is not None:
                     self._sample()
+            self._check_forward_euler()
         return None
 
     # ------------------------------------------------------------ sampling
@@ -258,11 +263,12 @@ class ControllerSlave(HgadaptSlave):
         self._inputs_dirty = False
         if c.measurement_invalid and not self.warned:
             self.warned = True
-            self.log_warning(f"t = {self.time():.9g}: non-finite input (y = {val['y']!r}, reference {yR}): "
-                             f"sample refused, holding u = {self._get_u():.6g}, v = {c.v:.6g}")
+            self.log_warning(f"t = {self.time():.9g}: sample refused: a non-finite input or control-law value "
+                             f"(y = {val['y']!r}, reference {yR}); holding u = {self._get_u():.6g}, "
+                             f"v = {c.v:.6g}")
         elif self.warned and not c.measurement_invalid:
             self.warned = False
-            self.log_warning(f"t = {self.time():.9g}: finite inputs again after {c.invalid_samples} "
+            self.log_warning(f"t = {self.time():.9g}: samples accepted again after {c.invalid_samples} "
                              "refused samples in all")
 
     def _get_u(self):

@@ -1,0 +1,453 @@
+"""Sweeps of the closed-loop co-simulation over epsilon x T (and more): where the sampled implementation works.
+
+Each run is one :class:`~hgadapt.cosim.closed_loop.LoopSpec` through the FMUs.
+Axes: epsilon; the sampling period T, or alpha = T / epsilon (Dabroom and
+Khalil's policy T = alpha epsilon); observer discretization; measurement noise
+(seeded); computation delay; initial output y0; plant parameters.
+
+Outputs in the sweep folder:
+
+``runs.csv``
+    One row per run, written as runs finish (so an interrupted sweep keeps what it
+    did and resumes without redoing it): ``run_id``, the axis values (``epsilon``,
+    ``T``, ``alpha``, ``method``, ``noise``, ``delay``, ``y0``, ``param_<name>``),
+    ``status`` (ok or failed), ``error``, the metrics of
+    :func:`~hgadapt.cosim.closed_loop.loop_metrics` and ``wall_s``.
+``summary.json``
+    ``axes``, ``metric``, ``tolerance``, ``forward_euler_alpha_star`` and, per group
+    of the other axes, ``eps_window_by_T`` (for each T the epsilons that meet the
+    tolerance, their min and max), ``largest_T_by_eps`` and, across noise levels,
+    ``smallest_eps_by_noise`` (the lower limit on epsilon that noise imposes).
+``heatmap_<metric>_<group>.png``
+    The metric over (epsilon, T), diverged runs marked, and the forward-Euler
+    stability limit T = alpha* epsilon of the observer's error dynamics drawn on top.
+
+Runs spread over local processes (``concurrent.futures``) by default, or over a
+dask.distributed cluster given its scheduler address.  Each worker process keeps
+its FMU instances and reuses them with ``fmi2Reset``.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+
+from ..errors import HgadaptError
+
+__all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS"]
+
+
+def parse_axis(text, kind=float, name="axis"):
+    """A sweep axis: ``"a,b,c"`` (a list) or ``"START:STOP:N"`` (N log-spaced values, ends included).
+
+    Raises
+    ------
+    HgadaptError
+        Naming the axis, for text that is neither, or a log range that is not positive.
+    """
+    if isinstance(text, (list, tuple)):
+        return [kind(v) for v in text]
+    text = str(text).strip()
+    try:
+        if ":" in text:
+            a, b, n = text.split(":")
+            a, b, n = float(a), float(b), int(n)
+            if n < 1 or a <= 0 or b <= 0:
+                raise ValueError
+            if n == 1:
+                return [kind(a)]
+            return [kind(float(f"{a * (b / a) ** (i / (n - 1)):.6g}")) for i in range(n)]
+        return [kind(v) for v in text.split(",") if v.strip() != ""]
+    except ValueError:
+        raise HgadaptError(f"--{name} {text!r}: give a comma list (a,b,c) or START:STOP:N with "
+                           "START, STOP > 0 (N values, log-spaced)") from None
+
+
+class SweepSpec:
+    """What to sweep.
+
+    Parameters
+    ----------
+    target : str
+    epsilon : list of float
+    T, alpha : list of float
+        Give one: the sampling periods, or the ratios T / epsilon.
+    method, noise, delay, y0 : lists
+    params : dict
+        Plant parameter name -> list of values.
+    stop, transient : float
+        Run length and the start of the window where tracking is measured.
+    metric, tolerance : str, float
+        What the summary's windows test (runs that did not diverge and have
+        metric <= tolerance).
+    seed : int
+    fmu_dir : str
+    """
+
+    def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
+                 noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
+                 metric="rms_e", tolerance=0.01, seed=0, fmu_dir="build"):
+        if (T is None) == (alpha is None):
+            raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
+        self.target, self.fmu_dir = target, fmu_dir
+        self.epsilon = [float(v) for v in epsilon]
+        self.T = None if T is None else [float(v) for v in T]
+        self.alpha = None if alpha is None else [float(v) for v in alpha]
+        self.method = list(method)
+        self.noise = [float(v) for v in noise]
+        self.delay = [int(v) for v in delay]
+        self.y0 = [float(v) for v in y0]
+        self.params = {k: [float(x) for x in v] for k, v in (params or {}).items()}
+        self.stop, self.transient = float(stop), float(transient)
+        self.metric, self.tolerance, self.seed = metric, float(tolerance), int(seed)
+        from ..observer import METHODS
+        bad = [m for m in self.method if m not in METHODS]
+        if bad:
+            raise HgadaptError(f"unknown observer method {bad[0]!r}: choose from {', '.join(METHODS)}")
+        for nm, vals in (("epsilon", self.epsilon), ("T", self.T or [1]), ("alpha", self.alpha or [1])):
+            if not vals or any(not (math.isfinite(v) and v > 0) for v in vals):
+                raise HgadaptError(f"every {nm} must be > 0, got {vals}")
+        if any(v < 0 for v in self.noise) or any(v < 0 for v in self.delay):
+            raise HgadaptError("noise and delay must be >= 0")
+        if not 0 <= self.transient < self.stop:
+            raise HgadaptError(f"transient {self.transient} must lie in [0, stop = {self.stop})")
+
+    def to_dict(self):
+        return {k: getattr(self, k) for k in ("target", "epsilon", "T", "alpha", "method", "noise", "delay",
+                                              "y0", "params", "stop", "transient", "metric", "tolerance",
+                                              "seed")}
+
+
+CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay", "y0"]
+
+
+def _metric_keys():
+    from .closed_loop import METRIC_KEYS
+    return list(METRIC_KEYS)
+
+
+def CSV_FIELDS(param_names):
+    return CSV_FIELDS_HEAD + [f"param_{p}" for p in param_names] + ["status", "error"] + _metric_keys() + ["wall_s"]
+
+
+def plan_runs(spec):
+    """Every run of the grid, as plain dicts (with a ``run_id`` that names its values)."""
+    names = sorted(spec.params)
+    grids = [spec.params[n] for n in names]
+    samp = spec.T if spec.T is not None else spec.alpha
+    runs = []
+    for eps, s, method, noise, delay, y0, *pv in itertools.product(
+            spec.epsilon, samp, spec.method, spec.noise, spec.delay, spec.y0, *grids):
+        T = s if spec.T is not None else float(f"{s * eps:.9g}")
+        run = {"epsilon": eps, "T": T, "alpha": T / eps, "method": method, "noise": noise, "delay": delay,
+               "y0": y0, "params": dict(zip(names, pv))}
+        key = json.dumps([spec.target, spec.stop, spec.transient, spec.seed, run], sort_keys=True)
+        run["run_id"] = hashlib.sha1(key.encode()).hexdigest()[:12]
+        runs.append(run)
+    return runs
+
+
+_POOL = None
+_SF_CACHE = {}
+
+
+def _state_feedback(target, y0, params, stop):
+    """The continuous-time state-feedback solution (Theorem 2's benchmark), cached per process."""
+    key = (target, y0, tuple(sorted(params.items())), stop)
+    if key not in _SF_CACHE:
+        from ..cli import load_example
+        from ..simulate import simulate
+        ex = load_example(target)
+        prm = dict(ex.physical.params)
+        prm.update(params)
+        d = ex.design()
+        try:
+            _SF_CACHE[key] = simulate(d, ex.physical, ex.theta, ex.reference, t_end=stop, mode="state",
+                                      y0=y0, params=prm)
+        except Exception:
+            _SF_CACHE[key] = None
+    return _SF_CACHE[key]
+
+
+def _theta(target, params):
+    from ..cli import load_example
+    ex = load_example(target)
+    if params and not (target.endswith(".py") or os.path.sep in target):
+        from ..examples import get_example
+        try:
+            return list(get_example(target, **params).theta)
+        except TypeError:
+            pass
+    return list(ex.theta)
+
+
+def run_one(run, common):
+    """Run one grid point in this process; returns its CSV row (never raises)."""
+    global _POOL
+    from .closed_loop import FMUPool, LoopSpec, loop_metrics, run_loop
+    t_start = time.perf_counter()
+    row = {k: run[k] for k in CSV_FIELDS_HEAD if k in run}
+    for k, v in run["params"].items():
+        row[f"param_{k}"] = v
+    try:
+        if _POOL is None:
+            _POOL = FMUPool()
+        spec = LoopSpec(target=common["target"], fmu_dir=common["fmu_dir"], epsilon=run["epsilon"], T=run["T"],
+                        stop=common["stop"], method=run["method"], delay=run["delay"], noise=run["noise"],
+                        seed=common["seed"], y0=run["y0"], plant=dict(run["params"]), record="minimal")
+        res, info = run_loop(spec, _POOL)
+        sf = _state_feedback(common["target"], run["y0"], run["params"], info["stop"])
+        metrics = loop_metrics(res.result, _theta(common["target"], run["params"]), info["T"],
+                               common["transient"], sf)
+        row.update(metrics)
+        row["status"] = "failed" if res.failed else "ok"
+        f = res.report["failure"]
+        row["error"] = "" if f is None else f"{f['fmu']} at t = {f['time']:.6g}: {f['message']}"
+    except Exception as exc:  # a run that fails is a result, not the end of the sweep
+        row.update({k: None for k in _metric_keys()})
+        row["diverged"] = True
+        row["status"] = "failed"
+        row["error"] = f"{type(exc).__name__}: {exc}"
+    row["wall_s"] = round(time.perf_counter() - t_start, 4)
+    return row
+
+
+def _read_done(path):
+    if not os.path.isfile(path):
+        return {}
+    with open(path, newline="") as fh:
+        return {r["run_id"]: r for r in csv.DictReader(fh)}
+
+
+def sweep(spec, out, scheduler=None, workers=2, progress=True):
+    """Run (or resume) a sweep into folder ``out``; returns the list of CSV rows (dicts).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    out : str
+    scheduler : str, optional
+        ``tcp://host:port`` of a dask.distributed scheduler; default: local processes.
+    workers : int
+        Local processes (ignored with a scheduler).
+    progress : bool
+        A tqdm progress bar on standard error.
+    """
+    from .closed_loop import ensure_fmus
+    os.makedirs(out, exist_ok=True)
+    ensure_fmus(spec.target, spec.fmu_dir)        # build once, before the workers start
+    runs = plan_runs(spec)
+    csv_path = os.path.join(out, "runs.csv")
+    done = _read_done(csv_path)
+    todo = [r for r in runs if r["run_id"] not in done]
+    fields = CSV_FIELDS(sorted(spec.params))
+    common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
+              "transient": spec.transient, "seed": spec.seed}
+    with open(os.path.join(out, "sweep.json"), "w") as fh:
+        json.dump(spec.to_dict(), fh, indent=2)
+    new_file = not os.path.isfile(csv_path)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep")
+    with open(csv_path, "a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+        if new_file:
+            writer.writeheader()
+            fh.flush()
+        for row in _execute(todo, common, scheduler, workers):
+            writer.writerow(row)
+            fh.flush()
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    rows = list(_read_done(csv_path).values())
+    summary = summarize(rows, spec)
+    with open(os.path.join(out, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    try:
+        heatmaps(rows, spec, out, summary["forward_euler_alpha_star"])
+    except ImportError:
+        pass
+    return rows
+
+
+def _execute(todo, common, scheduler, workers):
+    """Yield CSV rows as runs finish, on local processes or on a dask cluster."""
+    if not todo:
+        return
+    if scheduler:
+        from distributed import Client, as_completed
+        client = Client(scheduler)
+        try:
+            futures = [client.submit(run_one, r, common, pure=False) for r in todo]
+            for fut in as_completed(futures):
+                yield _row_of(fut.result, fut, todo, futures)
+        finally:
+            client.close()
+        return
+    from concurrent.futures import ProcessPoolExecutor, as_completed as cf_completed
+    import multiprocessing
+    ctx = multiprocessing.get_context("spawn")    # fresh interpreters: no inherited FMU libraries
+    with ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx) as ex:
+        futures = {ex.submit(run_one, r, common): r for r in todo}
+        for fut in cf_completed(futures):
+            try:
+                yield fut.result()
+            except Exception as exc:         # the worker process itself died
+                r = futures[fut]
+                row = {k: r[k] for k in CSV_FIELDS_HEAD if k in r}
+                row.update({f"param_{k}": v for k, v in r["params"].items()})
+                row.update({"status": "failed", "error": f"worker failed: {type(exc).__name__}: {exc}",
+                            "diverged": True})
+                yield row
+
+
+def _row_of(result, fut, todo, futures):
+    try:
+        return result()
+    except Exception as exc:
+        r = todo[futures.index(fut)]
+        row = {k: r[k] for k in CSV_FIELDS_HEAD if k in r}
+        row.update({f"param_{k}": v for k, v in r["params"].items()})
+        row.update({"status": "failed", "error": f"worker failed: {type(exc).__name__}: {exc}", "diverged": True})
+        return row
+
+
+def _num(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _ok(row, metric, tol):
+    diverged = str(row.get("diverged")) in ("True", "1", "true")
+    return not diverged and _num(row.get(metric)) <= tol
+
+
+def _group_key(row, names):
+    return tuple((k, row.get(k)) for k in ["method", "noise", "delay", "y0"] + [f"param_{n}" for n in names])
+
+
+def summarize(rows, spec):
+    """Windows of epsilon and largest T that meet the tolerance (see the module docstring for the keys)."""
+    from ..cli import load_example
+    from ..observer import forward_euler_limit
+    ex = load_example(spec.target)
+    alpha_star = forward_euler_limit(ex.design_defaults.get("alpha") or [float(math.comb(ex.plant.n, i))
+                                                                        for i in range(1, ex.plant.n + 1)])
+    names = sorted(spec.params)
+    groups = {}
+    for r in rows:
+        groups.setdefault(_group_key(r, names), []).append(r)
+    out_groups = []
+    metric, tol = spec.metric, spec.tolerance
+    for key, rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
+        by_T, by_eps = {}, {}
+        for r in rs:
+            by_T.setdefault(_num(r["T"]), []).append(r)
+            by_eps.setdefault(_num(r["epsilon"]), []).append(r)
+        window = {}
+        for T, rr in sorted(by_T.items()):
+            good = sorted(_num(r["epsilon"]) for r in rr if _ok(r, metric, tol))
+            window[f"{T:.6g}"] = {"eps_ok": good, "eps_min": good[0] if good else None,
+                                  "eps_max": good[-1] if good else None}
+        largest = {}
+        for eps, rr in sorted(by_eps.items()):
+            good = sorted(_num(r["T"]) for r in rr if _ok(r, metric, tol))
+            largest[f"{eps:.6g}"] = good[-1] if good else None
+        failed = sum(1 for r in rs if r.get("status") != "ok")
+        out_groups.append({"group": dict(key), "runs": len(rs), "failed": failed,
+                           "eps_window_by_T": window, "largest_T_by_eps": largest})
+    smallest = {}
+    for r in rows:
+        if _ok(r, metric, tol):
+            nz = f"{_num(r['noise']):.6g}"
+            smallest[nz] = min(smallest.get(nz, math.inf), _num(r["epsilon"]))
+    for nz in {f"{_num(r['noise']):.6g}" for r in rows}:
+        smallest.setdefault(nz, None)
+    return {"axes": spec.to_dict(), "metric": metric, "tolerance": tol,
+            "forward_euler_alpha_star": alpha_star, "groups": out_groups,
+            "smallest_eps_by_noise": dict(sorted(smallest.items()))}
+
+
+def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "sf_distance_y")):
+    """One PNG per metric and group: the metric over (epsilon, T), log colour scale, diverged marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.colors import LogNorm
+
+    names = sorted(spec.params)
+    groups = {}
+    for r in rows:
+        groups.setdefault(_group_key(r, names), []).append(r)
+    paths = []
+    for gi, (key, rs) in enumerate(sorted(groups.items(), key=lambda kv: str(kv[0]))):
+        label = ", ".join(f"{k}={v}" for k, v in key)
+        tag = "_".join(str(v) for _, v in key).replace(".", "p").replace("-", "m")
+        eps = sorted({_num(r["epsilon"]) for r in rs})
+        use_alpha = spec.T is None
+        ycol = "alpha" if use_alpha else "T"
+        ys = sorted({round(_num(r[ycol]), 12) for r in rs})
+        for metric in metrics:
+            Z = np.full((len(ys), len(eps)), np.nan)
+            D = np.zeros_like(Z, dtype=bool)
+            for r in rs:
+                i = ys.index(round(_num(r[ycol]), 12))
+                j = eps.index(_num(r["epsilon"]))
+                Z[i, j] = _num(r.get(metric))
+                D[i, j] = str(r.get("diverged")) in ("True", "1", "true")
+            fig, ax = plt.subplots(figsize=(6.4, 4.8))
+            ex = np.array(eps)
+            ey = np.array(ys)
+            xe = _edges(ex)
+            ye = _edges(ey)
+            shown = np.where(D | ~(Z > 0), np.nan, Z)          # diverged cells: grey, marked x
+            finite = shown[np.isfinite(shown)]
+            norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if finite.size and finite.min() < finite.max() else None
+            cmap = matplotlib.colormaps["viridis"].copy()
+            cmap.set_bad("0.8")
+            mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(shown), norm=norm, cmap=cmap, shading="flat")
+            fig.colorbar(mesh, ax=ax, label=metric)
+            for i in range(len(ys)):
+                for j in range(len(eps)):
+                    if D[i, j]:
+                        ax.plot(ex[j], ey[i], "rx", ms=8, mew=2)
+            xx = np.geomspace(xe[0], xe[-1], 50)
+            if use_alpha:
+                ax.axhline(alpha_star, color="w", ls="--", lw=2, label=f"forward-Euler limit alpha* = {alpha_star:.3g}")
+            else:
+                ax.plot(xx, alpha_star * xx, "w--", lw=2, label=f"forward-Euler limit T = {alpha_star:.3g} eps")
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlim(xe[0], xe[-1])
+            ax.set_ylim(ye[0], ye[-1])
+            ax.set_xlabel("epsilon")
+            ax.set_ylabel("alpha = T / epsilon" if use_alpha else "T (s)")
+            ax.set_title(f"{metric} ({label}); x: diverged", fontsize=9)
+            ax.legend(loc="lower right", fontsize=8)
+            fig.tight_layout()
+            path = os.path.join(out, f"heatmap_{metric}_{tag or gi}.png")
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+            paths.append(path)
+    return paths
+
+
+def _edges(v):
+    import numpy as np
+    v = np.asarray(v, dtype=float)
+    if v.size == 1:
+        return np.array([v[0] / 1.5, v[0] * 1.5])
+    lv = np.log(v)
+    mid = 0.5 * (lv[1:] + lv[:-1])
+    return np.exp(np.concatenate([[lv[0] - (mid[0] - lv[0])], mid, [lv[-1] + (lv[-1] - mid[-1])]]))
