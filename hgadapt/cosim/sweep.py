@@ -225,7 +225,7 @@ def _read_done(path):
 
 
 def sweep(spec, out, scheduler=None, workers=2, progress=True):
-    """Run (or resume) a sweep into folder ``out``; returns the list of CSV rows (dicts).
+    """Run (or resume) a sweep into folder ``out``; returns every row of ``runs.csv`` (dicts, numbers parsed).
 
     Parameters
     ----------
@@ -267,7 +267,7 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True):
                 bar.update(1)
     if bar is not None:
         bar.close()
-    rows = list(_read_done(csv_path).values())
+    rows = [_parse(r) for r in _read_done(csv_path).values()]
     summary = summarize(rows, spec)
     with open(os.path.join(out, "summary.json"), "w") as fh:
         json.dump(summary, fh, indent=2)
@@ -318,6 +318,24 @@ def _row_of(result, fut, todo, futures):
         row.update({f"param_{k}": v for k, v in r["params"].items()})
         row.update({"status": "failed", "error": f"worker failed: {type(exc).__name__}: {exc}", "diverged": True})
         return row
+
+
+def _parse(row):
+    """A CSV row with numbers as floats (delay as int), True/False as bools, empty as None."""
+    out = {}
+    for k, v in row.items():
+        if v in ("", None):
+            out[k] = None
+        elif v in ("True", "False"):
+            out[k] = v == "True"
+        elif k in ("run_id", "method", "status", "error"):
+            out[k] = v
+        else:
+            try:
+                out[k] = int(v) if k == "delay" else float(v)
+            except ValueError:
+                out[k] = v
+    return out
 
 
 def _num(v):
@@ -414,8 +432,7 @@ def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "
             shown = np.where(D | ~(Z > 0), np.nan, Z)          # diverged cells: grey, marked x
             finite = shown[np.isfinite(shown)]
             norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if finite.size and finite.min() < finite.max() else None
-            cmap = matplotlib.colormaps["viridis"].copy()
-            cmap.set_bad("0.8")
+            cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.8")
             mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(shown), norm=norm, cmap=cmap, shading="flat")
             fig.colorbar(mesh, ax=ax, label=metric)
             for i in range(len(ys)):
