@@ -160,7 +160,7 @@ def _controller_params(spec, n, p):
     return prm
 
 
-def run_loop(spec, pool=None):
+def run_loop(spec, pool=None, timing=False):
     """Run one :class:`LoopSpec`; returns ``(CosimRun, info)``.
 
     ``info`` has ``n``, ``p``, ``T``, ``stop``, ``paths``, ``theta`` (the true
@@ -224,7 +224,7 @@ def run_loop(spec, pool=None):
         if third and third.get("y_depends_on_u") is False:
             independent = [f"plant.{y_name}"] + [f"plant.{nm}" for nm in yd_names]
         master = Master(fmus, conns, T, record, seed=spec.seed, independent=independent)
-        run = master.run(stop, parameters=params, free=own)
+        run = master.run(stop, parameters=params, free=own, timing=timing)
     except Exception:
         for inst in fmus.values():
             try:

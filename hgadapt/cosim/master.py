@@ -259,7 +259,7 @@ class Master:
         self.rec_other = rec_other
 
     # ------------------------------------------------------------------- run
-    def run(self, stop_time, start_time=0.0, parameters=None, free=True, initialize=True):
+    def run(self, stop_time, start_time=0.0, parameters=None, free=True, initialize=True, timing=False):
         """Initialize every FMU with its parameters, step to ``stop_time``, and return a :class:`CosimRun`.
 
         Parameters
@@ -271,6 +271,10 @@ class Master:
             Terminate and free the FMUs at the end (False: leave them for ``fmi2Reset`` and reuse).
         initialize : bool
             False when the caller already initialized the FMUs.
+        timing : bool
+            Also measure the time inside each FMU's fmi2DoStep and its get/set calls
+            (report ``timing``: ``do_step_s`` and ``get_set_s``, seconds per FMU, and
+            ``loop_s``, the whole stepping loop), for the benchmark.
         """
         from ..result import Result
 
@@ -310,6 +314,10 @@ class Master:
                                        getattr(exc, "status", 3), str(exc)) from None
             collect(t0)
             ops, slots, buffers, rec_real, rec_bool, steppers = self._compile()
+            from time import perf_counter as clock
+            step_time = {n: 0.0 for n in self.fmus}
+            call_time = {n: 0.0 for n in self.fmus}
+            loop_start = clock()
             vals = [0.0] * len(slots)
             isfinite = math.isfinite
             gauss = rng.gauss
@@ -321,7 +329,12 @@ class Master:
                 for op in ops:
                     if op[0]:                                       # a read
                         _, fn, comp, vr, count, buf, targets, name = op
-                        res = fn(comp, vr, count, buf)
+                        if timing:
+                            c0 = clock()
+                            res = fn(comp, vr, count, buf)
+                            call_time[name] += clock() - c0
+                        else:
+                            res = fn(comp, vr, count, buf)
                         if res > 1:
                             raise _Failure(name, "fmi2GetReal", res, f"{name}: fmi2GetReal returned {STATUS[res]}")
                         for i, slot in targets:
@@ -338,7 +351,12 @@ class Master:
                                 x += gauss(0.0, noise)
                             buf[i] = x
                             vals[tslot] = x
-                        res = fn(comp, vr, count, buf)
+                        if timing:
+                            c0 = clock()
+                            res = fn(comp, vr, count, buf)
+                            call_time[name] += clock() - c0
+                        else:
+                            res = fn(comp, vr, count, buf)
                         if res > 1:
                             raise _Failure(name, "fmi2SetReal", res, f"{name}: fmi2SetReal returned {STATUS[res]}")
                 for ring, src in buffers:
@@ -356,7 +374,12 @@ class Master:
                 if k == n_steps:
                     break
                 for name, fn, comp in steppers:
-                    res = fn(comp, t, h, 1)
+                    if timing:
+                        c0 = clock()
+                        res = fn(comp, t, h, 1)
+                        step_time[name] += clock() - c0
+                    else:
+                        res = fn(comp, t, h, 1)
                     if res:
                         status_of[name] = max(status_of[name], res)
                         if res > 1:
@@ -364,6 +387,7 @@ class Master:
                                                                     f"returned {STATUS[res]}")
                 if len(messages) < 10000:
                     collect(t)
+            loop_s = clock() - loop_start
         except _Failure as f:
             if f.status is not None:
                 status_of[f.fmu] = f.status
@@ -391,6 +415,8 @@ class Master:
             meta["error"] = failure["message"]
         report = {"status": "failed" if failure else "ok", "steps": max(len(cols["time"]) - 1, 0),
                   "failure": failure, "messages": messages}
+        if timing and not failure:
+            report["timing"] = {"do_step_s": step_time, "get_set_s": call_time, "loop_s": loop_s}
         return CosimRun(Result.from_columns(arrays, meta), report)
 
     def _is_bool(self, col):
