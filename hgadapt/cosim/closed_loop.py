@@ -265,7 +265,7 @@ METRIC_KEYS = ("diverged", "rms_e", "max_e", "peak_u", "peak_v", "saturated_time
                "sf_distance_y", "sf_distance_theta")
 
 
-def loop_metrics(result, theta, T, transient, sf=None, divergence=100.0):
+def loop_metrics(result, theta, T, transient, sf=None, divergence=None):
     """The sweep's metrics of one run (keys :data:`METRIC_KEYS`).
 
     Parameters
@@ -281,8 +281,9 @@ def loop_metrics(result, theta, T, transient, sf=None, divergence=100.0):
     sf : Result, optional
         The continuous-time state-feedback solution (Theorem 2's benchmark); the
         distances are max |y - y_sf| and max ||theta_hat - theta_hat_sf|| over the run.
-    divergence : float
-        A run diverged when it failed, or when |e| exceeds this after the transient.
+    divergence : float, optional
+        A run diverged when it failed, or when |e| exceeds this after the transient;
+        default 1 + 10 max|y_r| (ten times the reference's size, plus one).
 
     Returns
     -------
@@ -320,6 +321,8 @@ def loop_metrics(result, theta, T, transient, sf=None, divergence=100.0):
         out["sf_distance_theta"] = float(np.sqrt(np.max(dth)))
     else:
         out["sf_distance_y"] = out["sf_distance_theta"] = None
+    if divergence is None:
+        divergence = 1.0 + 10.0 * float(np.max(np.abs(d["yr"])))
     if not out["diverged"] and not (math.isfinite(out["max_e"]) and out["max_e"] <= divergence):
         out["diverged"] = True
     return out

@@ -435,10 +435,13 @@ def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "
             cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.8")
             mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(shown), norm=norm, cmap=cmap, shading="flat")
             fig.colorbar(mesh, ax=ax, label=metric)
-            for i in range(len(ys)):
-                for j in range(len(eps)):
-                    if D[i, j]:
-                        ax.plot(ex[j], ey[i], "rx", ms=8, mew=2)
+            for r in rs:
+                i = ys.index(round(_num(r[ycol]), 12))
+                j = eps.index(_num(r["epsilon"]))
+                if D[i, j]:
+                    ax.plot(ex[j], ey[i], "rx", ms=8, mew=2)
+                elif _ok(r, spec.metric, spec.tolerance):
+                    ax.plot(ex[j], ey[i], "o", ms=4, mfc="w", mec="k")
             xx = np.geomspace(xe[0], xe[-1], 50)
             if use_alpha:
                 ax.axhline(alpha_star, color="w", ls="--", lw=2, label=f"forward-Euler limit alpha* = {alpha_star:.3g}")
@@ -450,7 +453,7 @@ def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "
             ax.set_ylim(ye[0], ye[-1])
             ax.set_xlabel("epsilon")
             ax.set_ylabel("alpha = T / epsilon" if use_alpha else "T (s)")
-            ax.set_title(f"{metric} ({label}); x: diverged", fontsize=9)
+            ax.set_title(f"{metric} ({label})\nx: diverged; o: {spec.metric} <= {spec.tolerance:g}", fontsize=9)
             ax.legend(loc="lower right", fontsize=8)
             fig.tight_layout()
             path = os.path.join(out, f"heatmap_{metric}_{tag or gi}.png")
