@@ -147,6 +147,13 @@ def test_third_party_plant_by_mapping_and_a_non_finite_output(fmu_dir, prepared,
     assert run.failed and f["fmu"] == "plant" and f["status"] == "non-finite output"
     assert "plant.position turned non-finite" in f["message"]
     assert len(run.result) == 500 and np.all(np.isfinite(run.result["y"]))
+    # Fatal: the master stops, calls nothing more on that FMU, and frees the others.
+    mapping["parameters"].update({"nan_after": 1e300, "fatal_after": 0.2})
+    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, plant_fmu=mapping))
+    f = run.report["failure"]
+    assert run.failed and f["fmu"] == "plant" and f["status"] == "Fatal"
+    assert any("gave up" in line for line in f["log"])
+    assert len(run.result) == 200
 
 
 def test_noise_is_seeded_and_reaches_only_the_measurement(fmu_dir):
