@@ -326,39 +326,30 @@ class Master:
             rec_slots = [slot for _, slot in rec_real]
             for k in range(n_steps + 1):
                 t = t0 + k * h
-                for op in ops:
-                    if op[0]:                                       # a read
-                        _, fn, comp, vr, count, buf, targets, name = op
-                        if timing:
-                            c0 = clock()
-                            res = fn(comp, vr, count, buf)
-                            call_time[name] += clock() - c0
-                        else:
-                            res = fn(comp, vr, count, buf)
-                        if res > 1:
-                            raise _Failure(name, "fmi2GetReal", res, f"{name}: fmi2GetReal returned {STATUS[res]}")
-                        for i, slot in targets:
-                            x = buf[i]
-                            if not isfinite(x):
-                                raise _Failure(name, "fmi2GetReal", None,
-                                               f"output {slots[slot]} turned non-finite ({x}) at t = {t:.9g}")
-                            vals[slot] = x
-                    else:                                           # a set
-                        _, fn, comp, vr, count, buf, sources, name = op
-                        for i, (src, ring, noise, tslot) in enumerate(sources):
+                for is_read, fn, comp, vr, count, buf, items, name in ops:
+                    if not is_read:                                 # a set: gather what the connections carry
+                        for i, (src, ring, noise, tslot) in enumerate(items):
                             x = vals[src] if ring is None else ring[0]
                             if noise:
                                 x += gauss(0.0, noise)
                             buf[i] = x
                             vals[tslot] = x
-                        if timing:
-                            c0 = clock()
-                            res = fn(comp, vr, count, buf)
-                            call_time[name] += clock() - c0
-                        else:
-                            res = fn(comp, vr, count, buf)
-                        if res > 1:
-                            raise _Failure(name, "fmi2SetReal", res, f"{name}: fmi2SetReal returned {STATUS[res]}")
+                    if timing:
+                        c0 = clock()
+                        res = fn(comp, vr, count, buf)
+                        call_time[name] += clock() - c0
+                    else:
+                        res = fn(comp, vr, count, buf)
+                    if res > 1:
+                        what = "fmi2GetReal" if is_read else "fmi2SetReal"
+                        raise _Failure(name, what, res, f"{name}: {what} returned {STATUS[res]}")
+                    if is_read:
+                        for i, slot in items:
+                            x = buf[i]
+                            if not isfinite(x):
+                                raise _Failure(name, "fmi2GetReal", None,
+                                               f"output {slots[slot]} turned non-finite ({x}) at t = {t:.9g}")
+                            vals[slot] = x
                 for ring, src in buffers:
                     ring.pop(0)
                     ring.append(vals[src])
