@@ -18,7 +18,7 @@ import math
 import numbers
 import random
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable
 
 from .errors import PlantError
 from .parameter_set import Ball, Hypercube

@@ -255,7 +255,7 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
     prm.update(params or {})
     xi = list(physical.initial_state(y0) if xi0 is None else xi0)
     steps = int(round(t_end / T))
-    n, m, p = design.n, design.m, design.p
+    n, p = design.n, design.p
     w = list(reference.initial_state())
     disc = reference.discrete(T) if reference.n_states else None
     h = T / substeps

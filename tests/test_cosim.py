@@ -9,7 +9,6 @@ import pytest
 from hgadapt.cosim.closed_loop import LoopSpec, loop_metrics, run_loop
 from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.cosim.master import AlgebraicLoopError, Connection, Master
-from hgadapt.examples import get_example
 from hgadapt.physical import rk4_step
 from hgadapt.sampled import SampledController, simulate_sampled
 from hgadapt.simulate import simulate

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hgadapt import Box, DesignError, Hypercube, IOPlant, LevelSet, design, gain_from_poles
+from hgadapt import Box, DesignError, gain_from_poles
 from hgadapt.observer import ObserverDiscretization, forward_euler_limit, observer_poles
 
 

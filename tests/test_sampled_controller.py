@@ -20,7 +20,7 @@ def drive(ctrl, ys, t0=0.0):
 def test_nan_measurement_never_reaches_u(d3):
     c = SampledController(d3, 1e-3)
     drive(c, [1.0] * 50)
-    u_before, v_before, th_before = c.u, c.v, list(c.theta_hat)
+    v_before, th_before = c.v, list(c.theta_hat)
     out = drive(c, [math.nan, math.inf, -math.inf], t0=50e-3)
     assert all(math.isfinite(u) and math.isfinite(v) for u, v in out)
     assert out[0][1] == v_before and c.measurement_invalid and c.invalid_samples == 3

@@ -289,7 +289,6 @@ class Master:
         rng = random.Random(self.seed)
         cols = {"time": []}
         cols.update({c: [] for c in self.record})
-        values = {}
         failure = None
         messages = []
         seen = {n: 0 for n in self.fmus}

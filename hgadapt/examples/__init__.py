@@ -11,7 +11,6 @@ and the design choices of the paper, each overridable::
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
 
 from ..errors import DesignError
 
