@@ -10,6 +10,7 @@ kept in :attr:`FMUInstance.messages` instead of printed.  Needs fmpy
 from __future__ import annotations
 
 import itertools
+import os
 import weakref
 from ctypes import byref
 
@@ -85,6 +86,9 @@ class FMUInstance:
         self.vr = {n: v.valueReference for n, v in self.variables.items()}
         self.messages = []
         _REGISTRY[self.name] = self
+        if logging:
+            # Every message reaches us through the logger: hgadapt's FMUs need not copy errors to stderr.
+            os.environ["HGADAPT_FMU_STDERR"] = "0"
         cb = _callbacks()
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,

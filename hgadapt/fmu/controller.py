@@ -49,7 +49,8 @@ latest sampling instant.
 So a master that sets y(t_k) and the reference at t_k, then reads u, gets the
 control for [t_k, t_k + h) computed from y(t_k): no computation delay.  A Jacobi
 master that reads every output before setting any input sees u one sampling
-period late.  ModelStructure declares exactly these dependencies; with the plant
+period late when m = 0 (u = v depends on y(t_k)), and on time when m > 0 (u = z_1
+is a state).  ModelStructure declares exactly these dependencies; with the plant
 FMUs (whose y does not depend on u) there is no algebraic loop.
 
 Measurements that are NaN or infinite are refused sample by sample: the held

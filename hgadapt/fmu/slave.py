@@ -20,7 +20,9 @@ What pythonfmu leaves to the model, and this class supplies once:
   reason) until ``fmi2Reset``.
 - **Errors are never silent.**  pythonfmu passes log messages to the host only when
   it instantiated the FMU with ``loggingOn`` (or called ``fmi2SetDebugLogging``);
-  error messages therefore also go to the process's standard error.  Setting a fixed parameter after initialization
+  error messages therefore also go to the process's standard error, unless the
+  environment variable ``HGADAPT_FMU_STDERR`` is ``0`` (hgadapt's own master sets it
+  in its processes: it receives every message through the logger).  Setting a fixed parameter after initialization
   is refused and logged; the value is not changed.
 - **The model description tells the truth**: units (with their
   ``UnitDefinitions``) and descriptions on every variable, ``ModelStructure``
@@ -40,6 +42,7 @@ optionally ``_first_step(h)`` and ``_before_get()``.
 from __future__ import annotations
 
 import math
+import os
 import sys
 from xml.etree.ElementTree import SubElement
 
@@ -182,10 +185,11 @@ class HgadaptSlave(Fmi2Slave):
         # pythonfmu delivers log messages only to a host that enabled logging; errors also go
         # to the process's standard error so that a refused call is never silent.
         self.log(msg, Fmi2Status.error)
-        try:
-            sys.stderr.write(f"[{self.instance_name}] error: {msg}\n")
-        except Exception:
-            pass
+        if os.environ.get("HGADAPT_FMU_STDERR", "1") != "0":
+            try:
+                sys.stderr.write(f"[{self.instance_name}] error: {msg}\n")
+            except Exception:
+                pass
 
     def log_warning(self, msg):
         self.log(msg, Fmi2Status.warning)
