@@ -152,7 +152,7 @@ class FMUPool:
         self.free.setdefault(path, []).append(inst)
 
 
-def _controller_params(spec, n, p):
+def _controller_params(spec):
     prm = {"sampling_period": 0.0, "observer_method": spec.method, "state_feedback": spec.mode == "state"}
     if spec.epsilon is not None:
         prm["epsilon"] = float(spec.epsilon)
@@ -163,12 +163,10 @@ def _controller_params(spec, n, p):
 def run_loop(spec, pool=None, timing=False):
     """Run one :class:`LoopSpec`; returns ``(CosimRun, info)``.
 
-    ``info`` has ``n``, ``p``, ``T``, ``stop``, ``paths``, ``theta`` (the true
-    parameters, for the metrics) and ``example`` (the catalogue entry or the user's).
-    Failures of the run are in the CosimRun's report, not raised.
+    ``info`` has ``n``, ``p``, ``T`` (the sampling period = communication step),
+    ``stop`` and ``paths`` (the three FMUs).  Failures of the run are in the
+    CosimRun's report, not raised; bad specifications raise HgadaptError.
     """
-    from ..fmu.source import read_data  # noqa: F401  (documentation of where the data comes from)
-
     if spec.mode not in ("output", "state"):
         raise HgadaptError(f"mode must be 'output' or 'state', got {spec.mode!r}")
     paths = ensure_fmus(spec.target, spec.fmu_dir)
@@ -214,10 +212,9 @@ def run_loop(spec, pool=None, timing=False):
         record.update({nm: f"reference.{nm}" for nm in yr_names[1:]})
         record.update({f"y_d{k}": f"plant.{nm}" for k, nm in enumerate(yd_names, start=1)})
         record.update({"y_measured": "controller.y"})
-    if full:
         for flag in ("v_saturated", "phi_saturated", "projecting", "measurement_invalid"):
             record[flag] = f"controller.{flag}"
-    params = {"controller": _controller_params(spec, n, p), "plant": plant_params,
+    params = {"controller": _controller_params(spec), "plant": plant_params,
               "reference": dict(spec.reference)}
     try:
         independent = ()
