@@ -119,7 +119,7 @@ def cmd_build(args):
 
 
 COSIM_KEYS = ("target", "fmu_dir", "epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode",
-              "record", "controller", "plant", "reference", "plant_fmu")
+              "record", "observer_start", "controller", "plant", "reference", "plant_fmu")
 
 
 def load_config(path):
@@ -152,7 +152,7 @@ def cmd_cosim(args):
     from .cosim.closed_loop import LoopSpec, loop_metrics, run_loop
     from .cosim.sweep import _state_feedback, _theta
     kw = load_config(args.target) if args.target.endswith(".toml") else {"target": args.target}
-    for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode"):
+    for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start"):
         value = getattr(args, key)
         if value is not None:
             kw[key] = value
@@ -217,7 +217,8 @@ def cmd_sweep(args):
                      method=parse_axis(args.method, str, "method"), noise=parse_axis(args.noise, name="noise"),
                      delay=parse_axis(args.delay, int, "delay"), y0=parse_axis(args.y0, name="y0"),
                      params=params, stop=args.stop, transient=args.transient, metric=args.metric,
-                     tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus)
+                     tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
+                     observer_start=args.observer_start)
     rows = sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, progress=not args.no_progress)
     with open(os.path.join(args.out, "summary.json")) as fh:
         summary = json.load(fh)
@@ -270,6 +271,8 @@ def build_parser():
     c.add_argument("--seed", type=int, help="noise seed")
     c.add_argument("--y0", type=float, help="initial plant output")
     c.add_argument("--mode", choices=("output", "state"), help="output (observer) or state feedback")
+    c.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"),
+                   help="observer start: e_hat(0) = 0 (default) or the true initial error (no peaking)")
     c.add_argument("--fmus", help="FMU folder (default build/; built there when missing)")
     c.add_argument("--out", help="output folder (default cosim_<target>/)")
     c.set_defaults(func=cmd_cosim)
@@ -283,6 +286,8 @@ def build_parser():
     w.add_argument("--delay", default="0", help="computation delays in steps, comma list")
     w.add_argument("--y0", default="0", help="initial outputs, comma list")
     w.add_argument("--param", action="append", help="plant parameter axis NAME=AXIS (repeatable)")
+    w.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"), default="zero",
+                   help="observer start: e_hat(0) = 0 (default) or the true initial error")
     w.add_argument("--stop", type=float, default=10.0, help="run length in s (default 10)")
     w.add_argument("--transient", type=float, default=4.0, help="tracking measured after this time (default 4 s)")
     w.add_argument("--metric", default="rms_e", help="metric the windows test (default rms_e)")

@@ -194,3 +194,21 @@ def test_loop_metrics(fmu_dir, prepared):
     assert m["peak_v"] <= prepared["example3"].design.S + 1e-12 and not m["diverged"]
     assert m["saturated_time"] == pytest.approx(1e-3 * np.count_nonzero(run.result["v_saturated"]))
     assert 0 < m["sf_distance_y"] < 0.5
+
+
+def test_observer_started_at_the_true_error_removes_the_kick(fmu_dir, prepared, third_party):
+    """Example 3 from y(0) = 0: q(0) = 0 against e_2(0) = -0.1 kicks the loop for every epsilon;
+    started at the true initial error the distance to state feedback shrinks with epsilon."""
+    ex = prepared["example3"].example
+    sf = simulate(prepared["example3"].design, ex.physical, ex.theta, ex.reference, t_end=4.0, mode="state")
+    dist = {}
+    for start in ("zero", "consistent"):
+        for eps in (0.02, 0.01):
+            run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, epsilon=eps, T=2e-4, stop=4.0,
+                                       observer_start=start, record="minimal"))
+            dist[(start, eps)] = loop_metrics(run.result, ex.theta, 2e-4, 2.0, sf)["sf_distance_y"]
+    assert dist[("zero", 0.01)] > 0.03 and dist[("zero", 0.02)] > 0.03
+    assert dist[("consistent", 0.01)] < 0.6 * dist[("consistent", 0.02)] < 0.01
+    with pytest.raises(Exception, match="needs hgadapt's own plant FMU"):
+        run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, observer_start="consistent",
+                          plant_fmu={"path": third_party, "y": "position", "u": "force"}))

@@ -60,6 +60,11 @@ class LoopSpec:
         A third-party plant: ``path``, ``y``, ``u``, optional ``y_d`` (list), ``parameters``,
         ``y_depends_on_u`` (default: what its ModelStructure says; false declares y and
         y_d independent of u at the same instant, as for any plant of relative degree >= 1).
+    observer_start : {"zero", "consistent"}
+        ``zero``: the observer starts at e_hat(0) = 0 (it peaks when e(0) != 0);
+        ``consistent``: at the true initial error of our plant FMU started at rest at
+        y0 (:func:`hgadapt.simulate.consistent_q0`), which removes the peaking.  Not
+        for a third-party plant (its initial state is not known here).
     record : {"full", "minimal"}
         ``full``: every signal, the true errors e_2.. and all flags; ``minimal`` (what a
         sweep's metrics need, and faster: no Boolean reads): y, yr, u, v, theta_hat;
@@ -82,6 +87,7 @@ class LoopSpec:
     reference: dict = field(default_factory=dict)
     plant_fmu: dict = None
     record: str = "full"
+    observer_start: str = "zero"
 
     def to_dict(self):
         return asdict(self)
@@ -152,10 +158,24 @@ class FMUPool:
         self.free.setdefault(path, []).append(inst)
 
 
-def _controller_params(spec):
+def _controller_params(spec, n):
     prm = {"sampling_period": 0.0, "observer_method": spec.method, "state_feedback": spec.mode == "state"}
     if spec.epsilon is not None:
         prm["epsilon"] = float(spec.epsilon)
+    if spec.observer_start == "consistent":
+        if spec.plant_fmu:
+            raise HgadaptError("observer_start = 'consistent' needs hgadapt's own plant FMU "
+                               "(the initial state of a third-party plant is not known); set e_hat0_* instead")
+        from ..cli import load_example
+        ex = load_example(spec.target)
+        prm_plant = dict(ex.physical.params)
+        prm_plant.update(spec.plant)
+        xi0 = ex.physical.initial_state(float(spec.y0))
+        x = ex.physical.io_state(list(xi0), [0.0] * ex.plant.m, prm_plant)
+        yR = ex.reference.output(0.0, ex.reference.initial_state())
+        prm.update({f"e_hat0_{i + 1}": float(x[i] - yR[i]) for i in range(n)})
+    elif spec.observer_start != "zero":
+        raise HgadaptError(f"observer_start must be 'zero' or 'consistent', got {spec.observer_start!r}")
     prm.update(spec.controller)
     return prm
 
@@ -214,7 +234,7 @@ def run_loop(spec, pool=None, timing=False):
         record.update({"y_measured": "controller.y"})
         for flag in ("v_saturated", "phi_saturated", "projecting", "measurement_invalid"):
             record[flag] = f"controller.{flag}"
-    params = {"controller": _controller_params(spec), "plant": plant_params,
+    params = {"controller": _controller_params(spec, n), "plant": plant_params,
               "reference": dict(spec.reference)}
     try:
         independent = ()

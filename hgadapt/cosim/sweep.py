@@ -87,11 +87,13 @@ class SweepSpec:
         metric <= tolerance).
     seed : int
     fmu_dir : str
+    observer_start : {"zero", "consistent"}
+        See :class:`~hgadapt.cosim.closed_loop.LoopSpec`.
     """
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
-                 metric="rms_e", tolerance=0.01, seed=0, fmu_dir="build"):
+                 metric="rms_e", tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero"):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
         self.target, self.fmu_dir = target, fmu_dir
@@ -105,6 +107,9 @@ class SweepSpec:
         self.params = {k: [float(x) for x in v] for k, v in (params or {}).items()}
         self.stop, self.transient = float(stop), float(transient)
         self.metric, self.tolerance, self.seed = metric, float(tolerance), int(seed)
+        if observer_start not in ("zero", "consistent"):
+            raise HgadaptError(f"observer_start must be 'zero' or 'consistent', got {observer_start!r}")
+        self.observer_start = observer_start
         from ..observer import METHODS
         bad = [m for m in self.method if m not in METHODS]
         if bad:
@@ -120,7 +125,7 @@ class SweepSpec:
     def to_dict(self):
         return {k: getattr(self, k) for k in ("target", "epsilon", "T", "alpha", "method", "noise", "delay",
                                               "y0", "params", "stop", "transient", "metric", "tolerance",
-                                              "seed")}
+                                              "seed", "observer_start")}
 
 
 CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay", "y0"]
@@ -146,7 +151,8 @@ def plan_runs(spec):
         T = s if spec.T is not None else float(f"{s * eps:.9g}")
         run = {"epsilon": eps, "T": T, "alpha": T / eps, "method": method, "noise": noise, "delay": delay,
                "y0": y0, "params": dict(zip(names, pv))}
-        key = json.dumps([spec.target, spec.stop, spec.transient, spec.seed, run], sort_keys=True)
+        key = json.dumps([spec.target, spec.stop, spec.transient, spec.seed, spec.observer_start, run],
+                         sort_keys=True)
         run["run_id"] = hashlib.sha1(key.encode()).hexdigest()[:12]
         runs.append(run)
     return runs
@@ -199,7 +205,8 @@ def run_one(run, common):
             _POOL = FMUPool()
         spec = LoopSpec(target=common["target"], fmu_dir=common["fmu_dir"], epsilon=run["epsilon"], T=run["T"],
                         stop=common["stop"], method=run["method"], delay=run["delay"], noise=run["noise"],
-                        seed=common["seed"], y0=run["y0"], plant=dict(run["params"]), record="minimal")
+                        seed=common["seed"], y0=run["y0"], plant=dict(run["params"]), record="minimal",
+                        observer_start=common.get("observer_start", "zero"))
         res, info = run_loop(spec, _POOL)
         sf = _state_feedback(common["target"], run["y0"], run["params"], info["stop"])
         metrics = loop_metrics(res.result, _theta(common["target"], run["params"]), info["T"],
@@ -247,7 +254,7 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True):
     todo = [r for r in runs if r["run_id"] not in done]
     fields = CSV_FIELDS(sorted(spec.params))
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
-              "transient": spec.transient, "seed": spec.seed}
+              "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start}
     with open(os.path.join(out, "sweep.json"), "w") as fh:
         json.dump(spec.to_dict(), fh, indent=2)
     new_file = not os.path.isfile(csv_path)
