@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 
-from .errors import DesignError, SimulationError
+from .errors import DesignError
 
 __all__ = ["SampledController"]
 
@@ -286,9 +286,4 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
             w = [sum(a * b for a, b in zip(row, w)) + bd * r for row, bd in zip(Ad, Bd)]
     meta = {"mode": mode, "T": T, "method": method, "epsilon": ctrl.observer.epsilon,
             "theta": list(theta), "param_names": list(design.plant.param_names), "substeps": substeps}
-    if error:
-        meta["error"] = error
-    result = rec.result(meta)
-    if error:
-        raise SimulationError(error, partial=result)
-    return result
+    return rec.result(meta, error)

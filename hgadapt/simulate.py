@@ -81,10 +81,22 @@ class Recorder:
         c["v_saturated"].append(bool(v_saturated))
         c["phi_saturated"].append(bool(phi_saturated))
 
-    def result(self, meta):
+    def result(self, meta, error=None):
+        """The rows as a Result; with ``error``, record it in the metadata and raise it.
+
+        Raises
+        ------
+        SimulationError
+            When ``error`` is given; its ``partial`` is the result of the rows so far.
+        """
         arrays = {k: np.array(v, dtype=bool if k.endswith("saturated") else float)
                   for k, v in self.cols.items()}
-        return Result.from_columns(arrays, meta)
+        if error:
+            meta = dict(meta, error=error)
+        result = Result.from_columns(arrays, meta)
+        if error:
+            raise SimulationError(error, partial=result)
+        return result
 
 
 def simulate(design, physical, theta, reference, *, t_end, mode="output", xi0=None, y0=0.0,
@@ -238,9 +250,4 @@ def simulate(design, physical, theta, reference, *, t_end, mode="output", xi0=No
         # wave's convention), so that recorded signals at a breakpoint are those after it.
         xi, z, q, th, w, yR, x, e_true, e_used, v, thdot, vs, ps = evaluate(t, Xr, None)
         rec.add(t, f_out(xi), yR[0], z[0] if m else v, v, th, e_true, e_used, vs, ps)
-    if error:
-        meta["error"] = error
-    result = rec.result(meta)
-    if error:
-        raise SimulationError(error, partial=result)
-    return result
+    return rec.result(meta, error)
