@@ -132,6 +132,12 @@ class ReferenceModel:
     def breakpoints(self, t0, t1):
         return self.command.breakpoints(t0, t1)
 
+    @staticmethod
+    def advance(w, disc, r):
+        """w_{k+1} = Ad w_k + Bd r with ``disc = (Ad, Bd)`` from :meth:`discrete`; plain floats."""
+        Ad, Bd = disc
+        return [sum(a * b for a, b in zip(row, w)) + bd * r for row, bd in zip(Ad, Bd)]
+
     def discrete(self, T):
         """Exact zero-order-hold step matrices (Ad, Bd) of the reference state for period T.
 

@@ -281,9 +281,7 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
             xi = rk4_step(physical.rhs, xi, u, prm, h)
         ctrl.advance()
         if disc is not None:
-            Ad, Bd = disc
-            r = reference.command(tc)
-            w = [sum(a * b for a, b in zip(row, w)) + bd * r for row, bd in zip(Ad, Bd)]
+            w = reference.advance(w, disc, reference.command(tc))
     meta = {"mode": mode, "T": T, "method": method, "epsilon": ctrl.observer.epsilon,
             "theta": list(theta), "param_names": list(design.plant.param_names), "substeps": substeps}
     return rec.result(meta, error)

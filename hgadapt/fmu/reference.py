@@ -120,8 +120,8 @@ class ReferenceSlave(HgadaptSlave):
                 segments = [(ref.discrete(b - a), ref.command(0.5 * (a + b)))
                             for a, b in zip(edges[:-1], edges[1:]) if b > a]
             w = self.w
-            for (Ad, Bd), r in segments:
-                w = [sum(a * b for a, b in zip(row, w)) + bd * r for row, bd in zip(Ad, Bd)]
+            for disc, r in segments:
+                w = ref.advance(w, disc, r)
             self.w = w
         self._cache = (None, None)
         return True
