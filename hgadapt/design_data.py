@@ -62,6 +62,8 @@ def check_gamma(gamma, p):
     if len(G) != p or any(len(r) != p for r in G):
         raise DesignError(f"Gamma must be {p} x {p}, got {len(G)} rows")
     for i in range(p):
+        check_positive(f"gamma_{i + 1}", G[i][i])      # the adaptation gains, by name
+    for i in range(p):
         for j in range(p):
             if not math.isfinite(G[i][j]):
                 raise DesignError(f"Gamma[{i + 1}][{j + 1}] = {G[i][j]} is not finite")
@@ -125,7 +127,8 @@ class DesignData(PlantSizes):
         self.adapt = [bool(v) for v in a]
         th = _vector("theta_hat0", theta_hat0, p)
         if not plant.omega.contains(th, tol=1e-12):
-            raise DesignError(f"theta_hat0 = {th} lies outside Omega {plant.omega.to_dict()}: start it inside Omega")
+            raise DesignError(f"theta_hat0 = {th} is refused: it lies outside Omega {plant.omega.to_dict()}; "
+                              "start the estimate inside Omega")
         self.theta_hat0 = th
 
     @classmethod

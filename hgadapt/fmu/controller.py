@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import math
 
-from ..design_data import DesignData, check_positive
+from ..design_data import DesignData
 from ..errors import DesignError
 from ..observer import METHODS
 from ..sampled import SampledController
@@ -172,31 +172,29 @@ class ControllerSlave(HgadaptSlave):
         return tuple(v for k, v in self.values.items() if k in self._fixed)
 
     def _make_controller(self, T):
-        """A SampledController from the current parameter values; DesignError names a bad one."""
+        """A SampledController from the current parameter values; DesignError names a bad one.
+
+        epsilon, S, the S_i, the gamma_i and theta_hat0 are checked by DesignData; what
+        only the FMU has (the method, the sampling period, the observer start) is checked here.
+        """
         val = self.values
         p, n = self.p, self.n
-        eps = check_positive("epsilon", val["epsilon"])
         method = val["observer_method"]
         if method not in METHODS:
             raise DesignError(f"observer_method = {method!r} is refused: choose one of {', '.join(METHODS)}")
         ts = float(val["sampling_period"])
         if not (math.isfinite(ts) and ts >= 0.0):
             raise DesignError(f"sampling_period = {ts!r} is refused: it must be >= 0 (0: every step)")
-        gamma = [list(row) for row in self.base.gamma]
-        for i in range(p):
-            gamma[i][i] = check_positive(f"gamma_{i + 1}", val[f"gamma_{i + 1}"])
-        S_i = [check_positive(f"S_{i + 1}", val[f"S_{i + 1}"]) for i in range(p)]
-        th0 = [float(val[f"theta_hat0_{i + 1}"]) for i in range(p)]
-        if not self.plant.omega.contains(th0):
-            raise DesignError(f"theta_hat0 = {th0} is refused: it lies outside Omega "
-                              f"{self.plant.omega.to_dict()}; start the estimate inside Omega")
         e0 = [float(val[f"e_hat0_{i + 1}"]) for i in range(n)]
         if not all(math.isfinite(v) for v in e0):
             raise DesignError(f"e_hat0 = {e0} is refused: the initial estimate must be finite")
-        data = DesignData(self.plant, self.base.K, self.base.Pb, check_positive("S", val["S"]), S_i,
-                          gamma, self.base.alpha, eps, [bool(val[f"adapt_{i + 1}"]) for i in range(p)],
-                          th0, name=self.base.name)
-        q0 = [e0[i] * eps ** i for i in range(n)]
+        gamma = [list(row) for row in self.base.gamma]
+        for i in range(p):
+            gamma[i][i] = val[f"gamma_{i + 1}"]
+        data = DesignData(self.plant, self.base.K, self.base.Pb, val["S"], [val[f"S_{i + 1}"] for i in range(p)],
+                          gamma, self.base.alpha, val["epsilon"], [bool(val[f"adapt_{i + 1}"]) for i in range(p)],
+                          [val[f"theta_hat0_{i + 1}"] for i in range(p)], name=self.base.name)
+        q0 = [e0[i] * data.epsilon ** i for i in range(n)]
         mode = "state" if val["state_feedback"] else "output"
         return SampledController(data, T, method=method, mode=mode, q0=q0)
 
