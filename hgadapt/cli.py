@@ -22,13 +22,18 @@ import sys
 
 from .errors import HgadaptError
 
-__all__ = ["main", "load_example"]
+__all__ = ["main", "load_example", "is_design_file"]
+
+
+def is_design_file(spec):
+    """True when ``spec`` names a user's design file rather than a catalogue example."""
+    return str(spec).endswith(".py") or os.path.sep in str(spec)
 
 
 def load_example(spec):
     """A catalogue example by name, or the ``make()`` of a user's Python file."""
     from .examples import EXAMPLES, get_example
-    if spec.endswith(".py") or os.path.sep in spec:
+    if is_design_file(spec):
         if not os.path.isfile(spec):
             raise HgadaptError(f"design file {spec!r} does not exist")
         name = "hgadapt_user_" + os.path.splitext(os.path.basename(spec))[0]

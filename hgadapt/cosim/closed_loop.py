@@ -17,6 +17,7 @@ theta_hat_*, e_1.., e_hat_*, v_saturated, phi_saturated``) and its metrics.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -26,7 +27,7 @@ from ..errors import HgadaptError
 from .fmu import FMUInstance
 from .master import Connection, Master
 
-__all__ = ["LoopSpec", "run_loop", "ensure_fmus", "FMUPool", "loop_metrics", "METRIC_KEYS"]
+__all__ = ["LoopSpec", "run_loop", "ensure_fmus", "FMUPool", "loop_metrics", "METRIC_KEYS", "example_of"]
 
 
 @dataclass
@@ -93,10 +94,24 @@ class LoopSpec:
         return asdict(self)
 
 
+@functools.lru_cache(maxsize=32)
+def _cached_example(target, mtime):
+    from ..cli import load_example
+    return load_example(target)
+
+
+def example_of(target):
+    """The Example of a target, loaded once per process (a design file again when it changed)."""
+    from ..cli import is_design_file
+    mtime = os.path.getmtime(target) if is_design_file(target) and os.path.isfile(target) else None
+    return _cached_example(target, mtime)
+
+
 def _names(target):
+    from ..cli import is_design_file
     from ..fmu.build import _resolve
-    if target.endswith(".py") or os.path.sep in target:
-        _, name, _, _ = _resolve(target)
+    if is_design_file(target):
+        _, name, _, _ = _resolve(target, load=example_of)
         return f"user_{name}"
     key = str(target).lower().replace("-", "").replace("_", "")
     return {"ex1": "example1", "ex2": "example2", "ex3": "example3"}.get(key, key)
@@ -134,7 +149,8 @@ class FMUPool:
     """FMU instances kept per process and reused with ``fmi2Reset`` (fmpy's advice for sweeps)."""
 
     def __init__(self):
-        self.free = {}
+        self.free = {}      # path -> instances ready for reuse
+        self.unzip = {}     # path -> the folder it was extracted to (extract once per process)
 
     def acquire(self, path, name):
         """A fresh-state instance of the FMU at ``path``: a pooled one after fmi2Reset, or a new one."""
@@ -147,9 +163,8 @@ class FMUPool:
                 return inst
             except Exception:
                 inst.broken = True
-        unzip = getattr(self, "_unzip", {}).get(path)
-        inst = FMUInstance(path, name, unzip_dir=unzip)
-        self.__dict__.setdefault("_unzip", {})[path] = inst.unzip_dir
+        inst = FMUInstance(path, name, unzip_dir=self.unzip.get(path))
+        self.unzip[path] = inst.unzip_dir
         return inst
 
     def release(self, path, inst):
@@ -166,8 +181,7 @@ def _controller_params(spec, n):
         if spec.plant_fmu:
             raise HgadaptError("observer_start = 'consistent' needs hgadapt's own plant FMU "
                                "(the initial state of a third-party plant is not known); set e_hat0_* instead")
-        from ..cli import load_example
-        ex = load_example(spec.target)
+        ex = example_of(spec.target)
         prm_plant = dict(ex.physical.params)
         prm_plant.update(spec.plant)
         xi0 = ex.physical.initial_state(float(spec.y0))

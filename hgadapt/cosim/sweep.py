@@ -166,9 +166,9 @@ def _state_feedback(target, y0, params, stop):
     """The continuous-time state-feedback solution (Theorem 2's benchmark), cached per process."""
     key = (target, y0, tuple(sorted(params.items())), stop)
     if key not in _SF_CACHE:
-        from ..cli import load_example
         from ..simulate import simulate
-        ex = load_example(target)
+        from .closed_loop import example_of
+        ex = example_of(target)
         prm = dict(ex.physical.params)
         prm.update(params)
         d = ex.design()
@@ -181,9 +181,11 @@ def _state_feedback(target, y0, params, stop):
 
 
 def _theta(target, params):
-    from ..cli import load_example
-    ex = load_example(target)
-    if params and not (target.endswith(".py") or os.path.sep in target):
+    """The true parameters (input-output form) of the target with the plant parameters ``params``."""
+    from ..cli import is_design_file
+    from .closed_loop import example_of
+    ex = example_of(target)
+    if params and not is_design_file(target):
         from ..examples import get_example
         try:
             return list(get_example(target, **params).theta)
@@ -363,9 +365,9 @@ def _group_key(row, names):
 
 def summarize(rows, spec):
     """Windows of epsilon and largest T that meet the tolerance (see the module docstring for the keys)."""
-    from ..cli import load_example
     from ..observer import forward_euler_limit
-    ex = load_example(spec.target)
+    from .closed_loop import example_of
+    ex = example_of(spec.target)
     alpha_star = forward_euler_limit(ex.design_defaults.get("alpha") or [float(math.comb(ex.plant.n, i))
                                                                         for i in range(1, ex.plant.n + 1)])
     names = sorted(spec.params)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import re
 import shutil
 import tempfile
@@ -80,11 +79,11 @@ def default_step(epsilon, forward_euler_limit):
     return target
 
 
-def _resolve(target):
-    """(Example, name, source dict, user file path or None)."""
-    from ..cli import load_example
-    ex = load_example(target)
-    if target.endswith(".py") or os.path.sep in target:
+def _resolve(target, load=None):
+    """(Example, name, source dict, user file path or None); ``load`` loads the example."""
+    from ..cli import is_design_file, load_example
+    ex = (load or load_example)(target)
+    if is_design_file(target):
         path = Path(target).resolve()
         digest = hashlib.sha256(path.read_bytes()).hexdigest()[:10]
         name = re.sub(r"[^0-9A-Za-z_]+", "_", ex.name).strip("_").lower() or "user"
