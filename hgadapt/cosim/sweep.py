@@ -199,9 +199,7 @@ def run_one(run, common):
     global _POOL
     from .closed_loop import FMUPool, LoopSpec, loop_metrics, run_loop
     t_start = time.perf_counter()
-    row = {k: run[k] for k in CSV_FIELDS_HEAD if k in run}
-    for k, v in run["params"].items():
-        row[f"param_{k}"] = v
+    row = _row_head(run)
     try:
         if _POOL is None:
             _POOL = FMUPool()
@@ -218,11 +216,23 @@ def run_one(run, common):
         f = res.report["failure"]
         row["error"] = "" if f is None else f"{f['fmu']} at t = {f['time']:.6g}: {f['message']}"
     except Exception as exc:  # a run that fails is a result, not the end of the sweep
-        row.update({k: None for k in _metric_keys()})
-        row["diverged"] = True
-        row["status"] = "failed"
-        row["error"] = f"{type(exc).__name__}: {exc}"
+        row = _failed_row(run, f"{type(exc).__name__}: {exc}")
     row["wall_s"] = round(time.perf_counter() - t_start, 4)
+    return row
+
+
+def _row_head(run):
+    """The axis values of a run, as the first columns of its row."""
+    row = {k: run[k] for k in CSV_FIELDS_HEAD if k in run}
+    row.update({f"param_{k}": v for k, v in run["params"].items()})
+    return row
+
+
+def _failed_row(run, error):
+    """The row of a run that produced no metrics."""
+    row = _row_head(run)
+    row.update({k: None for k in _metric_keys()})
+    row.update({"diverged": True, "status": "failed", "error": error})
     return row
 
 
@@ -291,42 +301,25 @@ def _execute(todo, common, scheduler, workers):
     """Yield CSV rows as runs finish, on local processes or on a dask cluster."""
     if not todo:
         return
-    if scheduler:
-        from distributed import Client, as_completed
-        client = Client(scheduler)
-        try:
-            futures = [client.submit(run_one, r, common, pure=False) for r in todo]
-            for fut in as_completed(futures):
-                yield _row_of(fut.result, fut, todo, futures)
-        finally:
-            client.close()
-        return
-    from concurrent.futures import ProcessPoolExecutor, as_completed as cf_completed
-    import multiprocessing
-    ctx = multiprocessing.get_context("spawn")    # fresh interpreters: no inherited FMU libraries
-    with ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx) as ex:
-        futures = {ex.submit(run_one, r, common): r for r in todo}
-        for fut in cf_completed(futures):
+    import contextlib
+    with contextlib.ExitStack() as stack:
+        if scheduler:
+            from distributed import Client, as_completed
+            client = stack.enter_context(Client(scheduler))
+            futures = {client.submit(run_one, r, common, pure=False): r for r in todo}
+            finished = as_completed(list(futures))
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+            ctx = multiprocessing.get_context("spawn")    # fresh interpreters: no inherited FMU libraries
+            ex = stack.enter_context(ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx))
+            futures = {ex.submit(run_one, r, common): r for r in todo}
+            finished = as_completed(futures)
+        for fut in finished:
             try:
                 yield fut.result()
-            except Exception as exc:         # the worker process itself died
-                r = futures[fut]
-                row = {k: r[k] for k in CSV_FIELDS_HEAD if k in r}
-                row.update({f"param_{k}": v for k, v in r["params"].items()})
-                row.update({"status": "failed", "error": f"worker failed: {type(exc).__name__}: {exc}",
-                            "diverged": True})
-                yield row
-
-
-def _row_of(result, fut, todo, futures):
-    try:
-        return result()
-    except Exception as exc:
-        r = todo[futures.index(fut)]
-        row = {k: r[k] for k in CSV_FIELDS_HEAD if k in r}
-        row.update({f"param_{k}": v for k, v in r["params"].items()})
-        row.update({"status": "failed", "error": f"worker failed: {type(exc).__name__}: {exc}", "diverged": True})
-        return row
+            except Exception as exc:         # the worker itself died
+                yield _failed_row(futures[fut], f"worker failed: {type(exc).__name__}: {exc}")
 
 
 def _parse(row):
@@ -354,9 +347,12 @@ def _num(v):
         return math.nan
 
 
+def _diverged(row):
+    return str(row.get("diverged")) in ("True", "1", "true")
+
+
 def _ok(row, metric, tol):
-    diverged = str(row.get("diverged")) in ("True", "1", "true")
-    return not diverged and _num(row.get(metric)) <= tol
+    return not _diverged(row) and _num(row.get(metric)) <= tol
 
 
 def _group_key(row, names):
@@ -425,14 +421,14 @@ def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "
         use_alpha = spec.T is None
         ycol = "alpha" if use_alpha else "T"
         ys = sorted({round(_num(r[ycol]), 12) for r in rs})
+        cells = [(ys.index(round(_num(r[ycol]), 12)), eps.index(_num(r["epsilon"])), r) for r in rs]
+        D = np.zeros((len(ys), len(eps)), dtype=bool)
+        for i, j, r in cells:
+            D[i, j] = _diverged(r)
         for metric in metrics:
             Z = np.full((len(ys), len(eps)), np.nan)
-            D = np.zeros_like(Z, dtype=bool)
-            for r in rs:
-                i = ys.index(round(_num(r[ycol]), 12))
-                j = eps.index(_num(r["epsilon"]))
+            for i, j, r in cells:
                 Z[i, j] = _num(r.get(metric))
-                D[i, j] = str(r.get("diverged")) in ("True", "1", "true")
             fig, ax = plt.subplots(figsize=(6.4, 4.8))
             ex = np.array(eps)
             ey = np.array(ys)
@@ -444,9 +440,7 @@ def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "
             cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.8")
             mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(shown), norm=norm, cmap=cmap, shading="flat")
             fig.colorbar(mesh, ax=ax, label=metric)
-            for r in rs:
-                i = ys.index(round(_num(r[ycol]), 12))
-                j = eps.index(_num(r["epsilon"]))
+            for i, j, r in cells:
                 if D[i, j]:
                     ax.plot(ex[j], ey[i], "rx", ms=8, mew=2)
                 elif _ok(r, spec.metric, spec.tolerance):
