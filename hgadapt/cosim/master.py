@@ -178,18 +178,18 @@ class Master:
 
     def _plan(self):
         fed = {}
+        needed = {name: set() for name in self.fmus}             # outputs read at every step
+        connected_inputs = {name: set() for name in self.fmus}
         for c in self.connections:
-            src = self._var(c.source, "output")
-            dst = self._var(c.target, "input")
-            if src[2].type != "Real" or dst[2].type != "Real":
+            sf, sv, src = self._var(c.source, "output")
+            tf, tv, dst = self._var(c.target, "input")
+            if src.type != "Real" or dst.type != "Real":
                 raise HgadaptError(f"connection {c.source} -> {c.target}: only Real variables can be connected")
             if c.target in fed:
                 raise HgadaptError(f"input {c.target} is fed twice ({fed[c.target]} and {c.source})")
             fed[c.target] = c.source
-        needed = {name: set() for name in self.fmus}
-        for c in self.connections:
-            fmu, var = Connection.split(c.source)
-            needed[fmu].add(var)
+            needed[sf].add(sv)
+            connected_inputs[tf].add(tv)
         rec_other = {name: [] for name in self.fmus}
         for col, end in self.record.items():
             fmu, var, v = self._var(end)
@@ -201,10 +201,6 @@ class Master:
                 needed[fmu].add(var)
             else:
                 rec_other[fmu].append((col, var, v.type))
-        connected_inputs = {name: set() for name in self.fmus}
-        for c in self.connections:
-            fmu, var = Connection.split(c.target)
-            connected_inputs[fmu].add(var)
         # Which needed outputs depend on a connected input (ModelStructure; no entry: all).
         deps = {}
         for name, inst in self.fmus.items():
@@ -387,10 +383,6 @@ class Master:
                        if isinstance(f.status, int) else "non-finite output",
                        "function": f.function, "message": f.message, "log": fmu_log}
             # Rows must have equal length: drop a half-recorded row.
-            length = len(cols["time"])
-            for key in cols:
-                if len(cols[key]) > length:
-                    cols[key] = cols[key][:length]
             length = min(len(v) for v in cols.values())
             for key in cols:
                 cols[key] = cols[key][:length]
