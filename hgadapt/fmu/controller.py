@@ -168,9 +168,6 @@ class ControllerSlave(HgadaptSlave):
         self.out = ([0.0] * n, 0.0, False, False, False, False, 0)
 
     # ----------------------------------------------------------- configuration
-    def _key(self):
-        return tuple(v for k, v in self.values.items() if k in self._fixed)
-
     def _make_controller(self, T):
         """A SampledController from the current parameter values; DesignError names a bad one.
 
@@ -206,7 +203,7 @@ class ControllerSlave(HgadaptSlave):
 
     def _reconfigure(self):
         self.ctrl = self._make_controller(self._period())
-        self._config_key = self._key()
+        self._config_key = self.fixed_key()
         c = self.ctrl
         self.theta_out = list(c.theta_hat)
         self.u_state_out = c.z[0] if self.m else 0.0
@@ -275,7 +272,7 @@ class ControllerSlave(HgadaptSlave):
 
     def _before_get(self):
         if self.phase == "initialization":
-            if self._config_key != self._key():
+            if self._config_key != self.fixed_key():
                 try:
                     self._reconfigure()
                 except DesignError:
@@ -312,7 +309,7 @@ class ControllerSlave(HgadaptSlave):
             self.ctrl = None
         else:
             self.ctrl = self._make_controller(data["T"])
-            self._config_key = self._key()
+            self._config_key = self.fixed_key()
             self.ctrl.set_state(data["ctrl"])
         self.N, self.sampled_at, self.warned = data["N"], data["sampled_at"], data["warned"]
         self.theta_out, self.u_state_out = list(data["theta_out"]), data["u_state_out"]

@@ -95,7 +95,7 @@ class PlantSlave(HgadaptSlave):
     def _reconfigure(self):
         self.prm = {name: float(self.values[name]) for name in self.param_names}
         self.xi = [float(v) for v in self.physical.initial_state(float(self.values["y0"]))]
-        self._config_key = tuple(self.values[k] for k in self._fixed)
+        self._config_key = self.fixed_key()
 
     def _configure(self):
         msg = self._check()
@@ -105,7 +105,7 @@ class PlantSlave(HgadaptSlave):
         return None
 
     def _before_get(self):
-        if self.phase == "initialization" and self._config_key != tuple(self.values[k] for k in self._fixed):
+        if self.phase == "initialization" and self._config_key != self.fixed_key():
             if self._check() is None:
                 self._reconfigure()
 
@@ -132,4 +132,4 @@ class PlantSlave(HgadaptSlave):
     def _restore(self, data):
         self.xi = list(data["xi"])
         self.prm = dict(data["prm"])
-        self._config_key = tuple(self.values[k] for k in self._fixed)
+        self._config_key = self.fixed_key()

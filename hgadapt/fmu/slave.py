@@ -171,6 +171,10 @@ class HgadaptSlave(Fmi2Slave):
                 self._other_set[vr] = var.setter
         return vr
 
+    def fixed_key(self):
+        """The fixed parameters' values, to tell whether a configuration is still current."""
+        return tuple(v for k, v in self.values.items() if k in self._fixed)
+
     def _set_value(self, name, value):
         if name in self._fixed and self.phase not in ("instantiated", "initialization"):
             self.log_error(f"{name} is a fixed parameter: set it before fmi2ExitInitializationMode "
