@@ -108,13 +108,9 @@ def example_of(target):
 
 
 def _names(target):
-    from ..cli import is_design_file
+    """The FMU name of a target (the FMUs are ``<kind>_<name>.fmu``)."""
     from ..fmu.build import _resolve
-    if is_design_file(target):
-        _, name, _, _ = _resolve(target, load=example_of)
-        return f"user_{name}"
-    key = str(target).lower().replace("-", "").replace("_", "")
-    return {"ex1": "example1", "ex2": "example2", "ex3": "example3"}.get(key, key)
+    return _resolve(target, load=example_of)[1]
 
 
 def ensure_fmus(target, fmu_dir="build"):

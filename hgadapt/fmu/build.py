@@ -80,7 +80,11 @@ def default_step(epsilon, forward_euler_limit):
 
 
 def _resolve(target, load=None):
-    """(Example, name, source dict, user file path or None); ``load`` loads the example."""
+    """(Example, FMU name, source dict, user file path or None); ``load`` loads the example.
+
+    The FMU name is the example's (``example3``) or ``user_<name>`` for a design file:
+    the FMUs are ``<kind>_<FMU name>.fmu``.
+    """
     from ..cli import is_design_file, load_example
     ex = (load or load_example)(target)
     if is_design_file(target):
@@ -88,7 +92,7 @@ def _resolve(target, load=None):
         digest = hashlib.sha256(path.read_bytes()).hexdigest()[:10]
         name = re.sub(r"[^0-9A-Za-z_]+", "_", ex.name).strip("_").lower() or "user"
         module = f"hgadapt_user_{name}_{digest}"
-        return ex, name, {"kind": "file", "file": module + ".py", "module": module}, path
+        return ex, f"user_{name}", {"kind": "file", "file": module + ".py", "module": module}, path
     return ex, ex.name, {"kind": "example", "name": ex.name}, None
 
 
@@ -122,7 +126,7 @@ class Prepared:
 
         ex, name, source, user_file = _resolve(target)
         self.example, self.source, self.user_file = ex, source, user_file
-        self.name = name if source["kind"] == "example" else f"user_{name}"
+        self.name = name
         design = ex.design(**(design_overrides or {}))
         self.design = design
         lim = forward_euler_limit(design.alpha)
@@ -146,7 +150,7 @@ class Prepared:
         return _WHAT[kind] + _camel(self.name)
 
     def stage(self, kind, folder):
-        """Write the data file (and a user's design file) of one FMU into ``folder``; return its path."""
+        """Write the data file (and a user's design file) of one FMU into ``folder``; return their paths."""
         folder = Path(folder)
         folder.mkdir(parents=True, exist_ok=True)
         data_file = folder / f"{self.module(kind)}.json"
