@@ -101,20 +101,17 @@ class FMUInstance:
         self.freed = False
 
     # ---------------------------------------------------------------- values
-    def _refs(self, names):
-        try:
-            return [self.vr[n] for n in names]
-        except KeyError as exc:
-            raise KeyError(f"{self.name} has no variable {exc.args[0]!r}; it has "
-                           f"{', '.join(sorted(self.vr))}") from None
+    def _variable(self, name):
+        var = self.variables.get(name)
+        if var is None:
+            raise KeyError(f"{self.name} has no variable {name!r}; it has {', '.join(sorted(self.vr))}")
+        return var
 
     def set(self, values):
         """Set variables by name (dict), dispatching on their FMI type."""
         by_type = {}
         for name, value in values.items():
-            var = self.variables.get(name)
-            if var is None:
-                self._refs([name])
+            var = self._variable(name)
             by_type.setdefault(var.type, ([], []))
             by_type[var.type][0].append(var.valueReference)
             by_type[var.type][1].append(value)
@@ -132,9 +129,7 @@ class FMUInstance:
         """Values by name (list), in the order given."""
         out = []
         for name in names:
-            var = self.variables.get(name)
-            if var is None:
-                self._refs([name])
+            var = self._variable(name)
             if var.type == "Real":
                 out.append(self.fmu.getReal([var.valueReference])[0])
             elif var.type == "Boolean":
