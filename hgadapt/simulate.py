@@ -23,7 +23,7 @@ from .errors import SimulationError
 from .observer import observer_rhs
 from .result import Result
 
-__all__ = ["simulate", "default_time_grid", "signal_names", "consistent_q0", "Recorder"]
+__all__ = ["simulate", "default_time_grid", "signal_names", "consistent_q0", "initial_error", "Recorder"]
 
 
 def default_time_grid(t_end, fine_until=1.0, fine=1e-3, coarse=1e-2):
@@ -42,6 +42,16 @@ def signal_names(n, p):
             + ["v_saturated", "phi_saturated"])
 
 
+def initial_error(n, m, physical, reference, xi0, z0=None, params=None):
+    """The true tracking error e(0) = [y - y_r, .., y^(n-1) - y_r^(n-1)] at t = 0 from a known plant state."""
+    prm = dict(physical.params)
+    prm.update(params or {})
+    z0 = [0.0] * m if z0 is None else list(z0)
+    x = physical.io_state(list(xi0), z0, prm)
+    yR = reference.output(0.0, reference.initial_state(), 0.0)
+    return [x[i] - yR[i] for i in range(n)]
+
+
 def consistent_q0(design, physical, reference, xi0, z0=None, epsilon=None, params=None):
     """Observer start q(0) = [e_1(0), eps e_2(0), ..., eps^(n-1) e_n(0)] from a known initial state.
 
@@ -49,13 +59,9 @@ def consistent_q0(design, physical, reference, xi0, z0=None, epsilon=None, param
     observer at the true tracking error removes the initial peaking altogether;
     q(0) = 0 (the default) makes e_hat(0) = 0 and lets the observer peak.
     """
-    prm = dict(physical.params)
-    prm.update(params or {})
     eps = design.epsilon if epsilon is None else float(epsilon)
-    z0 = [0.0] * design.m if z0 is None else list(z0)
-    x = physical.io_state(list(xi0), z0, prm)
-    yR = reference.output(0.0, reference.initial_state(), 0.0)
-    return [(x[i] - yR[i]) * eps ** i for i in range(design.n)]
+    e0 = initial_error(design.n, design.m, physical, reference, xi0, z0, params)
+    return [e0[i] * eps ** i for i in range(design.n)]
 
 
 class Recorder:
