@@ -164,7 +164,7 @@ class FMUPool:
         return inst
 
     def release(self, path, inst):
-        if getattr(inst, "broken", False) or inst.freed:
+        if inst.broken or inst.freed:
             return
         self.free.setdefault(path, []).append(inst)
 

@@ -71,6 +71,8 @@ class FMUInstance:
         name -> value reference.
     messages : list of (int, str)
         Log messages received, status first.
+    freed, broken : bool
+        Freed; unusable (it returned fmi2Fatal, so no FMI call is allowed any more).
     """
 
     def __init__(self, path, instance_name=None, logging=True, unzip_dir=None):
@@ -99,6 +101,7 @@ class FMUInstance:
             said = "; ".join(m for _, m in self.messages) or "no message"
             raise RuntimeError(f"{self.path}: fmi2Instantiate failed ({said})") from exc
         self.freed = False
+        self.broken = False     # returned fmi2Fatal (or failed to reset): never call it again
 
     # ---------------------------------------------------------------- values
     def _variable(self, name):
