@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
-import math
 import os
 import sys
 
@@ -154,8 +153,7 @@ def load_config(path):
 def cmd_cosim(args):
     import time
 
-    from .cosim.closed_loop import LoopSpec, loop_metrics, run_loop
-    from .cosim.sweep import _state_feedback, _theta
+    from .cosim.closed_loop import LoopSpec, run_loop, spec_metrics
     kw = load_config(args.target) if args.target.endswith(".toml") else {"target": args.target}
     for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start"):
         value = getattr(args, key)
@@ -171,9 +169,7 @@ def cmd_cosim(args):
     wall = time.perf_counter() - t0
     res = run.result
     res.to_csv(os.path.join(out, "cosim.csv"))
-    sf = None if spec.plant_fmu else _state_feedback(spec.target, spec.y0, spec.plant, info["stop"])
-    theta = None if spec.plant_fmu else _theta(spec.target, spec.plant)
-    metrics = loop_metrics(res, theta or [math.nan] * info["p"], info["T"], min(5.0, info["stop"] / 3), sf)
+    metrics = spec_metrics(spec, res, info, min(5.0, info["stop"] / 3))
     summary = {"spec": spec.to_dict(), "T": info["T"], "stop": info["stop"], "wall_s": wall,
                "us_per_step": wall / max(run.report["steps"], 1) * 1e6, "metrics": metrics,
                "report": run.report, "fmus": info["paths"]}

@@ -27,7 +27,8 @@ from ..errors import HgadaptError
 from .fmu import FMUInstance
 from .master import Connection, Master
 
-__all__ = ["LoopSpec", "run_loop", "ensure_fmus", "FMUPool", "loop_metrics", "METRIC_KEYS", "example_of"]
+__all__ = ["LoopSpec", "run_loop", "ensure_fmus", "FMUPool", "loop_metrics", "METRIC_KEYS", "example_of",
+           "state_feedback_solution", "true_theta", "spec_metrics"]
 
 
 @dataclass
@@ -351,3 +352,47 @@ def loop_metrics(result, theta, T, transient, sf=None, divergence=None):
     if not out["diverged"] and not (math.isfinite(out["max_e"]) and out["max_e"] <= divergence):
         out["diverged"] = True
     return out
+
+
+_SF_CACHE = {}
+
+
+def state_feedback_solution(target, y0, params, stop):
+    """The continuous-time state-feedback solution (Theorem 2's benchmark), cached per process."""
+    key = (target, y0, tuple(sorted(params.items())), stop)
+    if key not in _SF_CACHE:
+        from ..simulate import simulate
+        ex = example_of(target)
+        prm = dict(ex.physical.params)
+        prm.update(params)
+        d = ex.design()
+        try:
+            _SF_CACHE[key] = simulate(d, ex.physical, ex.theta, ex.reference, t_end=stop, mode="state",
+                                      y0=y0, params=prm)
+        except Exception:
+            _SF_CACHE[key] = None
+    return _SF_CACHE[key]
+
+
+def true_theta(target, params):
+    """The true parameters (input-output form) of the target with the plant parameters ``params``."""
+    from ..cli import is_design_file
+    ex = example_of(target)
+    if params and not is_design_file(target):
+        from ..examples import get_example
+        try:
+            return list(get_example(target, **params).theta)
+        except TypeError:
+            pass
+    return list(ex.theta)
+
+
+def spec_metrics(spec, result, info, transient):
+    """:func:`loop_metrics` of one LoopSpec's run: with its target's true theta and state-feedback benchmark.
+
+    For a third-party plant neither is known: theta is NaN and the distances are None.
+    """
+    if spec.plant_fmu:
+        return loop_metrics(result, [math.nan] * info["p"], info["T"], transient)
+    sf = state_feedback_solution(spec.target, spec.y0, spec.plant, info["stop"])
+    return loop_metrics(result, true_theta(spec.target, spec.plant), info["T"], transient, sf)

@@ -159,45 +159,10 @@ def plan_runs(spec):
 
 
 _POOL = None
-_SF_CACHE = {}
-
-
-def _state_feedback(target, y0, params, stop):
-    """The continuous-time state-feedback solution (Theorem 2's benchmark), cached per process."""
-    key = (target, y0, tuple(sorted(params.items())), stop)
-    if key not in _SF_CACHE:
-        from ..simulate import simulate
-        from .closed_loop import example_of
-        ex = example_of(target)
-        prm = dict(ex.physical.params)
-        prm.update(params)
-        d = ex.design()
-        try:
-            _SF_CACHE[key] = simulate(d, ex.physical, ex.theta, ex.reference, t_end=stop, mode="state",
-                                      y0=y0, params=prm)
-        except Exception:
-            _SF_CACHE[key] = None
-    return _SF_CACHE[key]
-
-
-def _theta(target, params):
-    """The true parameters (input-output form) of the target with the plant parameters ``params``."""
-    from ..cli import is_design_file
-    from .closed_loop import example_of
-    ex = example_of(target)
-    if params and not is_design_file(target):
-        from ..examples import get_example
-        try:
-            return list(get_example(target, **params).theta)
-        except TypeError:
-            pass
-    return list(ex.theta)
-
-
 def run_one(run, common):
     """Run one grid point in this process; returns its CSV row (never raises)."""
     global _POOL
-    from .closed_loop import FMUPool, LoopSpec, loop_metrics, run_loop
+    from .closed_loop import FMUPool, LoopSpec, run_loop, spec_metrics
     t_start = time.perf_counter()
     row = _row_head(run)
     try:
@@ -208,10 +173,7 @@ def run_one(run, common):
                         seed=common["seed"], y0=run["y0"], plant=dict(run["params"]), record="minimal",
                         observer_start=common.get("observer_start", "zero"))
         res, info = run_loop(spec, _POOL)
-        sf = _state_feedback(common["target"], run["y0"], run["params"], info["stop"])
-        metrics = loop_metrics(res.result, _theta(common["target"], run["params"]), info["T"],
-                               common["transient"], sf)
-        row.update(metrics)
+        row.update(spec_metrics(spec, res.result, info, common["transient"]))
         row["status"] = "failed" if res.failed else "ok"
         f = res.report["failure"]
         row["error"] = "" if f is None else f"{f['fmu']} at t = {f['time']:.6g}: {f['message']}"
