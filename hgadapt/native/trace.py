@@ -1,0 +1,129 @@
+"""A plant's functions as sympy expressions, for code generation.
+
+Two ways in, one result (f0, [f_1 .. f_p], x symbols, z symbols):
+
+- a plant built with :meth:`hgadapt.IOPlant.from_expressions` carries its expressions
+  (``plant.source["expressions"]``): they are parsed back;
+- a plant written as plain Python functions over ``math`` (``-2.0 * math.sin(x[0])``)
+  is *traced*: the functions are called on sympy symbols with ``math`` and the math
+  functions they imported mapped to sympy's.  What cannot be traced (a branch on a
+  value, a loop over data, another library) is refused with a
+  :class:`~hgadapt.errors.PlantError` naming the function and what to write instead.
+"""
+
+from __future__ import annotations
+
+import math
+import types
+
+from ..errors import PlantError
+
+__all__ = ["plant_expressions", "trace_function", "sympy_math"]
+
+
+def sympy_math():
+    """A stand-in for the ``math`` module whose functions build sympy expressions."""
+    import sympy as sp
+    names = {
+        "sin": sp.sin, "cos": sp.cos, "tan": sp.tan, "asin": sp.asin, "acos": sp.acos, "atan": sp.atan,
+        "atan2": sp.atan2, "sinh": sp.sinh, "cosh": sp.cosh, "tanh": sp.tanh, "asinh": sp.asinh,
+        "acosh": sp.acosh, "atanh": sp.atanh, "exp": sp.exp, "expm1": lambda a: sp.exp(a) - 1,
+        "log": sp.log, "log10": lambda a: sp.log(a, 10), "log2": lambda a: sp.log(a, 2),
+        "log1p": lambda a: sp.log(1 + a), "sqrt": sp.sqrt, "pow": sp.Pow, "fabs": sp.Abs,
+        "hypot": lambda a, b: sp.sqrt(a * a + b * b), "erf": sp.erf, "erfc": sp.erfc,
+        "pi": sp.pi, "e": sp.E, "tau": 2 * sp.pi,
+    }
+    return types.SimpleNamespace(**names)
+
+
+def trace_function(fn, args, what):
+    """Call ``fn(*args)`` with ``math`` mapped to sympy; returns what it returns.
+
+    Parameters
+    ----------
+    fn : callable
+    args : tuple
+        Lists of sympy symbols.
+    what : str
+        The function's name for messages (``"f0"``, ``"f"``).
+    """
+    sm = sympy_math()
+    mapped = {}
+    code = getattr(fn, "__code__", None)
+    if code is None:
+        raise PlantError(f"{what} is not a plain Python function ({type(fn).__name__}); write it as a def "
+                         "over math, or build the plant with IOPlant.from_expressions")
+    glb = dict(fn.__globals__)
+    for key, val in glb.items():
+        if val is math:
+            mapped[key] = sm
+        elif getattr(val, "__module__", None) == "math" or (callable(val) and getattr(math, key, None) is val):
+            if hasattr(sm, getattr(val, "__name__", key)):
+                mapped[key] = getattr(sm, val.__name__)
+    glb.update(mapped)
+    traced = types.FunctionType(code, glb, fn.__name__, fn.__defaults__, fn.__closure__)
+    try:
+        return traced(*args)
+    except TypeError as exc:
+        text = str(exc)
+        if "truth value" in text or "Relational" in text:
+            hint = "a branch on a value (if/while/min/max/abs on x or z)"
+        elif "float" in text or "convert" in text:
+            hint = "a call into code that needs numbers (another library, or a math function not mapped to sympy)"
+        else:
+            hint = "an operation sympy cannot follow"
+        raise PlantError(
+            f"{what} ({fn.__module__}.{fn.__name__}) cannot be traced into sympy for the native FMU: {hint} "
+            f"({type(exc).__name__}: {exc}). Write it with math functions and arithmetic only, use "
+            "sympy.Piecewise through IOPlant.from_expressions for a branch, or build with --runtime python") from None
+    except (AttributeError, NameError, ValueError) as exc:
+        raise PlantError(
+            f"{what} ({fn.__module__}.{fn.__name__}) cannot be traced into sympy for the native FMU "
+            f"({type(exc).__name__}: {exc}). Write it with math functions and arithmetic only, or build with "
+            "--runtime python") from None
+
+
+def _as_expr(value, what):
+    import sympy as sp
+    try:
+        return sp.sympify(value)
+    except (sp.SympifyError, TypeError) as exc:
+        raise PlantError(f"{what} returned {value!r}, which is not an expression of x and z ({exc})") from None
+
+
+def plant_expressions(plant):
+    """(f0, [f_1 .. f_p], x symbols, z symbols) of an :class:`~hgadapt.plant.IOPlant`.
+
+    Raises
+    ------
+    PlantError
+        When a function cannot be traced (named, with what to write instead), returns
+        the wrong number of values, or depends on something other than x and z.
+    """
+    import sympy as sp
+    n, m, p = plant.n, plant.m, plant.p
+    exprs = plant.source.get("expressions") if isinstance(plant.source, dict) else None
+    if exprs:
+        xs = [sp.Symbol(s) for s in exprs["x"]]
+        zs = [sp.Symbol(s) for s in exprs["z"]]
+        local = {str(s): s for s in xs + zs}
+        f0 = sp.sympify(exprs["f0"], locals=local)
+        f = [sp.sympify(e, locals=local) for e in exprs["f"]]
+    else:
+        xs = list(sp.symbols(f"x1:{n + 1}"))
+        zs = list(sp.symbols(f"z1:{m + 1}")) if m else []
+        f0 = _as_expr(trace_function(plant.f0, (list(xs), list(zs)), "f0"), "f0")
+        fv = trace_function(plant.f, (list(xs), list(zs)), "f")
+        try:
+            fv = list(fv)
+        except TypeError:
+            raise PlantError(f"f returned {fv!r}; it must return a sequence of p = {p} expressions") from None
+        f = [_as_expr(v, f"f_{i + 1}") for i, v in enumerate(fv)]
+    if len(f) != p:
+        raise PlantError(f"f has {len(f)} entries but the plant has p = {p} parameters")
+    allowed = set(xs) | set(zs)
+    for what, e in [("f0", f0)] + [(f"f_{i + 1}", e) for i, e in enumerate(f)]:
+        extra = e.free_symbols - allowed
+        if extra:
+            raise PlantError(f"{what} = {e} depends on {sorted(map(str, extra))}, not only on x and z")
+    return f0, f, xs, zs
