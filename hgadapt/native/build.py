@@ -31,7 +31,7 @@ from ..errors import HgadaptError
 from . import codegen
 from .compiler import PLATFORMS, find_compiler
 
-__all__ = ["C_DIR", "GENERIC_SOURCES", "build_native", "native_file_name", "native_identifier",
+__all__ = ["C_DIR", "GENERIC_SOURCES", "build_native", "stage_sources", "native_file_name", "native_identifier",
            "fmi_headers_dir", "check_exports", "FMI2_FUNCTIONS"]
 
 C_DIR = Path(__file__).parent / "c"
@@ -154,6 +154,36 @@ def check_exports(binary, platform):
     return [f for f in FMI2_FUNCTIONS if f not in names]
 
 
+def stage_sources(prep, kind, folder, work=None):
+    """Write a native FMU's ``modelDescription.xml`` and ``sources/`` into ``folder``; returns its GUID.
+
+    The sources are the generic C of ``kind``, the generated ``hg_generated.c``, the
+    FMI 2.0 headers and ``buildDescription.xml``: what a tool needs to compile the FMU.
+    """
+    identifier = native_identifier(prep, kind)
+    sources = ["hg_generated.c"] + GENERIC_SOURCES[kind]
+    headers = fmi_headers_dir()
+    folder = Path(folder)
+    with tempfile.TemporaryDirectory(prefix="hgadapt_describe_", dir=work) as tmp:
+        root = _python_description(prep, kind, Path(tmp))
+    # The GUID is a hash of what the FMU is: the same design and code give the same GUID.
+    digest = hashlib.sha256(repr((prep.payload[kind], codegen.variables_from_xml(root), identifier)).encode())
+    for name in GENERIC_SOURCES[kind] + GENERIC_HEADERS:
+        digest.update((C_DIR / name).read_bytes())
+    guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
+    src = folder / "sources"
+    src.mkdir(parents=True, exist_ok=True)
+    for name in GENERIC_SOURCES[kind] + GENERIC_HEADERS:
+        shutil.copy2(C_DIR / name, src / name)
+    for name in FMI_HEADERS:
+        shutil.copy2(headers / name, src / name)
+    (src / "hg_generated.c").write_text(_generated_source(prep, kind, root, guid, identifier))
+    (src / "buildDescription.xml").write_bytes(_xml_text(_build_description(identifier, sources)))
+    (folder / "modelDescription.xml").write_bytes(
+        _xml_text(_description(root, identifier, guid, sources, prep.example.title)))
+    return guid
+
+
 def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validate=True):
     """Build one native FMU of a prepared target into ``out``; returns the build record.
 
@@ -189,27 +219,11 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
     out.mkdir(parents=True, exist_ok=True)
     dest = out / native_file_name(prep, kind)
     sources = ["hg_generated.c"] + GENERIC_SOURCES[kind]
-    headers = fmi_headers_dir()
     with tempfile.TemporaryDirectory(prefix="hgadapt_native_") as tmp:
         tmp = Path(tmp)
-        root = _python_description(prep, kind, tmp / "python_resources")
-        # The GUID is a hash of what the FMU is: the same design and code give the same GUID.
-        probe = codegen.variables_from_xml(root)
-        digest = hashlib.sha256(repr((prep.payload[kind], probe, identifier)).encode())
-        for name in GENERIC_SOURCES[kind] + GENERIC_HEADERS:
-            digest.update((C_DIR / name).read_bytes())
-        guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
         fmu = tmp / "fmu"
+        guid = stage_sources(prep, kind, fmu, work=tmp)
         src = fmu / "sources"
-        src.mkdir(parents=True)
-        for name in GENERIC_SOURCES[kind] + GENERIC_HEADERS:
-            shutil.copy2(C_DIR / name, src / name)
-        for name in FMI_HEADERS:
-            shutil.copy2(headers / name, src / name)
-        (src / "hg_generated.c").write_text(_generated_source(prep, kind, root, guid, identifier))
-        (src / "buildDescription.xml").write_bytes(_xml_text(_build_description(identifier, sources)))
-        (fmu / "modelDescription.xml").write_bytes(
-            _xml_text(_description(root, identifier, guid, sources, prep.example.title)))
         binaries = {}
         for plat in platforms:
             bdir = fmu / "binaries" / plat
