@@ -67,6 +67,9 @@ class LoopSpec:
         ``consistent``: at the true initial error of our plant FMU started at rest at
         y0 (:func:`hgadapt.simulate.consistent_q0`), which removes the peaking.  Not
         for a third-party plant (its initial state is not known here).
+    runtime : {"python", "native"}
+        Which FMUs run: the pythonfmu ones or the native C ones (``*_native.fmu``; a kind
+        with no native FMU yet runs its Python one).
     record : {"full", "minimal"}
         ``full``: every signal, the true errors e_2.. and all flags; ``minimal`` (what a
         sweep's metrics need, and faster: no Boolean reads): y, yr, u, v, theta_hat;
@@ -90,6 +93,7 @@ class LoopSpec:
     plant_fmu: dict = None
     record: str = "full"
     observer_start: str = "zero"
+    runtime: str = "python"
 
     def to_dict(self):
         return asdict(self)
@@ -114,31 +118,40 @@ def _names(target):
     return _resolve(target, load=example_of)[1]
 
 
-def ensure_fmus(target, fmu_dir="build"):
-    """Paths of the controller, plant and reference FMUs of ``target``, built when missing or stale.
-
-    An FMU counts as stale when it was built by another hgadapt version.
-    """
+def _built_by_this_version(path, kind, name, runtime):
     import zipfile
 
     import hgadapt
+    try:
+        with zipfile.ZipFile(path) as zf:
+            if runtime == "native":
+                from xml.etree import ElementTree as ET
+                tool = ET.fromstring(zf.read("modelDescription.xml")).get("generationTool", "")
+                return tool == f"hgadapt {hgadapt.__version__} (native C)"
+            data = json.loads(zf.read(f"resources/{kind}_{name}.json"))
+            return data.get("hgadapt_version") == hgadapt.__version__
+    except (KeyError, ValueError, zipfile.BadZipFile, OSError):
+        return False
+
+
+def ensure_fmus(target, fmu_dir="build", runtime="python"):
+    """Paths of the controller, plant and reference FMUs of ``target``, built when missing or stale.
+
+    An FMU counts as stale when it was built by another hgadapt version.  With
+    ``runtime = "native"`` the kinds that have a native FMU use it.
+    """
+    from ..fmu.build import KINDS, NATIVE_KINDS, RUNTIMES, build_target, fmu_file_name
+    if runtime not in RUNTIMES:
+        raise HgadaptError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
     name = _names(target)
-    paths = {kind: os.path.join(fmu_dir, f"{kind}_{name}.fmu") for kind in ("controller", "plant", "reference")}
-    stale = []
+    runtimes = {k: ("native" if runtime == "native" and k in NATIVE_KINDS else "python") for k in KINDS}
+    paths = {k: os.path.join(fmu_dir, fmu_file_name(name, k, rt)) for k, rt in runtimes.items()}
+    stale = {}
     for kind, path in paths.items():
-        if not os.path.isfile(path):
-            stale.append(kind)
-            continue
-        try:
-            with zipfile.ZipFile(path) as zf:
-                data = json.loads(zf.read(f"resources/{kind}_{name}.json"))
-            if data.get("hgadapt_version") != hgadapt.__version__:
-                stale.append(kind)
-        except (KeyError, ValueError, zipfile.BadZipFile):
-            stale.append(kind)
-    if stale:
-        from ..fmu.build import build_target
-        build_target(target, fmu_dir, kinds=stale, validate=False)
+        if not (os.path.isfile(path) and _built_by_this_version(path, kind, name, runtimes[kind])):
+            stale.setdefault(runtimes[kind], []).append(kind)
+    for rt, kinds in stale.items():
+        build_target(target, fmu_dir, kinds=kinds, validate=False, runtime=rt)
     return paths
 
 
@@ -198,7 +211,7 @@ def run_loop(spec, pool=None, timing=False):
     """
     if spec.mode not in ("output", "state"):
         raise HgadaptError(f"mode must be 'output' or 'state', got {spec.mode!r}")
-    paths = ensure_fmus(spec.target, spec.fmu_dir)
+    paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)
     own = pool is None
     pool = pool or FMUPool()
     ctrl = pool.acquire(paths["controller"], "controller")

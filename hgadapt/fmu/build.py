@@ -32,7 +32,7 @@ from pathlib import Path
 
 from ..errors import HgadaptError
 
-__all__ = ["build", "build_target", "Prepared", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step"]
+__all__ = ["build", "build_target", "Prepared", "fmu_file_name", "RUNTIMES", "NATIVE_KINDS", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step"]
 
 KINDS = ("controller", "plant", "reference")
 _BASES = {"controller": "ControllerSlave", "plant": "PlantSlave", "reference": "ReferenceSlave"}
@@ -171,7 +171,17 @@ class Prepared:
         return render_script(kind, self.name, self.example.title)
 
 
-def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True):
+RUNTIMES = ("python", "native")
+NATIVE_KINDS = ("controller",)
+
+
+def fmu_file_name(name, kind, runtime="python"):
+    """The file name of an FMU: ``<kind>_<name>.fmu`` (Python), ``<kind>_<name>_native.fmu`` (C)."""
+    return f"{kind}_{name}.fmu" if runtime == "python" else f"{kind}_{name}_native.fmu"
+
+
+def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True, runtime="python",
+                 platforms=("linux64",)):
     """Build the FMUs of one target.
 
     Parameters
@@ -185,6 +195,12 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
         Keywords of :func:`hgadapt.design.design` (for instance ``epsilon``).
     validate : bool
         Run ``fmpy.validate_fmu`` on each FMU when fmpy is installed.
+    runtime : {"python", "native"}
+        ``python``: pythonfmu FMUs (need Python in the host); ``native``: C FMUs
+        (:mod:`hgadapt.native`; the controller today, the plant and reference FMUs are
+        built with the Python runtime until they have a native one).
+    platforms : sequence of str
+        Native only: ``linux64``, ``win64``, ``darwin64`` (the last two need zig).
 
     Returns
     -------
@@ -200,18 +216,30 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
     try:
         from pythonfmu.builder import FmuBuilder
     except ImportError:
-        raise HgadaptError("building FMUs needs pythonfmu: pip install 'hgadapt[fmu]'") from None
+        extra = "native" if runtime == "native" else "fmu"
+        raise HgadaptError(f"building FMUs needs pythonfmu: pip install 'hgadapt[{extra}]'") from None
     import hgadapt
 
     bad = [k for k in kinds if k not in KINDS]
     if bad:
         raise HgadaptError(f"unknown FMU kind {bad[0]!r}: choose from {', '.join(KINDS)}")
+    if runtime not in RUNTIMES:
+        raise HgadaptError(f"unknown runtime {runtime!r}: choose from {', '.join(RUNTIMES)}")
+    if runtime == "native":
+        from ..native.compiler import find_compiler
+        compiler = find_compiler(need_cross=any(p != "linux64" for p in platforms))
+    elif tuple(platforms) != ("linux64",):
+        raise HgadaptError("--platforms is for --runtime native (the Python FMUs carry pythonfmu's binaries)")
     prep = Prepared(target, design_overrides)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pkg_dir = Path(hgadapt.__file__).parent
     results = []
     for kind in kinds:
+        if runtime == "native" and kind in NATIVE_KINDS:
+            from ..native.build import build_native
+            results.append(build_native(prep, kind, out, platforms=platforms, compiler=compiler, validate=validate))
+            continue
         module = prep.module(kind)
         with tempfile.TemporaryDirectory(prefix="hgadapt_build_") as tmp:
             tmp = Path(tmp)
@@ -234,7 +262,7 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
             else:
                 problems = validate_fmu(str(path))
         results.append({"path": str(path), "kind": kind, "model_identifier": prep.class_name(kind),
-                        "problems": problems})
+                        "problems": problems, "runtime": "python"})
     return results
 
 

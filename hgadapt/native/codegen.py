@@ -104,14 +104,17 @@ def _variable_table(variables, role_of):
 def plant_functions_c(name, f0, f, xs, zs, args=("x", "z"), outs=("f0", "f")):
     """A C function ``void name(const double *x, const double *z, double *f0, double *f)``.
 
-    The expressions are renamed to C identifiers, their common subexpressions are
-    computed once (``sympy.cse``) and printed with ``sympy.ccode`` (C99).
+    The expressions are renamed to C identifiers and printed with ``sympy.ccode``
+    (C99) as they are: no simplification and no common-subexpression elimination,
+    which would change the floating-point operations (a traced function's
+    expression keeps its own operations; see :mod:`hgadapt.native.trace`).
     """
     import sympy as sp
     rename = {s: sp.Symbol(f"hg_{args[0]}{i + 1}") for i, s in enumerate(xs)}
     rename.update({s: sp.Symbol(f"hg_{args[1]}{i + 1}") for i, s in enumerate(zs)})
-    exprs = [sp.sympify(e).xreplace(rename) for e in [f0] + list(f)]
-    subs, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("hg_t"))
+    with sp.evaluate(False):
+        exprs = [sp.sympify(e, evaluate=False).xreplace(rename) for e in [f0] + list(f)]
+    subs, reduced = [], exprs
     used = set()
     for e in [e for _, e in subs] + reduced:
         used |= {str(s) for s in e.free_symbols}

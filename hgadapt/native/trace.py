@@ -6,7 +6,9 @@ Two ways in, one result (f0, [f_1 .. f_p], x symbols, z symbols):
   (``plant.source["expressions"]``): they are parsed back;
 - a plant written as plain Python functions over ``math`` (``-2.0 * math.sin(x[0])``)
   is *traced*: the functions are called on sympy symbols with ``math`` and the math
-  functions they imported mapped to sympy's.  What cannot be traced (a branch on a
+  functions they imported mapped to sympy's, with sympy's evaluation off, so that the
+  expression keeps the function's operations and their nesting (the generated C then
+  computes the same floating-point operations as the Python function).  What cannot be traced (a branch on a
   value, a loop over data, another library) is refused with a
   :class:`~hgadapt.errors.PlantError` naming the function and what to write instead.
 """
@@ -62,8 +64,12 @@ def trace_function(fn, args, what):
                 mapped[key] = getattr(sm, val.__name__)
     glb.update(mapped)
     traced = types.FunctionType(code, glb, fn.__name__, fn.__defaults__, fn.__closure__)
+    import sympy as sp
     try:
-        return traced(*args)
+        # Unevaluated, the expression keeps the function's own operations and their nesting,
+        # so the C printed from it computes what the Python computes, operation by operation.
+        with sp.evaluate(False):
+            return traced(*args)
     except TypeError as exc:
         text = str(exc)
         if "truth value" in text or "Relational" in text:
@@ -86,7 +92,7 @@ def trace_function(fn, args, what):
 def _as_expr(value, what):
     import sympy as sp
     try:
-        return sp.sympify(value)
+        return sp.sympify(value, evaluate=False)
     except (sp.SympifyError, TypeError) as exc:
         raise PlantError(f"{what} returned {value!r}, which is not an expression of x and z ({exc})") from None
 
