@@ -2,7 +2,8 @@
 
     hgadapt design EXAMPLE|FILE [--out PATH] [--epsilon EPS] [--compute-levels]
     hgadapt reproduce [--out DIR]
-    hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS]
+    hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS] [--runtime python|native]
+                  [--platforms linux64,win64,darwin64]
     hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
 
@@ -106,8 +107,9 @@ def cmd_build(args):
     from .fmu.build import build
     targets = args.targets or ["example1", "example2", "example3"]
     overrides = {"epsilon": args.epsilon} if args.epsilon is not None else None
+    platforms = tuple(p.strip() for p in args.platforms.split(",") if p.strip()) if args.platforms else ("linux64",)
     results = build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
-                    design_overrides=overrides)
+                    design_overrides=overrides, runtime=args.runtime, platforms=platforms)
     bad = 0
     for r in results:
         probs = r["problems"]
@@ -118,7 +120,8 @@ def cmd_build(args):
             status = f"{len(probs)} problems: " + "; ".join(probs)
         else:
             status = "fmpy validate: 0 problems"
-        print(f"{r['path']}  ({r['kind']}, model identifier {r['model_identifier']}): {status}")
+        where = f", {r['runtime']}" + (f" {'/'.join(r['platforms'])}" if r.get("platforms") else "")
+        print(f"{r['path']}  ({r['kind']}{where}, model identifier {r['model_identifier']}): {status}")
     return 1 if bad else 0
 
 
@@ -260,6 +263,11 @@ def build_parser():
     b.add_argument("--kind", action="append", choices=("controller", "plant", "reference"),
                    help="build only this kind (repeatable; default all three)")
     b.add_argument("--epsilon", type=float, help="observer epsilon of the design (default the example's)")
+    b.add_argument("--runtime", choices=("python", "native"), default="python",
+                   help="python: pythonfmu FMUs (the host needs Python); native: C FMUs, *_native.fmu "
+                        "(needs a C compiler: the machine's cc or pip install 'hgadapt[native]')")
+    b.add_argument("--platforms", help="native only: comma list of linux64, win64, darwin64 "
+                   "(default linux64; win64 and darwin64 are cross-compiled with zig)")
     b.set_defaults(func=cmd_build)
     c = sub.add_parser("cosim", help="co-simulate controller, plant and reference FMUs (needs hgadapt[cosim])")
     c.add_argument("target", help="example1 | example2 | example3 | path/to/plant.py | CONFIG.toml")

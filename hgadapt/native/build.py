@@ -144,6 +144,7 @@ def check_exports(binary, platform):
         import lief
     except ImportError:
         raise HgadaptError("checking cross-compiled binaries needs lief: pip install \"hgadapt[native]\"") from None
+    lief.logging.disable()        # it reports harmless gaps in zig's PE debug data on stderr
     lib = lief.parse(str(binary))
     if lib is None:
         raise HgadaptError(f"{binary} is not a shared library lief can read")

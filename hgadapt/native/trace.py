@@ -50,20 +50,25 @@ def trace_function(fn, args, what):
         The function's name for messages (``"f0"``, ``"f"``).
     """
     sm = sympy_math()
-    mapped = {}
     code = getattr(fn, "__code__", None)
     if code is None:
         raise PlantError(f"{what} is not a plain Python function ({type(fn).__name__}); write it as a def "
                          "over math, or build the plant with IOPlant.from_expressions")
-    glb = dict(fn.__globals__)
-    for key, val in glb.items():
+
+    def swap(val, key=None):
         if val is math:
-            mapped[key] = sm
-        elif getattr(val, "__module__", None) == "math" or (callable(val) and getattr(math, key, None) is val):
-            if hasattr(sm, getattr(val, "__name__", key)):
-                mapped[key] = getattr(sm, val.__name__)
-    glb.update(mapped)
-    traced = types.FunctionType(code, glb, fn.__name__, fn.__defaults__, fn.__closure__)
+            return sm
+        name = getattr(val, "__name__", key)
+        if callable(val) and name and getattr(math, name, None) is val and hasattr(sm, name):
+            return getattr(sm, name)
+        return val
+
+    glb = {key: swap(val, key) for key, val in fn.__globals__.items()}
+    glb["__builtins__"] = fn.__globals__.get("__builtins__", __builtins__)
+    closure = None
+    if fn.__closure__:
+        closure = tuple(types.CellType(swap(c.cell_contents)) if _filled(c) else c for c in fn.__closure__)
+    traced = types.FunctionType(code, glb, fn.__name__, fn.__defaults__, closure)
     import sympy as sp
     try:
         # Unevaluated, the expression keeps the function's own operations and their nesting,
@@ -87,6 +92,14 @@ def trace_function(fn, args, what):
             f"{what} ({fn.__module__}.{fn.__name__}) cannot be traced into sympy for the native FMU "
             f"({type(exc).__name__}: {exc}). Write it with math functions and arithmetic only, or build with "
             "--runtime python") from None
+
+
+def _filled(cell):
+    try:
+        cell.cell_contents
+    except ValueError:
+        return False
+    return True
 
 
 def _as_expr(value, what):

@@ -89,13 +89,13 @@ static const char *make_controller(hg_instance *inst, double T, hg_ctrl_config *
     double S = hg_real(inst, HG_C_S, 0);
     if (check_positive(md, "S", S)) return md->why;
     for (int i = 0; i < p; i++) {
-        char name[16];
+        char name[32];
         snprintf(name, sizeof name, "S_%d", i + 1);
         S_i[i] = hg_real(inst, HG_C_S_I, i);
         if (check_positive(md, name, S_i[i])) return md->why;
     }
     for (int i = 0; i < p; i++) {
-        char name[16];
+        char name[32];
         snprintf(name, sizeof name, "gamma_%d", i + 1);
         gam[i] = hg_real(inst, HG_C_GAMMA, i);
         if (check_positive(md, name, gam[i])) return md->why;

@@ -35,6 +35,7 @@ void hg_log(hg_instance *inst, fmi2Status status, const char *fmt, ...) {
 }
 
 const char *hg_repr(double v, char *buf, size_t size) {
+    if (!buf || size < 8) return "?";
     if (isnan(v)) {
         snprintf(buf, size, "nan");
     } else if (isinf(v)) {
