@@ -1,4 +1,4 @@
-"""Cost of one co-simulation step of each hgadapt FMU through fmpy.
+"""Cost of one co-simulation step of each hgadapt FMU through fmpy, and of the native ones in a C host.
 
     python benchmarks/bench_fmu.py [--steps N] [--fmus DIR]
 
@@ -12,6 +12,9 @@ reads), measured two ways:
 
 A trivial pythonfmu FMU (one input, one output, do_step returns True) is
 measured the same way as the floor set by pythonfmu and fmpy themselves.
+The native (C) controllers (``--runtime native``) are measured beside the
+pythonfmu ones in the same process, and then in the project's C host
+(tests/c_host/fmu_host.c: setReal + doStep + getReal, no Python in the process).
 Prints a table in microseconds per step (best of 3 runs).
 """
 
@@ -108,6 +111,7 @@ def main(argv=None):
     if folder is None:
         folder = os.path.join(tmp, "fmus")
         build(["example1", "example2", "example3"], folder, validate=False)
+        build(["example1", "example2", "example3"], folder, kinds=("controller",), validate=False, runtime="native")
     script = os.path.join(tmp, "trivial_bench.py")
     with open(script, "w") as fh:
         fh.write(TRIVIAL)
@@ -117,15 +121,62 @@ def main(argv=None):
     for name, n in orders.items():
         for kind in ("controller", "plant", "reference"):
             rows.append((f"{kind} {name}", kind, os.path.join(folder, f"{kind}_{name}.fmu"), n))
+            native = os.path.join(folder, f"{kind}_{name}_native.fmu")
+            if os.path.isfile(native):
+                rows.append((f"{kind} {name} native", kind, native, n))
     h = 1e-3
-    print(f"{'FMU':<24} {'fmpy API us/step':>17} {'ctypes us/step':>15}")
+    print(f"{'FMU':<31} {'fmpy API us/step':>17} {'ctypes us/step':>15}")
+    api_of = {}
     for label, kind, fmu, n in rows:
         inst = FMUInstance(fmu, label.replace(" ", "_"), logging=False)
         inst.initialize()
         api, raw = measure(inst, kind, n, args.steps, h)
         inst.free()
-        print(f"{label:<24} {api:17.2f} {raw:15.2f}")
+        api_of[label] = (api, raw)
+        ratio = ""
+        if label.endswith(" native") and label[:-7] in api_of:
+            pa, pr = api_of[label[:-7]]
+            ratio = f"   ({api / pa:.2f} x / {raw / pr:.2f} x the pythonfmu FMU)"
+        print(f"{label:<31} {api:17.2f} {raw:15.2f}{ratio}")
     print(f"({args.steps} steps of h = {h} s per run, best of 3; Python {sys.version.split()[0]})")
+    host_rows = c_host_rows(folder, tmp, h)
+    if host_rows:
+        print(f"\n{'native FMU in the C host':<31} {'us/step':>17}")
+        for label, us in host_rows:
+            print(f"{label:<31} {us:17.3f}")
+        print("(1e6 steps, best of 3; setReal of the inputs + doStep + getReal of u, v, theta_hat_1)")
+
+
+def c_host_rows(folder, tmp, h, steps=1_000_000):
+    """us per step of each native controller in tests/c_host/fmu_host.c (no Python in the process)."""
+    import re
+    import shutil
+    import subprocess
+    import zipfile
+    from xml.etree import ElementTree as ET
+    cc = shutil.which("cc")
+    if cc is None:
+        return []
+    host = os.path.join(tmp, "fmu_host")
+    src = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests", "c_host", "fmu_host.c")
+    subprocess.run([cc, "-O2", "-o", host, src, "-ldl", "-lm"], check=True)
+    out = []
+    for name in ("example1", "example2", "example3"):
+        fmu = os.path.join(folder, f"controller_{name}_native.fmu")
+        if not os.path.isfile(fmu):
+            continue
+        unz = os.path.join(tmp, f"host_{name}")
+        with zipfile.ZipFile(fmu) as zf:
+            zf.extractall(unz)
+            md = ET.fromstring(zf.read("modelDescription.xml"))
+        vr = {sv.get("name"): sv.get("valueReference") for sv in md.find("ModelVariables")}
+        args = [host, unz, md.find("CoSimulation").get("modelIdentifier"), md.get("guid"), str(h), str(steps),
+                "-i", f"{vr['y']}=0.2,3,0.1", "-i", f"{vr['yr']}=0.1,1,0", "-o", vr["u"], "-o", vr["v"],
+                "-o", vr["theta_hat_1"], "-q", "-t"]
+        best = min(float(re.search(r"([0-9.]+) us per step", subprocess.run(
+            args, capture_output=True, text=True, check=True).stderr).group(1)) for _ in range(3))
+        out.append((f"controller {name} native", best))
+    return out
 
 
 if __name__ == "__main__":

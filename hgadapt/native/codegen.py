@@ -207,6 +207,8 @@ const hg_controller_design HG_CONTROLLER_DESIGN = {{
     .omega_text = {c_string(str(omega.to_dict()))},
 }};
 """
+    if len(variables) > 160 or sum(v["type"] == "String" for v in variables) > 4:
+        raise HgadaptError(f"the native FMU holds at most 160 variables and 4 strings; this one has {len(variables)}")
     if n > 10 or p > 16 or m > 9:
         raise HgadaptError(f"the native controller supports n <= 10, m <= 9, p <= 16 (this plant: n = {n}, "
                            f"m = {m}, p = {p}); build it with --runtime python")

@@ -17,17 +17,21 @@
  *     -k           keep the library loaded at exit (no dlclose), as many tools do
  *     -L LIBPYTHON dlopen LIBPYTHON with RTLD_GLOBAL first, instead of LD_PRELOAD
  *     -l           instantiate with loggingOn = true (pythonfmu delivers log messages only then)
+ *     -q           quiet: print only the last row of each run
+ *     -t           print the time per step (set inputs + doStep + get outputs) to stderr
  *
  * Exit status: 0 when every call returned fmi2OK (or fmi2Warning), 1 on a
  * failed call, 2 on bad usage or a library that does not load.
  * The FMI types are declared here from the FMI 2.0 standard (section 2.1).
  */
+#define _POSIX_C_SOURCE 199309L
 #include <dlfcn.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 typedef void *fmi2Component;
 typedef void *fmi2ComponentEnvironment;
@@ -89,7 +93,7 @@ static int check(fmi2Status s, const char *what) {
 
 int main(int argc, char **argv) {
     if (argc < 6) {
-        fprintf(stderr, "usage: fmu_host DIR IDENTIFIER GUID STEP NSTEPS [-p VR=V] [-i VR=A,W,B] [-o VR] [-r] [-k] [-l] [-L LIBPYTHON]\n");
+        fprintf(stderr, "usage: fmu_host DIR IDENTIFIER GUID STEP NSTEPS [-p VR=V] [-i VR=A,W,B] [-o VR] [-r] [-k] [-l] [-q] [-t] [-L LIBPYTHON]\n");
         return 2;
     }
     const char *dir = argv[1], *ident = argv[2], *guid = argv[3];
@@ -97,7 +101,7 @@ int main(int argc, char **argv) {
     long nsteps = atol(argv[5]);
     fmi2ValueReference pvr[MAXV], ivr[MAXV], ovr[MAXV];
     double pval[MAXV], ia[MAXV], iw[MAXV], ib[MAXV];
-    int np = 0, ni = 0, no = 0, rerun = 0, keep = 0, logging = 0;
+    int np = 0, ni = 0, no = 0, rerun = 0, keep = 0, logging = 0, quiet = 0, timing = 0;
     const char *libpython = NULL;
     for (int k = 6; k < argc; k++) {
         if (!strcmp(argv[k], "-r")) {
@@ -106,6 +110,10 @@ int main(int argc, char **argv) {
             keep = 1;
         } else if (!strcmp(argv[k], "-l")) {
             logging = 1;
+        } else if (!strcmp(argv[k], "-q")) {
+            quiet = 1;
+        } else if (!strcmp(argv[k], "-t")) {
+            timing = 1;
         } else if (k + 1 < argc && !strcmp(argv[k], "-L")) {
             libpython = argv[++k];
         } else if (k + 1 < argc && !strcmp(argv[k], "-p") && np < MAXV) {
@@ -159,16 +167,23 @@ int main(int argc, char **argv) {
         failed |= check(enterInit(c), "fmi2EnterInitializationMode");
         for (int j = 0; j < np; j++) failed |= check(setReal(c, &pvr[j], 1, &pval[j]), "fmi2SetReal");
         failed |= check(exitInit(c), "fmi2ExitInitializationMode");
+        struct timespec t_start, t_end;
+        clock_gettime(CLOCK_MONOTONIC, &t_start);
         for (long k = 0; k < nsteps && !failed; k++) {
             double t = k * h; /* integer step count: time never drifts */
             for (int j = 0; j < ni; j++) in[j] = ia[j] * sin(iw[j] * t) + ib[j];
             if (ni) failed |= check(setReal(c, ivr, (size_t)ni, in), "fmi2SetReal");
             failed |= check(doStep(c, t, h, 1), "fmi2DoStep");
             if (no) failed |= check(getReal(c, ovr, (size_t)no, out), "fmi2GetReal");
+            if (quiet && k + 1 < nsteps) continue;
             printf("%d,%.17g", run, (k + 1) * h);
             for (int j = 0; j < no; j++) printf(",%.17g", out[j]);
             printf("\n");
         }
+        clock_gettime(CLOCK_MONOTONIC, &t_end);
+        if (timing && nsteps > 0)
+            fprintf(stderr, "fmu_host: %.4f us per step\n",
+                    ((t_end.tv_sec - t_start.tv_sec) * 1e9 + (t_end.tv_nsec - t_start.tv_nsec)) / 1e3 / nsteps);
         failed |= check(terminate(c), "fmi2Terminate");
     }
     freeInstance(c);

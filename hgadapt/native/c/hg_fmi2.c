@@ -59,7 +59,8 @@ const char *hg_repr(double v, char *buf, size_t size) {
 
 /* ----------------------------------------------------------------- values */
 
-static int position_of(unsigned int vr) {
+static int position_of(const hg_instance *inst, unsigned int vr) {
+    if (vr < HG_MAX_VARS) return inst->position[vr];
     for (int i = 0; i < HG_N_VARIABLES; i++)
         if (HG_VARIABLES[i].vr == vr) return i;
     return -1;
@@ -180,7 +181,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     for (int r = 0; r < HG_MAX_ROLES; r++)
         for (int i = 0; i <= HG_MAX_P; i++) inst->slot[r][i] = -1;
     int strings = 0;
+    for (int i = 0; i < HG_MAX_VARS; i++) inst->position[i] = -1;
     for (int i = 0; i < HG_N_VARIABLES && i < HG_MAX_VARS; i++) {
+        if (HG_VARIABLES[i].vr < HG_MAX_VARS) inst->position[HG_VARIABLES[i].vr] = i;
         const hg_variable *v = &HG_VARIABLES[i];
         if (v->role >= 0 && v->role < HG_MAX_ROLES && v->index >= 0 && v->index <= HG_MAX_P)
             inst->slot[v->role][v->index] = i;
@@ -261,7 +264,7 @@ static const char *const TYPE_NAME[] = {"Real", "Integer", "Boolean", "String"};
 
 /* The variable of `vr` if it has `type`, else NULL after logging why. */
 static const hg_variable *lookup(hg_instance *inst, const char *fn, unsigned int vr, hg_type type, int *pos) {
-    int i = position_of(vr);
+    int i = position_of(inst, vr);
     if (i < 0) {
         hg_log(inst, fmi2Error, "%s: unknown value reference %u", fn, vr);
         return NULL;
@@ -285,21 +288,25 @@ static const char *current_text(const hg_instance *inst, const hg_variable *var,
     }
 }
 
-/* May `var` be set now?  Logs why not. */
-static int settable(hg_instance *inst, const char *fn, const hg_variable *var, int pos, const char *value_text) {
-    char now[HG_MAX_STRING + 8];
-    if (var->causality == HG_OUTPUT) {
-        hg_log(inst, fmi2Error, "%s: %s is an output; it cannot be set", fn, var->name);
-        return 0;
-    }
+/* Why `var` may not be set now: 0 (it may), 1 (an output), 2 (a parameter after initialization). */
+static int set_refusal(const hg_instance *inst, const hg_variable *var) {
+    if (var->causality == HG_OUTPUT) return 1;
     if (var->causality == HG_PARAMETER && inst->core.phase != HG_INSTANTIATED &&
-        inst->core.phase != HG_INITIALIZATION) {
+        inst->core.phase != HG_INITIALIZATION)
+        return 2;
+    return 0;
+}
+
+static void report_refusal(hg_instance *inst, const char *fn, const hg_variable *var, int pos, int why,
+                           const char *value_text) {
+    char now[HG_MAX_STRING + 8];
+    if (why == 1) {
+        hg_log(inst, fmi2Error, "%s: %s is an output; it cannot be set", fn, var->name);
+    } else {
         hg_log(inst, fmi2Error, "%s is a fixed parameter: set it before fmi2ExitInitializationMode "
                "(the value %s was not used; %s stays %s)", var->name, value_text, var->name,
                current_text(inst, var, pos, now, sizeof now));
-        return 0;
     }
-    return 1;
 }
 
 static void mark_set(hg_instance *inst, const hg_variable *var) {
@@ -319,11 +326,15 @@ static void mark_set(hg_instance *inst, const hg_variable *var) {
         const hg_variable *var = lookup(inst, FN, vr[i], TYPE, &pos);                        \
         if (!var) return fmi2Error;                                                          \
         PRECHECK;                                                                            \
-        TEXT;                                                                                \
-        if (!settable(inst, FN, var, pos, text)) return fmi2Error;                                \
+        int why = set_refusal(inst, var);                                                    \
+        if (why) {                                                                           \
+            TEXT;                                                                            \
+            report_refusal(inst, FN, var, pos, why, text);                                   \
+            return fmi2Error;                                                                \
+        }                                                                                    \
     }                                                                                        \
     for (size_t i = 0; i < nvr; i++) {                                                       \
-        int pos = position_of(vr[i]);                                                        \
+        int pos = position_of(inst, vr[i]);                                                        \
         STORE;                                                                               \
         mark_set(inst, &HG_VARIABLES[pos]);                                                  \
     }                                                                                        \
@@ -387,7 +398,7 @@ static int value_of_int(hg_instance *inst, const hg_variable *var, int pos) {
     }                                                                                        \
     hg_model_before_get(inst);                                                               \
     for (size_t i = 0; i < nvr; i++) {                                                       \
-        int pos = position_of(vr[i]);                                                        \
+        int pos = position_of(inst, vr[i]);                                                        \
         const hg_variable *var = &HG_VARIABLES[pos];                                         \
         (void)var;                                                                           \
         LOAD;                                                                                \

@@ -58,6 +58,7 @@ typedef struct hg_instance {
     int logging_on;
     int slot[HG_MAX_ROLES][HG_MAX_P + 1]; /* (role, index) -> position in HG_VARIABLES, -1 if none */
     int string_slot[HG_MAX_VARS];         /* position -> string pool entry */
+    int position[HG_MAX_VARS];            /* value reference -> position, -1 if none (vr < HG_MAX_VARS) */
     hg_core core;
     void *model;                          /* hg_model_state_size() bytes of plain data */
 } hg_instance;
