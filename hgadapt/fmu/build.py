@@ -172,7 +172,7 @@ class Prepared:
 
 
 RUNTIMES = ("python", "native")
-NATIVE_KINDS = ("controller",)
+NATIVE_KINDS = ("controller", "plant", "reference")
 
 
 def fmu_file_name(name, kind, runtime="python"):

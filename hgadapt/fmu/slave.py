@@ -388,6 +388,11 @@ class HgadaptSlave(Fmi2Slave):
             name = sv.get("name")
             index[name] = i + 1
             unit = self._meta[name][2]
+            real = sv[0]
+            if real.tag == "Real" and real.get("start") is not None and name in self.values:
+                # pythonfmu writes 16 significant digits, which does not always read back as the same
+                # double (0.23720580000000002 became 0.2372058); repr is the shortest text that does.
+                real.set("start", repr(float(self.values[name])))
             if unit:
                 sv[0].set("unit", unit)
                 if unit not in units:

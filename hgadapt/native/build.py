@@ -35,8 +35,15 @@ __all__ = ["C_DIR", "GENERIC_SOURCES", "build_native", "stage_sources", "native_
            "fmi_headers_dir", "check_exports", "FMI2_FUNCTIONS"]
 
 C_DIR = Path(__file__).parent / "c"
-GENERIC_SOURCES = {"controller": ["hg_fmi2.c", "hg_linalg.c", "hg_controller.c", "hg_controller_fmu.c"]}
-GENERIC_HEADERS = ["hg_design.h", "hg_fmi2.h", "hg_linalg.h", "hg_controller.h", "hg_controller_fmu.h"]
+GENERIC_SOURCES = {"controller": ["hg_fmi2.c", "hg_linalg.c", "hg_controller.c", "hg_controller_fmu.c"],
+                   "plant": ["hg_fmi2.c", "hg_plant_fmu.c"],
+                   "reference": ["hg_fmi2.c", "hg_linalg.c", "hg_reference_fmu.c"]}
+_HEADERS = {"controller": ["hg_linalg.h", "hg_controller.h", "hg_controller_fmu.h"],
+            "plant": ["hg_plant_fmu.h"], "reference": ["hg_linalg.h", "hg_reference_fmu.h"]}
+
+
+def _headers(kind):
+    return ["hg_design.h", "hg_fmi2.h"] + _HEADERS[kind]
 FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]
 FMI2_FUNCTIONS = ("fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2SetDebugLogging", "fmi2Instantiate",
                   "fmi2FreeInstance", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
@@ -75,10 +82,12 @@ def _python_description(prep, kind, folder):
     """The Python FMU's modelDescription (an Element), from its adapter instantiated at build time."""
     try:
         from ..fmu.controller import ControllerSlave
+        from ..fmu.plant import PlantSlave
+        from ..fmu.reference import ReferenceSlave
     except ImportError:
         raise HgadaptError("the native build reads the FMU interface from the Python adapter, which needs "
                            "pythonfmu: pip install \"hgadapt[native]\"") from None
-    bases = {"controller": ControllerSlave}
+    bases = {"controller": ControllerSlave, "plant": PlantSlave, "reference": ReferenceSlave}
     prep.stage(kind, folder)
     cls = type(prep.class_name(kind), (bases[kind],), {"data_file": f"{prep.module(kind)}.json"})
     return cls(instance_name="hgadapt-build", resources=str(folder)).to_xml()
@@ -97,7 +106,15 @@ def _generated_source(prep, kind, root, guid, identifier):
             design=design, omega=plant.omega, expressions=plant_expressions(plant),
             forward_euler_limit=payload["forward_euler_limit"], method=payload["method"],
             title=prep.example.title, source=_source_text(prep), version=hgadapt.__version__)
-    raise HgadaptError(f"no native {kind} FMU yet")
+    if kind == "plant":
+        return codegen.generated_plant(
+            guid=guid, identifier=identifier, default_step=payload["default_step"], variables=variables,
+            plant=plant, physical=prep.example.physical, title=prep.example.title, source=_source_text(prep),
+            version=hgadapt.__version__)
+    return codegen.generated_reference(
+        guid=guid, identifier=identifier, default_step=payload["default_step"], variables=variables,
+        reference=payload["reference"], title=prep.example.title, source=_source_text(prep),
+        version=hgadapt.__version__)
 
 
 def _source_text(prep):
@@ -169,12 +186,12 @@ def stage_sources(prep, kind, folder, work=None):
         root = _python_description(prep, kind, Path(tmp))
     # The GUID is a hash of what the FMU is: the same design and code give the same GUID.
     digest = hashlib.sha256(repr((prep.payload[kind], codegen.variables_from_xml(root), identifier)).encode())
-    for name in GENERIC_SOURCES[kind] + GENERIC_HEADERS:
+    for name in GENERIC_SOURCES[kind] + _headers(kind):
         digest.update((C_DIR / name).read_bytes())
     guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
     src = folder / "sources"
     src.mkdir(parents=True, exist_ok=True)
-    for name in GENERIC_SOURCES[kind] + GENERIC_HEADERS:
+    for name in GENERIC_SOURCES[kind] + _headers(kind):
         shutil.copy2(C_DIR / name, src / name)
     for name in FMI_HEADERS:
         shutil.copy2(headers / name, src / name)

@@ -15,7 +15,7 @@ import re
 from ..errors import HgadaptError
 
 __all__ = ["c_double", "c_string", "variables_from_xml", "plant_functions_c", "controller_role",
-           "generated_controller"]
+           "generated_controller", "generated_plant", "generated_reference", "c_function"]
 
 _TYPES = {"Real": "HG_REAL", "Integer": "HG_INTEGER", "Boolean": "HG_BOOLEAN", "String": "HG_STRING"}
 _CAUS = {"parameter": "HG_PARAMETER", "input": "HG_INPUT", "output": "HG_OUTPUT"}
@@ -135,6 +135,160 @@ def plant_functions_c(name, f0, f, xs, zs, args=("x", "z"), outs=("f0", "f")):
         lines.append(f"    {outs[1]}[{i}] = {sp.ccode(e, standard='C99')};")
     lines.append("}")
     return "\n".join(lines)
+
+
+def c_function(signature, inputs, outputs):
+    """A C function computing sympy expressions as they are (no simplification, no cse).
+
+    Parameters
+    ----------
+    signature : str
+        ``static void name(const double *xi, double u, ...)``.
+    inputs : list of (sympy.Symbol, str)
+        Each symbol and the C expression it is read from (``"xi[0]"``).
+    outputs : list of (str, expression)
+        The C lvalue (``"dxi[0]"``) and the expression assigned to it.
+    """
+    import sympy as sp
+    names = {sym: sp.Symbol(f"hg_v{i}") for i, (sym, _) in enumerate(inputs)}
+    with sp.evaluate(False):
+        exprs = [(lv, sp.sympify(e, evaluate=False).xreplace(names)) for lv, e in outputs]
+    used = set()
+    for _, e in exprs:
+        used |= {str(s) for s in e.free_symbols}
+    lines = [signature + " {"]
+    lines += [f"    (void){name};" for name in re.findall(r"(\w+)\s*(?=[,)])", signature)]
+    for sym, src in inputs:
+        if str(names[sym]) in used:
+            lines.append(f"    const double {names[sym]} = {src};")
+    for lv, e in exprs:
+        lines.append(f"    {lv} = {sp.ccode(e, standard='C99')};")
+    return "\n".join(lines) + "\n}"
+
+
+def _plant_role(state_names, param_names):
+    states = {nm: i for i, nm in enumerate(state_names)}
+    params = {nm: i for i, nm in enumerate(param_names)}
+
+    def role(name):
+        if name == "u":
+            return "HG_P_U", 0
+        if name == "y0":
+            return "HG_P_Y0", 0
+        if name == "internal_step":
+            return "HG_P_INTERNAL_STEP", 0
+        if name == "y":
+            return "HG_P_Y", 0
+        if name in params:
+            return "HG_P_PARAM", params[name]
+        if name in states:
+            return "HG_P_STATE", states[name]
+        mt = re.fullmatch(r"y_d(\d+)", name)
+        if mt:
+            return "HG_P_YD", int(mt.group(1))
+        raise HgadaptError(f"the native plant does not implement the variable {name!r} of the Python plant FMU")
+    return role
+
+
+def generated_plant(*, guid, identifier, default_step, variables, plant, physical, title, source, version):
+    """The text of a plant FMU's hg_generated.c: the physical model traced from its Python functions."""
+    import sympy as sp
+
+    from .trace import trace_function
+    N, n, m = physical.n_states, plant.n, plant.m
+    pnames = list(physical.params)
+    if N > 16 or len(pnames) > 32 or n > 10:
+        raise HgadaptError(f"the native plant supports at most 16 states and 32 parameters (this one: {N}, "
+                           f"{len(pnames)}); build it with --runtime python")
+    xi = list(sp.symbols(f"hg_xi1:{N + 1}"))
+    u = sp.Symbol("hg_u")
+    prm = {nm: sp.Symbol(f"hg_prm_{i}") for i, nm in enumerate(pnames)}
+    zs = list(sp.symbols(f"hg_z1:{m + 1}")) if m else []
+    y0 = sp.Symbol("hg_y0")
+    rhs = list(trace_function(physical.rhs, (list(xi), u, dict(prm)), "rhs"))
+    out = trace_function(physical.output, (list(xi),), "output")
+    io = list(trace_function(physical.io_state, (list(xi), list(zs), dict(prm)), "io_state"))
+    init = list(trace_function(physical.initial_state, (y0,), "initial_state"))
+    if len(rhs) != N or len(init) != N or len(io) != n:
+        raise HgadaptError(f"the physical model returned {len(rhs)} derivatives, {len(init)} initial states and "
+                           f"{len(io)} io states for {N} states and n = {n}")
+    xin = [(s, f"xi[{i}]") for i, s in enumerate(xi)]
+    prmin = [(prm[nm], f"prm[{i}]") for i, nm in enumerate(pnames)]
+    zin = [(s, f"z[{i}]") for i, s in enumerate(zs)]
+    state_names = [v["name"] for v in variables if v["causality"] == "output" and v["name"] != "y"
+                   and not re.fullmatch(r"y_d\d+", v["name"])]
+    funcs = "\n\n".join([
+        c_function("static void plant_rhs(const double *xi, double u, const double *prm, double *dxi)",
+                   xin + [(u, "u")] + prmin, [(f"dxi[{i}]", e) for i, e in enumerate(rhs)]),
+        c_function("static void plant_output(const double *xi, double *y)", xin, [("*y", out)]),
+        c_function("static void plant_io_state(const double *xi, const double *z, const double *prm, double *x)",
+                   xin + zin + prmin, [(f"x[{i}]", e) for i, e in enumerate(io)]),
+        c_function("static void plant_initial_state(double y0, double *xi)", [(y0, "y0")],
+                   [(f"xi[{i}]", e) for i, e in enumerate(init)]),
+    ])
+    return _header(title, source, version) + f"""
+#include <math.h>
+#include <stddef.h>
+
+#include "hg_design.h"
+#include "hg_plant_fmu.h"
+
+const char HG_GUID[] = {c_string(guid)};
+const char HG_MODEL_IDENTIFIER[] = {c_string(identifier)};
+const double HG_DEFAULT_STEP = {c_double(default_step)};
+
+const hg_variable HG_VARIABLES[] = {{
+{_variable_table(variables, _plant_role(state_names, pnames))}
+}};
+const int HG_N_VARIABLES = {len(variables)};
+
+{funcs}
+
+const hg_plant_design HG_PLANT_DESIGN = {{
+    .n = {n}, .m = {m}, .n_states = {N}, .n_params = {len(pnames)},
+    .rhs = plant_rhs, .output = plant_output, .io_state = plant_io_state, .initial_state = plant_initial_state,
+    .param_names = {{{", ".join(c_string(p) for p in pnames) or "NULL"}}},
+}};
+"""
+
+
+def _reference_role(name):
+    plain = {"amplitude": "HG_R_AMPLITUDE", "omega": "HG_R_OMEGA", "phase": "HG_R_PHASE", "offset": "HG_R_OFFSET",
+             "period": "HG_R_PERIOD", "yr": "HG_R_YR"}
+    if name in plain:
+        return plain[name], 0
+    for pattern, role, base in ((r"c_(\d+)", "HG_R_C", 1), (r"yr_d(\d+)", "HG_R_YR", 0)):
+        mt = re.fullmatch(pattern, name)
+        if mt:
+            return role, int(mt.group(1)) - base
+    raise HgadaptError(f"the native reference does not implement the variable {name!r} of the Python reference FMU")
+
+
+def generated_reference(*, guid, identifier, default_step, variables, reference, title, source, version):
+    """The text of a reference FMU's hg_generated.c (the generator's kind and order; its numbers are parameters)."""
+    kinds = {"sinusoid": 0, "reference_model": 1}
+    if reference["kind"] not in kinds:
+        raise HgadaptError(f"reference kind {reference['kind']!r} has no native FMU")
+    n = int(reference["n"]) if reference["kind"] == "sinusoid" else len(reference["coefficients"])
+    if n > 10:
+        raise HgadaptError(f"the native reference supports n <= 10, this one has n = {n}")
+    return _header(title, source, version) + f"""
+#include <stddef.h>
+
+#include "hg_design.h"
+#include "hg_reference_fmu.h"
+
+const char HG_GUID[] = {c_string(guid)};
+const char HG_MODEL_IDENTIFIER[] = {c_string(identifier)};
+const double HG_DEFAULT_STEP = {c_double(default_step)};
+
+const hg_variable HG_VARIABLES[] = {{
+{_variable_table(variables, _reference_role)}
+}};
+const int HG_N_VARIABLES = {len(variables)};
+
+const hg_reference_design HG_REFERENCE_DESIGN = {{ .kind = {kinds[reference["kind"]]}, .n = {n} }};
+"""
 
 
 def _header(title, source, version):

@@ -41,35 +41,23 @@ def sympy_math():
 def trace_function(fn, args, what):
     """Call ``fn(*args)`` with ``math`` mapped to sympy; returns what it returns.
 
+    The functions of the same module that ``fn`` calls are traced the same way, and
+    ``float(...)`` passes a symbolic value through (``initial_state(y0)`` often
+    writes ``float(y0)``).
+
     Parameters
     ----------
     fn : callable
     args : tuple
-        Lists of sympy symbols.
+        sympy symbols, lists or dicts of them.
     what : str
-        The function's name for messages (``"f0"``, ``"f"``).
+        The function's name for messages (``"f0"``, ``"f"``, ``"rhs"``).
     """
-    sm = sympy_math()
-    code = getattr(fn, "__code__", None)
-    if code is None:
+    import sympy as sp
+    if getattr(fn, "__code__", None) is None:
         raise PlantError(f"{what} is not a plain Python function ({type(fn).__name__}); write it as a def "
                          "over math, or build the plant with IOPlant.from_expressions")
-
-    def swap(val, key=None):
-        if val is math:
-            return sm
-        name = getattr(val, "__name__", key)
-        if callable(val) and name and getattr(math, name, None) is val and hasattr(sm, name):
-            return getattr(sm, name)
-        return val
-
-    glb = {key: swap(val, key) for key, val in fn.__globals__.items()}
-    glb["__builtins__"] = fn.__globals__.get("__builtins__", __builtins__)
-    closure = None
-    if fn.__closure__:
-        closure = tuple(types.CellType(swap(c.cell_contents)) if _filled(c) else c for c in fn.__closure__)
-    traced = types.FunctionType(code, glb, fn.__name__, fn.__defaults__, closure)
-    import sympy as sp
+    traced = _traceable(fn, sympy_math(), {})
     try:
         # Unevaluated, the expression keeps the function's own operations and their nesting,
         # so the C printed from it computes what the Python computes, operation by operation.
@@ -87,11 +75,46 @@ def trace_function(fn, args, what):
             f"{what} ({fn.__module__}.{fn.__name__}) cannot be traced into sympy for the native FMU: {hint} "
             f"({type(exc).__name__}: {exc}). Write it with math functions and arithmetic only, use "
             "sympy.Piecewise through IOPlant.from_expressions for a branch, or build with --runtime python") from None
-    except (AttributeError, NameError, ValueError) as exc:
+    except (AttributeError, NameError, ValueError, KeyError, IndexError) as exc:
         raise PlantError(
             f"{what} ({fn.__module__}.{fn.__name__}) cannot be traced into sympy for the native FMU "
             f"({type(exc).__name__}: {exc}). Write it with math functions and arithmetic only, or build with "
             "--runtime python") from None
+
+
+def _symbolic_float(value):
+    import sympy as sp
+    return value if isinstance(value, sp.Basic) else float(value)
+
+
+def _traceable(fn, sm, memo):
+    """A copy of ``fn`` whose math (and same-module functions, and float) are the symbolic ones."""
+    if fn in memo:
+        return memo[fn]
+    import builtins
+
+    def swap(val, key=None):
+        if val is math:
+            return sm
+        name = getattr(val, "__name__", key)
+        if callable(val) and name and getattr(math, name, None) is val and hasattr(sm, name):
+            return getattr(sm, name)
+        if isinstance(val, types.FunctionType) and val.__module__ == fn.__module__ and val is not fn:
+            return _traceable(val, sm, memo)
+        return val
+
+    memo[fn] = fn                     # a function that calls itself back keeps its own (numeric) self
+    glb = {key: swap(val, key) for key, val in fn.__globals__.items() if key != "__builtins__"}
+    base = fn.__globals__.get("__builtins__", builtins)
+    bdict = dict(vars(base) if isinstance(base, types.ModuleType) else base)
+    bdict["float"] = _symbolic_float
+    glb["__builtins__"] = bdict
+    cells = None
+    if fn.__closure__:
+        cells = tuple(types.CellType(swap(c.cell_contents)) if _filled(c) else c for c in fn.__closure__)
+    new = types.FunctionType(fn.__code__, glb, fn.__name__, fn.__defaults__, cells)
+    memo[fn] = new
+    return new
 
 
 def _filled(cell):

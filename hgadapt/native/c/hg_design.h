@@ -53,8 +53,27 @@ typedef struct {
     const char *omega_text;               /* Omega as the Python FMU prints it, for messages */
 } hg_controller_design;
 
+#define HG_MAX_PRM 32  /* physical parameters */
+
 /* The physical plant (hgadapt.physical.PhysicalPlant) as generated C. */
-typedef void (*hg_rhs)(const double *xi, double u, const double *prm, double *dxi);
+typedef struct {
+    int n, m, n_states, n_params;
+    /* xi' = rhs(xi, u, prm) */
+    void (*rhs)(const double *xi, double u, const double *prm, double *dxi);
+    /* y = output(xi) */
+    void (*output)(const double *xi, double *y);
+    /* [y .. y^(n-1)] = io_state(xi, z, prm) */
+    void (*io_state)(const double *xi, const double *z, const double *prm, double *x);
+    /* the state at rest with output y0 */
+    void (*initial_state)(double y0, double *xi);
+    const char *param_names[HG_MAX_PRM];
+} hg_plant_design;
+
+/* The reference generator (hgadapt.reference.Sinusoid or ReferenceModel with a SquareWave). */
+typedef struct {
+    int kind;                             /* 0: sinusoid, 1: reference model driven by a square wave */
+    int n;                                /* y_r and n derivatives */
+} hg_reference_design;
 
 /* What every generated file defines. */
 extern const char HG_GUID[];

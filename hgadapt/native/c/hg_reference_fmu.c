@@ -1,0 +1,212 @@
+/* hg_reference_fmu: see hg_reference_fmu.h.  Twin of hgadapt/fmu/reference.py and hgadapt/reference.py. */
+#include "hg_reference_fmu.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "hg_fmi2.h"
+#include "hg_linalg.h"
+
+#define D (&HG_REFERENCE_DESIGN)
+#define HG_PI 3.141592653589793   /* math.pi */
+
+typedef struct {
+    int built;                            /* the parameters were accepted (ReferenceSlave.ref is not None) */
+    double amplitude, omega, phase, offset, period;
+    double c[HG_MAX_N];
+    double w[HG_MAX_N];                   /* reference model state */
+    int have_disc;
+    double Ad[HG_MAX_N][HG_MAX_N], Bd[HG_MAX_N];
+    char why[HG_MSG];
+} reference_model;
+
+size_t hg_model_state_size(void) { return sizeof(reference_model); }
+
+static reference_model *model_of(hg_instance *inst) { return (reference_model *)inst->model; }
+
+int hg_is_hurwitz(int n, const double *coeffs) {
+    double rows[HG_MAX_N + 2][HG_MAX_N + 2];
+    double c[HG_MAX_N + 1];
+    c[0] = 1.0;
+    for (int i = 0; i < n; i++) {
+        if (!isfinite(coeffs[i])) return 0;
+        c[i + 1] = coeffs[i];
+    }
+    int width = (n + 1 + 1) / 2;              /* len(c[0::2]) */
+    memset(rows, 0, sizeof rows);
+    for (int j = 0; 2 * j <= n; j++) rows[0][j] = c[2 * j];
+    for (int j = 0; 2 * j + 1 <= n; j++) rows[1][j] = c[2 * j + 1];
+    for (int r = 2; r <= n; r++) {            /* n - 1 new rows */
+        const double *a = rows[r - 2], *b = rows[r - 1];
+        if (b[0] <= 0.0) return 0;
+        for (int j = 0; j < width - 1; j++) rows[r][j] = (b[0] * a[j + 1] - a[0] * b[j + 1]) / b[0];
+        rows[r][width - 1] = 0.0;
+    }
+    for (int r = 0; r <= n; r++)
+        if (!(rows[r][0] > 0.0)) return 0;
+    return 1;
+}
+
+/* ReferenceSlave._build: NULL and the numbers in md, or why the parameters are refused. */
+static const char *build(hg_instance *inst, reference_model *md) {
+    static const char *const SIN_NAMES[] = {"amplitude", "omega", "phase", "offset"};
+    static const int SIN_ROLES[] = {HG_R_AMPLITUDE, HG_R_OMEGA, HG_R_PHASE, HG_R_OFFSET};
+    char b[40], list[240];
+    int n = D->n;
+    if (D->kind == 0) {
+        double v[4];
+        for (int i = 0; i < 4; i++) {
+            v[i] = hg_real(inst, SIN_ROLES[i], 0);
+            if (!isfinite(v[i])) {
+                snprintf(md->why, sizeof md->why, "%s = %s is refused: it must be finite", SIN_NAMES[i],
+                         hg_repr(v[i], b, sizeof b));
+                return md->why;
+            }
+        }
+        md->amplitude = v[0];
+        md->omega = v[1];
+        md->phase = v[2];
+        md->offset = v[3];
+        return NULL;
+    }
+    double period = hg_real(inst, HG_R_PERIOD, 0), amp = hg_real(inst, HG_R_AMPLITUDE, 0);
+    if (!(isfinite(period) && period > 0)) {
+        snprintf(md->why, sizeof md->why, "period = %s is refused: it must be finite and > 0", hg_repr(period, b, sizeof b));
+        return md->why;
+    }
+    if (!isfinite(amp)) {
+        snprintf(md->why, sizeof md->why, "amplitude = %s is refused: it must be finite", hg_repr(amp, b, sizeof b));
+        return md->why;
+    }
+    for (int i = 0; i < n; i++) md->c[i] = hg_real(inst, HG_R_C, i);
+    if (!hg_is_hurwitz(n, md->c)) {
+        size_t used = (size_t)snprintf(list, sizeof list, "[");
+        for (int i = 0; i < n && used < sizeof list; i++)
+            used += (size_t)snprintf(list + used, sizeof list - used, "%s%s", i ? ", " : "", hg_repr(md->c[i], b, sizeof b));
+        if (used < sizeof list) snprintf(list + used, sizeof list - used, "]");
+        snprintf(md->why, sizeof md->why, "c_1..c_%d = %s are refused: reference model s^n + ... with %s is not Hurwitz",
+                 n, list, list);
+        return md->why;
+    }
+    md->amplitude = amp;
+    md->period = period;
+    return NULL;
+}
+
+/* SquareWave.__call__ */
+static double command(const reference_model *md, double t) {
+    double half = 0.5 * md->period;
+    long k = (long)floor(t / half + 1e-12);
+    return (k % 2 == 0) ? md->amplitude : -md->amplitude;
+}
+
+/* Sinusoid.output and ReferenceModel.output */
+static void outputs(const reference_model *md, double t, double *out) {
+    int n = D->n;
+    if (D->kind == 0) {
+        double s = md->omega * t + md->phase;
+        for (int k = 0; k <= n; k++) out[k] = md->amplitude * pow(md->omega, (double)k) * sin(s + 0.5 * HG_PI * k);
+        out[0] += md->offset;
+        return;
+    }
+    double acc = md->c[n - 1] * command(md, t);
+    for (int i = 0; i < n; i++) acc -= md->c[n - 1 - i] * md->w[i];
+    for (int i = 0; i < n; i++) out[i] = md->w[i];
+    out[n] = acc;
+}
+
+/* ReferenceModel.discrete */
+static void discrete(const reference_model *md, double T, double Ad[HG_MAX_N][HG_MAX_N], double *Bd) {
+    int n = D->n;
+    hg_mat M, E;
+    memset(M, 0, sizeof M);
+    for (int i = 0; i < n - 1; i++) M[i][i + 1] = T;
+    for (int j = 0; j < n; j++) M[n - 1][j] = -md->c[n - 1 - j] * T;
+    M[n - 1][n] = md->c[n - 1] * T;
+    hg_expm(n + 1, M, E);
+    for (int i = 0; i < n; i++) {
+        for (int j = 0; j < n; j++) Ad[i][j] = E[i][j];
+        Bd[i] = E[i][n];
+    }
+}
+
+/* ReferenceModel.advance */
+static void advance(reference_model *md, double Ad[HG_MAX_N][HG_MAX_N], const double *Bd, double r) {
+    int n = D->n;
+    double w[HG_MAX_N];
+    for (int i = 0; i < n; i++) {
+        double acc = 0.0;
+        for (int j = 0; j < n; j++) acc += Ad[i][j] * md->w[j];
+        w[i] = acc + Bd[i] * r;
+    }
+    memcpy(md->w, w, sizeof w);
+}
+
+void hg_model_init(hg_instance *inst) { model_of(inst)->built = 0; }
+
+const char *hg_model_configure(hg_instance *inst) {
+    reference_model *md = model_of(inst);
+    const char *why = build(inst, md);
+    md->built = why == NULL;
+    memset(md->w, 0, sizeof md->w);
+    md->have_disc = 0;
+    return why;
+}
+
+void hg_model_before_get(hg_instance *inst) { (void)inst; }
+
+const char *hg_model_first_step(hg_instance *inst, double h) {
+    (void)inst;
+    (void)h;
+    return NULL;
+}
+
+int hg_model_step(hg_instance *inst) {
+    reference_model *md = model_of(inst);
+    if (D->kind == 0) return 1;
+    double t = hg_time(inst), h = inst->core.h, t1 = t + h;
+    if (!md->have_disc) {
+        discrete(md, h, md->Ad, md->Bd);
+        md->have_disc = 1;
+    }
+    /* breakpoints(t, t + h): the switching times inside the step */
+    double half = 0.5 * md->period, edges[64];
+    int ne = 0;
+    edges[ne++] = t;
+    for (long k = (long)floor(t / half) + 1; (double)k * half < t1 && ne < 62; k++) edges[ne++] = (double)k * half;
+    edges[ne++] = t1;
+    if (ne == 2) {
+        advance(md, md->Ad, md->Bd, command(md, t + 0.5 * h));
+        return 1;
+    }
+    for (int i = 0; i + 1 < ne; i++) {
+        double a = edges[i], b = edges[i + 1];
+        if (!(b > a)) continue;
+        double Ad[HG_MAX_N][HG_MAX_N], Bd[HG_MAX_N];
+        discrete(md, b - a, Ad, Bd);
+        advance(md, Ad, Bd, command(md, 0.5 * (a + b)));
+    }
+    return 1;
+}
+
+double hg_model_get_real(hg_instance *inst, const hg_variable *var) {
+    reference_model *md = model_of(inst);
+    double out[HG_MAX_N + 1];
+    if (inst->core.phase != HG_STEPPING || !md->built) {
+        /* before the run (or when refused): the initial outputs for the parameters as they stand */
+        reference_model probe;
+        memset(&probe, 0, sizeof probe);
+        if (build(inst, &probe)) return NAN;
+        outputs(&probe, inst->core.t0, out);
+        return out[var->index];
+    }
+    outputs(md, hg_time(inst), out);
+    return out[var->index];
+}
+
+int hg_model_get_int(hg_instance *inst, const hg_variable *var) {
+    (void)inst;
+    (void)var;
+    return 0;
+}
