@@ -109,7 +109,7 @@ def cmd_build(args):
     overrides = {"epsilon": args.epsilon} if args.epsilon is not None else None
     platforms = tuple(p.strip() for p in args.platforms.split(",") if p.strip()) if args.platforms else ("linux64",)
     results = build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
-                    design_overrides=overrides, runtime=args.runtime, platforms=platforms)
+                    design_overrides=overrides, runtime=_runtime(args.runtime), platforms=platforms)
     bad = 0
     for r in results:
         probs = r["problems"]
@@ -126,7 +126,7 @@ def cmd_build(args):
 
 
 COSIM_KEYS = ("target", "fmu_dir", "epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode",
-              "record", "observer_start", "controller", "plant", "reference", "plant_fmu")
+              "record", "observer_start", "controller", "plant", "reference", "plant_fmu", "runtime")
 
 
 def load_config(path):
@@ -164,6 +164,7 @@ def cmd_cosim(args):
             kw[key] = value
     if args.fmus:
         kw["fmu_dir"] = args.fmus
+    kw["runtime"] = _runtime(args.runtime if args.runtime else kw.get("runtime"))
     spec = LoopSpec(**kw)
     out = args.out or f"cosim_{os.path.splitext(os.path.basename(spec.target))[0]}"
     os.makedirs(out, exist_ok=True)
@@ -194,6 +195,15 @@ def cmd_cosim(args):
     return 1 if run.failed else 0
 
 
+def _runtime(choice):
+    """The runtime of cosim and sweep: native when a C compiler is available, unless told."""
+    from .fmu.build import resolve_runtime
+    runtime, note = resolve_runtime(choice)
+    if note:
+        print(f"hgadapt: note: {note}", file=sys.stderr)
+    return runtime
+
+
 def _cosim_plots(res, info, out):
     n, p = info["n"], info["p"]
     res.plot([("y", "yr")], path=os.path.join(out, "tracking.png"), title="y and y_r")
@@ -222,7 +232,7 @@ def cmd_sweep(args):
                      delay=parse_axis(args.delay, int, "delay"), y0=parse_axis(args.y0, name="y0"),
                      params=params, stop=args.stop, transient=args.transient, metric=args.metric,
                      tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
-                     observer_start=args.observer_start)
+                     observer_start=args.observer_start, runtime=_runtime(args.runtime))
     rows = sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, progress=not args.no_progress)
     with open(os.path.join(args.out, "summary.json")) as fh:
         summary = json.load(fh)
@@ -263,9 +273,10 @@ def build_parser():
     b.add_argument("--kind", action="append", choices=("controller", "plant", "reference"),
                    help="build only this kind (repeatable; default all three)")
     b.add_argument("--epsilon", type=float, help="observer epsilon of the design (default the example's)")
-    b.add_argument("--runtime", choices=("python", "native"), default="python",
-                   help="python: pythonfmu FMUs (the host needs Python); native: C FMUs, *_native.fmu "
-                        "(needs a C compiler: the machine's cc or pip install 'hgadapt[native]')")
+    b.add_argument("--runtime", choices=("native", "python"),
+                   help="native: C FMUs, *_native.fmu, that need nothing installed in the host (built with the "
+                        "machine's cc or pip install 'hgadapt[native]'); python: pythonfmu FMUs (the host needs "
+                        "Python 3). Default native when a C compiler is available")
     b.add_argument("--platforms", help="native only: comma list of linux64, win64, darwin64 "
                    "(default linux64; win64 and darwin64 are cross-compiled with zig)")
     b.set_defaults(func=cmd_build)
@@ -283,6 +294,8 @@ def build_parser():
     c.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"),
                    help="observer start: e_hat(0) = 0 (default) or the true initial error (no peaking)")
     c.add_argument("--fmus", help="FMU folder (default build/; built there when missing)")
+    c.add_argument("--runtime", choices=("native", "python"),
+                   help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
     c.add_argument("--out", help="output folder (default cosim_<target>/)")
     c.set_defaults(func=cmd_cosim)
     w = sub.add_parser("sweep", help="sweep the co-simulation over epsilon x T (needs hgadapt[cosim])")
@@ -305,6 +318,8 @@ def build_parser():
     w.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
     w.add_argument("--scheduler", help="dask.distributed scheduler address, tcp://host:port")
     w.add_argument("--fmus", default="build", help="FMU folder (default build/)")
+    w.add_argument("--runtime", choices=("native", "python"),
+                   help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
     w.add_argument("--out", default="sweep", help="output folder (default sweep/)")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
     w.set_defaults(func=cmd_sweep)

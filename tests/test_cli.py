@@ -90,10 +90,17 @@ def test_design_command_warns_when_given_levels_are_below_the_maxima(tmp_path, c
 
 def test_build_command_writes_valid_fmus(tmp_path, capsys):
     user = os.path.join(os.path.dirname(os.path.dirname(__file__)), "examples", "my_plant.py")
-    assert main(["build", "example2", user, "--kind", "controller", "--out", str(tmp_path)]) == 0
+    assert main(["build", "example2", user, "--kind", "controller", "--out", str(tmp_path / "py"),
+                 "--runtime", "python"]) == 0
     out = capsys.readouterr().out
-    assert sorted(os.listdir(tmp_path)) == ["controller_example2.fmu", "controller_user_pendulum.fmu"]
+    assert sorted(os.listdir(tmp_path / "py")) == ["controller_example2.fmu", "controller_user_pendulum.fmu"]
     assert out.count("fmpy validate: 0 problems") == 2
+    # the default, with a C compiler on this machine: native FMUs
+    assert main(["build", "example2", "--out", str(tmp_path / "c")]) == 0
+    out = capsys.readouterr().out
+    assert sorted(os.listdir(tmp_path / "c")) == ["controller_example2_native.fmu", "plant_example2_native.fmu",
+                                                   "reference_example2_native.fmu"]
+    assert out.count("fmpy validate: 0 problems") == 3 and out.count(", native linux64,") == 3
 
 
 def test_build_command_names_a_bad_target(tmp_path, capsys):

@@ -614,9 +614,16 @@ def loop_dir(tmp_path_factory):
 
 
 @pytest.mark.parametrize("key", list(LOOPS))
-def test_closed_loop_native_equals_python(loop_dir, key):
-    """15 s loops with the pythonfmu plant and reference: every recorded signal within 1e-9 of its range."""
+def test_closed_loop_native_equals_python(loop_dir, key, monkeypatch):
+    """15 s loops with the pythonfmu plant and reference: every recorded signal within 1e-9 of its range.
+
+    ``runtime="native"`` runs every kind that has a native FMU natively; the plant and
+    the reference have one too, so NATIVE_KINDS is narrowed to the controller here:
+    the loops differ only in the controller, the thing under test.
+    """
+    import hgadapt.fmu.build as fmu_build
     from hgadapt.cosim.closed_loop import LoopSpec, run_loop
+    monkeypatch.setattr(fmu_build, "NATIVE_KINDS", ("controller",))
     runs = {}
     for runtime in ("python", "native"):
         t0 = time.perf_counter()
@@ -624,7 +631,9 @@ def test_closed_loop_native_equals_python(loop_dir, key):
         _record(f"loop {key}", f"seconds {runtime} (incl. build)", time.perf_counter() - t0)
         assert not run.result.failed, f"{key} {runtime}: {run.result.error}"
         runs[runtime] = run
-        assert info["paths"]["controller"].endswith("_native.fmu") == (runtime == "native")
+        paths = info["paths"]
+        assert paths["controller"].endswith("_native.fmu") == (runtime == "native")
+        assert not paths["plant"].endswith("_native.fmu") and not paths["reference"].endswith("_native.fmu")
     a, b = runs["python"].result.data, runs["native"].result.data
     assert a.dtype.names == b.dtype.names
     assert len(a) == len(b) and len(a) >= int(LOOP_STOP[key] / info["T"])

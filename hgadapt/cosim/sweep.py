@@ -89,11 +89,13 @@ class SweepSpec:
     fmu_dir : str
     observer_start : {"zero", "consistent"}
         See :class:`~hgadapt.cosim.closed_loop.LoopSpec`.
+    runtime : {"python", "native"}
+        Which FMUs the runs use (see :class:`~hgadapt.cosim.closed_loop.LoopSpec`).
     """
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
-                 metric="rms_e", tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero"):
+                 metric="rms_e", tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero", runtime="python"):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
         self.target, self.fmu_dir = target, fmu_dir
@@ -110,6 +112,10 @@ class SweepSpec:
         if observer_start not in ("zero", "consistent"):
             raise HgadaptError(f"observer_start must be 'zero' or 'consistent', got {observer_start!r}")
         self.observer_start = observer_start
+        from ..fmu.build import RUNTIMES
+        if runtime not in RUNTIMES:
+            raise HgadaptError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+        self.runtime = runtime
         from ..observer import METHODS
         bad = [m for m in self.method if m not in METHODS]
         if bad:
@@ -125,7 +131,7 @@ class SweepSpec:
     def to_dict(self):
         return {k: getattr(self, k) for k in ("target", "epsilon", "T", "alpha", "method", "noise", "delay",
                                               "y0", "params", "stop", "transient", "metric", "tolerance",
-                                              "seed", "observer_start")}
+                                              "seed", "observer_start", "runtime")}
 
 
 CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay", "y0"]
@@ -171,7 +177,7 @@ def run_one(run, common):
         spec = LoopSpec(target=common["target"], fmu_dir=common["fmu_dir"], epsilon=run["epsilon"], T=run["T"],
                         stop=common["stop"], method=run["method"], delay=run["delay"], noise=run["noise"],
                         seed=common["seed"], y0=run["y0"], plant=dict(run["params"]), record="minimal",
-                        observer_start=common.get("observer_start", "zero"))
+                        observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime", "python"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
         row["status"] = "failed" if res.failed else "ok"
@@ -221,14 +227,15 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True):
     """
     from .closed_loop import ensure_fmus
     os.makedirs(out, exist_ok=True)
-    ensure_fmus(spec.target, spec.fmu_dir)        # build once, before the workers start
+    ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)        # build once, before the workers start
     runs = plan_runs(spec)
     csv_path = os.path.join(out, "runs.csv")
     done = _read_done(csv_path)
     todo = [r for r in runs if r["run_id"] not in done]
     fields = CSV_FIELDS(sorted(spec.params))
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
-              "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start}
+              "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
+              "runtime": spec.runtime}
     with open(os.path.join(out, "sweep.json"), "w") as fh:
         json.dump(spec.to_dict(), fh, indent=2)
     new_file = not os.path.isfile(csv_path)

@@ -32,7 +32,7 @@ from pathlib import Path
 
 from ..errors import HgadaptError
 
-__all__ = ["build", "build_target", "Prepared", "fmu_file_name", "RUNTIMES", "NATIVE_KINDS", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step"]
+__all__ = ["build", "build_target", "Prepared", "fmu_file_name", "resolve_runtime", "RUNTIMES", "NATIVE_KINDS", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step"]
 
 KINDS = ("controller", "plant", "reference")
 _BASES = {"controller": "ControllerSlave", "plant": "PlantSlave", "reference": "ReferenceSlave"}
@@ -175,6 +175,22 @@ RUNTIMES = ("python", "native")
 NATIVE_KINDS = ("controller", "plant", "reference")
 
 
+def resolve_runtime(runtime):
+    """``native`` or ``python`` for ``runtime`` (``None``/``"auto"``: native when a C compiler is available).
+
+    Returns (runtime, note): ``note`` says why the Python runtime was chosen, or is None.
+    """
+    if runtime in (None, "auto"):
+        from ..native.compiler import have_compiler
+        if have_compiler():
+            return "native", None
+        return "python", ("no C compiler found: running the Python FMUs (pip install \"hgadapt[native]\" "
+                          "for the native ones, 5-10 x faster)")
+    if runtime not in RUNTIMES:
+        raise HgadaptError(f"unknown runtime {runtime!r}: choose from {', '.join(RUNTIMES)}")
+    return runtime, None
+
+
 def fmu_file_name(name, kind, runtime="python"):
     """The file name of an FMU: ``<kind>_<name>.fmu`` (Python), ``<kind>_<name>_native.fmu`` (C)."""
     return f"{kind}_{name}.fmu" if runtime == "python" else f"{kind}_{name}_native.fmu"
@@ -197,8 +213,7 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
         Run ``fmpy.validate_fmu`` on each FMU when fmpy is installed.
     runtime : {"python", "native"}
         ``python``: pythonfmu FMUs (need Python in the host); ``native``: C FMUs
-        (:mod:`hgadapt.native`; the controller today, the plant and reference FMUs are
-        built with the Python runtime until they have a native one).
+        (:mod:`hgadapt.native`), ``<kind>_<name>_native.fmu``.
     platforms : sequence of str
         Native only: ``linux64``, ``win64``, ``darwin64`` (the last two need zig).
 
