@@ -172,7 +172,12 @@ class SampledController:
             else:
                 q = self.q
                 e_used = [x_meas[i] - yR[i] for i in range(n)]
-            v, thdot, vs, ps, pr = self.law.evaluate(e_used, self.z, yR, self.theta_hat)
+            try:
+                v, thdot, vs, ps, pr = self.law.evaluate(e_used, self.z, yR, self.theta_hat)
+            except (OverflowError, ValueError, ZeroDivisionError):
+                # Python raises where IEEE arithmetic (and the native FMU) gives inf or NaN:
+                # x ** 3 overflowing, math.sin(inf), a division by zero.  Same answer: refused.
+                v, thdot = math.nan, ()
             # A non-finite law output (an estimate that overflowed) is refused like a bad sample.
             valid = isfinite(v) and all(map(isfinite, thdot))
         if not valid:
