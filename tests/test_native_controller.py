@@ -18,9 +18,14 @@ Issue 8, "One source for each equation":
     (``REL``); the C does the same operations in the same order as the Python, so
     the agreement measured is exact (0 ulp) -- the tolerance only leaves room for a
     libm that rounds a transcendental function differently from the one CPython uses.
-(b) closed loops of Examples 1-3 and ``examples/my_plant.py`` over 15 s with the
-    pythonfmu plant and reference, native controller against pythonfmu controller:
-    every recorded signal within 1e-9 of its range.
+    Also the refusals where Python raises and C computes inf/NaN (a finite but huge
+    measurement overflowing the plant functions, a zero input gain g0 + theta^T g):
+    both must refuse the sample alike (these tests found the Python raising, fixed in
+    a16ee9b).
+(b) closed loops of Examples 1-3 and ``examples/my_plant.py`` over 15 s (Example 1:
+    5 s, see LOOPS) with the pythonfmu plant and reference, native controller against
+    pythonfmu controller, plus a saturating pendulum run and a state-feedback ZOH run:
+    every recorded signal within 1e-9 of its range (measured: identical).
 
 Run with ``-s`` to see the measured agreement (printed at the end of the module).
 """
@@ -32,6 +37,7 @@ import itertools
 import math
 import random
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +78,7 @@ def _record(key, name, value):
 
 
 def rel_diff(a, b):
-    """|a - b| / max(|a|, |b|); 0 for equal values (two NaNs of the same kind count as equal)."""
+    """|a - b| / max(|a|, |b|); 0 for equal values and for two NaNs, inf against anything else."""
     a, b = float(a), float(b)
     if a == b or (math.isnan(a) and math.isnan(b)):
         return 0.0
@@ -120,7 +126,7 @@ class Harness:
 
     # -- configuration, the way the controller FMU takes its parameters
     def _cfg_args(self, cfg):
-        p, n = self.p, self.n
+        p = self.p
         head = _darr([METHOD_CODE[cfg["method"]], 1.0 if cfg["mode"] == "state" else 0.0, cfg["T"],
                       cfg["epsilon"], cfg["S"]])
         return (head, _darr(cfg["S_i"], self.P), _darr(cfg["gamma"], self.P),
@@ -234,14 +240,15 @@ def harnesses(prepared, tmp_path_factory):
     preps["ball"] = Prepared(str(BALL_DESIGN))
     cc = find_compiler()
     root = tmp_path_factory.mktemp("native_harness")
-    out = {}
+    jobs = {}
     for key in DESIGNS:
         folder = root / key
         stage_sources(preps[key], "controller", folder)
         src = folder / "sources"
-        lib = folder / f"harness_{key}.so"
-        cc.compile([src / s for s in HARNESS_SOURCES] + [HARNESS_C], [src], lib)
-        out[key] = Harness(lib, preps[key])
+        jobs[key] = ([src / s for s in HARNESS_SOURCES] + [HARNESS_C], [src], folder / f"harness_{key}.so")
+    with ThreadPoolExecutor(max_workers=len(jobs)) as pool:          # the compiles are subprocesses
+        libs = dict(zip(jobs, pool.map(lambda job: cc.compile(*job), jobs.values())))
+    out = {key: Harness(libs[key], preps[key]) for key in DESIGNS}
     return out
 
 
@@ -252,7 +259,7 @@ def _loguniform(rng, lo, hi):
 
 def random_config(h, rng, method, mode):
     """Parameters over their whole range (theta_hat0 inside Omega, as the FMU demands)."""
-    p, n, om = h.p, h.n, h.omega
+    p, n = h.p, h.n
     base = h.data
     eps = _loguniform(rng, 0.002, 0.2)
     # T / epsilon from well inside to far outside forward Euler's stability limit.
@@ -305,7 +312,7 @@ def _bad(rng):
 
 def random_case(h, rng, cfg):
     """A committed state and the inputs of one sample; errors from tiny (no saturation) to huge."""
-    n, m, p = h.n, h.m, h.p
+    n, m = h.n, h.m
     eps = cfg["epsilon"]
     big = _loguniform(rng, 1e-4, 1e3)                     # size of the tracking error
     where = rng.choice(["inside", "boundary", "boundary", "anywhere", "edge"])
@@ -407,7 +414,7 @@ def test_random_samples(harnesses, key, method, mode):
             ps, pinv, pa, (pu, pv) = python_step(ctrl, st, y, yR, x_meas, first)
             compare_state(key, tag, cs, ps, "sample")
             assert cinv == pinv, f"{tag}: invalid_samples C {cinv} Python {pinv}"
-            assert rel_diff(cs["u"], pu) == 0.0 and rel_diff(cs["v"], pv) == 0.0
+            assert rel_diff(cs["u"], pu) <= REL and rel_diff(cs["v"], pv) <= REL, f"{tag}: returned (u, v)"
             compare_state(key, tag, ca, pa, "advance")
             # what a sample guarantees whatever comes in
             assert abs(cs["v"]) <= cfg["S"], f"{tag}: |v| > S"
@@ -425,7 +432,7 @@ def test_random_samples(harnesses, key, method, mode):
 
 @pytest.mark.parametrize("key", DESIGNS)
 def test_sequences(harnesses, key):
-    """Runs of 300 samples, each side carrying its own state (errors that grow do not diverge apart)."""
+    """Runs of 300 samples, C and Python each carrying its own state, so that any difference would accumulate."""
     h = harnesses[key]
     rng = random.Random(f"seq-{key}")
     for method in METHODS:
@@ -458,7 +465,7 @@ def test_law_and_clip(harnesses, key):
     """hg_law_evaluate against ControlLaw.evaluate and hg_omega_clip against Omega.clip, far outside too."""
     h = harnesses[key]
     rng = random.Random(f"law-{key}")
-    n, m, p = h.n, h.m, h.p
+    n, m = h.n, h.m
     flags = set()
     for _ in range(400):
         cfg = random_config(h, rng, "forward_euler", "output")
@@ -491,17 +498,12 @@ def test_huge_finite_measurement_is_refused_alike(harnesses, key):
     """A finite but huge y (1e150, 1e200, 1.5e308): both refuse the sample and hold, neither raises.
 
     SampledController documents that "a non-finite law output (an estimate that
-    overflowed) is refused like a bad sample", and the C does so: its plant functions
-    return inf or NaN and hg_ctrl_sample refuses the sample.
-
-    KNOWN DISAGREEMENT, this test fails for the ball design (every method, every y
-    above): its Python plant functions raise instead, OverflowError from
-    ``x[2] ** 3`` (float ** int overflows) and ValueError from ``math.sin`` /
-    ``math.cos`` of inf (``math`` raises where C's libm returns inf or NaN), and
-    SampledController.sample (hgadapt/sampled.py line 175, through ControlLaw.psi_phi,
-    hgadapt/control_law.py lines 72-73) lets the exception out, so the pythonfmu
-    controller fails the step where the native one holds its outputs.  Examples 1-3
-    and the pendulum pass because their f0 and f overflow to inf/NaN without raising.
+    overflowed) is refused like a bad sample"; the C's plant functions return inf or
+    NaN there and hg_ctrl_sample refuses the sample.  The Python plant functions of the
+    ball design raise instead (OverflowError from ``x[2] ** 3``, ValueError from
+    ``math.sin`` of inf): SampledController.sample must refuse the sample all the same
+    (it let the exception out until a16ee9b; then the pythonfmu controller failed the
+    step where the native one held its outputs).
     """
     h = harnesses[key]
     d = h.data
@@ -515,16 +517,56 @@ def test_huge_finite_measurement_is_refused_alike(harnesses, key):
         rc, cst = h.reset(cfg)
         for k in range(3):
             rc, cs, cinv, cst = h.step(cfg, cst, big, yR, None)
+            assert rc == 0
             try:
                 ctrl.sample(big, yR)
             except (OverflowError, ValueError) as exc:
                 pytest.fail(f"{key} {method} y = {big:g}, sample {k}: Python raised {type(exc).__name__}: {exc}; "
                             f"the C refused the sample (measurement_invalid = {cs['measurement_invalid']})")
-            ps = ctrl.get_state()
+            ps, pinv = ctrl.get_state(), ctrl.invalid_samples
             ctrl.advance()
             compare_state(key, f"{key} {method} y = {big:g} sample {k}", cs, ps, "sample")
             compare_state(key, f"{key} {method} y = {big:g} sample {k}", cst, ctrl.get_state(), "advance")
-            assert cs["measurement_invalid"] == ps["measurement_invalid"]
+            assert cinv == pinv
+
+
+@pytest.mark.parametrize("key", DESIGNS)
+def test_zero_input_gain_is_refused_alike(harnesses, key):
+    """theta_hat with g0 + theta_hat^T g = 0 exactly (only outside Omega_delta, through a set state).
+
+    Python's division raises ZeroDivisionError, C's gives inf or NaN: both refuse the sample.
+    The designs with m = 0 and g0 = 0 (Examples 1, 2) and the ball design (g0 = 2, g_1 = 0.5)
+    have such a theta_hat; the pendulum and Example 3 (g = 0) have none, and there the test
+    checks that.
+    """
+    h = harnesses[key]
+    plant = h.plant
+    g0, g = plant.g0, list(plant.g)
+    idx = [i for i, gi in enumerate(g) if gi != 0.0]
+    if not idx:
+        assert g0 != 0.0 and key in ("pendulum", "example3")
+        return
+    i = idx[-1]
+    th = [0.0] * h.p
+    th[i] = -g0 / g[i]
+    assert g0 + sum(t * gi for t, gi in zip(th, g)) == 0.0
+    rng = random.Random(f"zero-gain-{key}")
+    for method in METHODS:
+        for mode in ("output", "state"):
+            cfg = random_config(h, rng, method, mode)
+            ctrl = h.python(cfg)
+            st, y, yR, x_meas = random_case(h, rng, cfg)
+            y = yR[0] + 0.3                              # finite inputs, a non-zero error
+            x_meas = [y] + [v + 0.2 for v in yR[1:h.n]]
+            st["theta_hat"] = list(th)
+            rc, cs, cinv, ca = h.step(cfg, st, y, yR, x_meas if mode == "state" else None)
+            assert rc == 0
+            ps, pinv, pa, _ = python_step(ctrl, st, y, yR, x_meas)
+            tag = f"{key} {method} {mode} zero input gain"
+            assert cs["measurement_invalid"] and ps["measurement_invalid"], tag
+            compare_state(key, tag, cs, ps, "sample")
+            compare_state(key, tag, ca, pa, "advance")
+            assert cinv == pinv
 
 
 # --------------------------------------------------------------------------- observer matrices
@@ -537,7 +579,7 @@ def test_observer_matrices(harnesses, method):
     """F, G0, G1 of hg_observer_matrices against ObserverDiscretization, for several (alpha, epsilon, T)."""
     h = harnesses["example3"]
     rng = random.Random(f"obs-{method}")
-    for n, alphas in ALPHAS.items():
+    for alphas in ALPHAS.values():
         for alpha in alphas:
             for _ in range(6):
                 eps = _loguniform(rng, 1e-4, 0.5)
@@ -600,12 +642,21 @@ def test_zoh_against_scipy(harnesses):
 
 
 # --------------------------------------------------------------------------- closed loops
-LOOPS = {"example1": "example1", "example2": "example2", "example3": "example3",
-         "pendulum": str(REPO / "examples" / "my_plant.py")}
-# Example 1 runs 5 s, not 15: its default step is 1e-4 s (150001 steps in 15 s), and the
-# pythonfmu plant and reference make a 15 s loop take about 45 s per runtime (measured
-# here: 46.7 s python, 44.9 s native controller; 5 s: 14.9 s and 17.4 s).
-LOOP_STOP = {"example1": 5.0, "example2": 15.0, "example3": 15.0, "pendulum": 15.0}
+PENDULUM = str(REPO / "examples" / "my_plant.py")
+# key -> (target, LoopSpec keywords).  Example 1 runs 5 s, not 15: its default step is
+# 1e-4 s (150001 steps in 15 s) and the pythonfmu plant and reference make a 15 s loop
+# take about 45 s per runtime (measured: 46.7 s python, 44.9 s native controller; 5 s:
+# 14.9 s and 17.4 s).  The last two runs add what the paper's cases do not reach:
+# saturation of v and phi with the projection active (the pendulum started at 1 rad
+# with the observer at zero peaks), and state feedback with the ZOH observer method.
+LOOPS = {"example1": ("example1", dict(stop=5.0)),
+         "example2": ("example2", dict(stop=15.0)),
+         "example3": ("example3", dict(stop=15.0)),
+         "pendulum": (PENDULUM, dict(stop=15.0)),
+         "pendulum_saturating": (PENDULUM, dict(stop=15.0, y0=1.0, method="backward_euler")),
+         "example2_state_zoh": ("example2", dict(stop=15.0, y0=1.0, method="zoh", mode="state"))}
+MUST_SEE = {"pendulum_saturating": ("v_saturated", "phi_saturated", "projecting"), "example1": ("projecting",),
+            "example3": ("projecting",)}
 
 
 @pytest.fixture(scope="module")
@@ -615,7 +666,7 @@ def loop_dir(tmp_path_factory):
 
 @pytest.mark.parametrize("key", list(LOOPS))
 def test_closed_loop_native_equals_python(loop_dir, key, monkeypatch):
-    """15 s loops with the pythonfmu plant and reference: every recorded signal within 1e-9 of its range.
+    """Loops (15 s; Example 1 5 s) with the pythonfmu plant and reference: every signal within 1e-9 of its range.
 
     ``runtime="native"`` runs every kind that has a native FMU natively; the plant and
     the reference have one too, so NATIVE_KINDS is narrowed to the controller here:
@@ -627,7 +678,8 @@ def test_closed_loop_native_equals_python(loop_dir, key, monkeypatch):
     runs = {}
     for runtime in ("python", "native"):
         t0 = time.perf_counter()
-        run, info = run_loop(LoopSpec(LOOPS[key], fmu_dir=loop_dir, stop=LOOP_STOP[key], runtime=runtime))
+        target, kw = LOOPS[key]
+        run, info = run_loop(LoopSpec(target, fmu_dir=loop_dir, runtime=runtime, **kw))
         _record(f"loop {key}", f"seconds {runtime} (incl. build)", time.perf_counter() - t0)
         assert not run.result.failed, f"{key} {runtime}: {run.result.error}"
         runs[runtime] = run
@@ -636,8 +688,9 @@ def test_closed_loop_native_equals_python(loop_dir, key, monkeypatch):
         assert not paths["plant"].endswith("_native.fmu") and not paths["reference"].endswith("_native.fmu")
     a, b = runs["python"].result.data, runs["native"].result.data
     assert a.dtype.names == b.dtype.names
-    assert len(a) == len(b) and len(a) >= int(LOOP_STOP[key] / info["T"])
-    assert abs(float(a["time"][-1]) - LOOP_STOP[key]) < 1e-9
+    stop = LOOPS[key][1]["stop"]
+    assert len(a) == len(b) and len(a) >= int(stop / info["T"])
+    assert abs(float(a["time"][-1]) - stop) < 1e-9
     worst = 0.0
     for name in a.dtype.names:
         x, y = np.asarray(a[name], dtype=float), np.asarray(b[name], dtype=float)
@@ -651,4 +704,6 @@ def test_closed_loop_native_equals_python(loop_dir, key, monkeypatch):
     assert any(np.ptp(a[f"theta_hat_{i + 1}"]) > 0 for i in range(info["p"]))
     for flag in ("v_saturated", "phi_saturated", "projecting", "measurement_invalid"):
         _record(f"loop {key}", f"samples with {flag}", float(np.count_nonzero(a[flag])))
+    for flag in MUST_SEE.get(key, ()):
+        assert np.any(a[flag]), f"{key}: {flag} never set; the loop no longer exercises it"
     _record(f"loop {key}", "worst signal / range", worst)

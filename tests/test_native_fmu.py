@@ -329,8 +329,10 @@ def test_forward_euler_beyond_its_limit_is_refused_at_the_first_step_unless_allo
         c.fmu.doStep(0.0, 0.01)
     assert e.value.status == DISCARD
     msg = c.messages[-1][1]
-    assert "forward-Euler observer is unstable at T/epsilon = 1 >= r* = 0.3333" in msg
-    assert "backward_euler or bilinear" in msg and "allow_unstable_observer" in msg
+    assert msg == ("doStep refused: forward-Euler observer unstable: T/epsilon = 1 >= r* = 0.3333 (T = 0.01 s, "
+                   "epsilon = 0.01 s): use a smaller step or sampling_period (T < 0.003333 s), raise epsilon above "
+                   "0.03 s, or set observer_method to backward_euler or bilinear; allow_unstable_observer = true "
+                   "runs it anyway")
     c.free()
     c = FMUInstance(native["example3"]["path"], "be")
     c.initialize(parameters={"epsilon": 0.01, "sampling_period": 0.01, "observer_method": "backward_euler"})

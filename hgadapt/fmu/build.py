@@ -181,7 +181,13 @@ def resolve_runtime(runtime):
     Returns (runtime, note): ``note`` says why the Python runtime was chosen, or is None.
     """
     if runtime in (None, "auto"):
+        import importlib.util
+
         from ..native.compiler import have_compiler
+        missing = [m for m in ("sympy", "pythonfmu", "fmpy") if importlib.util.find_spec(m) is None]
+        if missing:
+            return "python", (f"the native FMUs are built with {', '.join(missing)}, which is not installed: "
+                              "running the Python FMUs (pip install \"hgadapt[native]\")")
         if have_compiler():
             return "native", None
         return "python", ("no C compiler found: running the Python FMUs (pip install \"hgadapt[native]\" "

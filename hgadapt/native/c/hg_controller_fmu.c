@@ -204,19 +204,17 @@ void hg_model_init(hg_instance *inst) {
 /* forward Euler beyond its limit r*: NULL, or the refusal (a warning when allowed) */
 static const char *check_forward_euler(hg_instance *inst) {
     ctrl_model *md = model_of(inst);
-    char b1[40], b2[40];
     double ratio = md->cfg.T / md->cfg.epsilon, lim = D->forward_euler_limit;
     if (md->cfg.method != HG_FORWARD_EULER || !(lim > 0) || ratio < lim) return NULL;
     if (hg_int(inst, HG_C_ALLOW_UNSTABLE_OBSERVER, 0)) {
-        hg_log(inst, fmi2Warning, "forward-Euler observer unstable: T/epsilon = %s >= %s; running anyway "
-               "(allow_unstable_observer is true)", hg_repr(ratio, b1, sizeof b1), hg_repr(lim, b2, sizeof b2));
+        hg_log(inst, fmi2Warning, "forward-Euler observer unstable: T/epsilon = %.4g >= %.4g; shorten the sampling "
+               "period, raise epsilon or choose backward_euler, bilinear or zoh", ratio, lim);
         return NULL;
     }
-    snprintf(md->why, sizeof md->why, "the forward-Euler observer is unstable at T/epsilon = %.4g >= r* = %.4g "
-             "(T = %s, epsilon = %s): use a sampling period below %.4g s, raise epsilon, choose observer_method "
-             "backward_euler or bilinear, or set allow_unstable_observer = true to run it anyway",
-             ratio, lim, hg_repr(md->cfg.T, b1, sizeof b1), hg_repr(md->cfg.epsilon, b2, sizeof b2),
-             lim * md->cfg.epsilon);
+    snprintf(md->why, sizeof md->why, "forward-Euler observer unstable: T/epsilon = %.4g >= r* = %.4g "
+             "(T = %.6g s, epsilon = %.6g s): use a smaller step or sampling_period (T < %.4g s), raise epsilon "
+             "above %.4g s, or set observer_method to backward_euler or bilinear; allow_unstable_observer = true "
+             "runs it anyway", ratio, lim, md->cfg.T, md->cfg.epsilon, lim * md->cfg.epsilon, md->cfg.T / lim);
     return md->why;
 }
 
