@@ -172,6 +172,7 @@ class FMUPool:
 
 def _controller_params(spec, n):
     prm = {"sampling_period": 0.0, "observer_method": spec.method, "state_feedback": spec.mode == "state"}
+    prm["allow_unstable_observer"] = True       # the sweep maps the forward-Euler limit: run beyond it
     if spec.epsilon is not None:
         prm["epsilon"] = float(spec.epsilon)
     if spec.observer_start == "consistent":

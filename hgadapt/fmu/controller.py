@@ -20,7 +20,9 @@ outputs
 parameters
     ``epsilon``; ``sampling_period`` (0: sample at every communication step);
     ``observer_method`` (forward_euler, backward_euler, bilinear, zoh);
-    ``state_feedback``; ``S``, ``S_1`` .. ``S_p``; ``gamma_1`` .. ``gamma_p`` (the
+    ``state_feedback``; ``allow_unstable_observer`` (false: a forward-Euler
+    observer with T/epsilon >= r* is refused at the first ``fmi2DoStep``);
+    ``S``, ``S_1`` .. ``S_p``; ``gamma_1`` .. ``gamma_p`` (the
     diagonal of Gamma; off-diagonal entries stay as designed);
     ``theta_hat0_1`` .. ``theta_hat0_p``; ``adapt_1`` .. ``adapt_p``;
     ``e_hat0_1`` .. ``e_hat0_n`` (the observer's initial estimate).
@@ -76,6 +78,8 @@ __all__ = ["ControllerSlave"]
 class ControllerSlave(HgadaptSlave):
     """Controller FMU adapter; a subclass sets ``data_file`` (the JSON in its resources)."""
 
+    fmu_kind = "controller"
+
     kind_title = "controller FMU, Khalil (1996) adaptive output feedback"
 
     def __init__(self, **kwargs):
@@ -116,6 +120,9 @@ class ControllerSlave(HgadaptSlave):
                  description="observer discretization: " + ", ".join(METHODS))
         self.add("state_feedback", "boolean", "parameter", start=False,
                  description="use the measured derivatives y_d* instead of the observer")
+        self.add("allow_unstable_observer", "boolean", "parameter", start=False,
+                 description="run a forward-Euler observer with T/epsilon >= its stability limit r* "
+                             "(false: the first fmi2DoStep is refused; true: a warning is logged)")
         self.add("S", "real", "parameter", start=self.base.S, unit=vu,
                  description="saturation level of psi: |v| <= S (> 0)")
         for i in range(p):
@@ -217,16 +224,26 @@ class ControllerSlave(HgadaptSlave):
         except DesignError as exc:
             self.ctrl = None
             return str(exc)
-        if float(self.values["sampling_period"]) > 0:
-            self._check_forward_euler()
         return None
 
     def _check_forward_euler(self):
-        ratio = self.ctrl.T / self.ctrl.observer.epsilon
+        """None, or the refusal of a forward-Euler observer beyond its stability limit.
+
+        With ``allow_unstable_observer`` the run goes on and a warning is logged instead.
+        """
+        T, eps = self.ctrl.T, self.ctrl.observer.epsilon
+        ratio = T / eps
         lim = self.data.get("forward_euler_limit")
-        if self.values["observer_method"] == "forward_euler" and lim and ratio >= lim:
+        if not (self.values["observer_method"] == "forward_euler" and lim and ratio >= lim):
+            return None
+        if self.values["allow_unstable_observer"]:
             self.log_warning(f"forward-Euler observer unstable: T/epsilon = {ratio:.4g} >= {lim:.4g}; "
                              "shorten the sampling period, raise epsilon or choose backward_euler, bilinear or zoh")
+            return None
+        return (f"forward-Euler observer unstable: T/epsilon = {ratio:.4g} >= r* = {lim:.4g} "
+                f"(T = {T:.6g} s, epsilon = {eps:.6g} s): use a smaller step or sampling_period "
+                f"(T < {lim * eps:.4g} s), raise epsilon above {T / lim:.4g} s, or set observer_method "
+                "to backward_euler or bilinear; allow_unstable_observer = true runs it anyway")
 
     def _first_step(self, h):
         ts = float(self.values["sampling_period"])
@@ -236,6 +253,7 @@ class ControllerSlave(HgadaptSlave):
                 return (f"sampling_period = {ts!r} is not a whole multiple of the communication step "
                         f"h = {h!r}: use h = sampling_period / N for a whole N >= 1, or sampling_period = 0")
             self.N = N
+            return self._check_forward_euler()
         else:
             self.N = 1
             if self.ctrl.T != h:
@@ -244,8 +262,7 @@ class ControllerSlave(HgadaptSlave):
                 self.ctrl = self._make_controller(h)
                 if saved is not None:
                     self._sample()
-            self._check_forward_euler()
-        return None
+            return self._check_forward_euler()
 
     # ------------------------------------------------------------ sampling
     def _sample(self):
