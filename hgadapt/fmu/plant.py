@@ -40,6 +40,8 @@ __all__ = ["PlantSlave"]
 class PlantSlave(HgadaptSlave):
     """Plant FMU adapter; a subclass sets ``data_file``."""
 
+    fmu_kind = "plant"
+
     kind_title = "physical plant model, plant FMU"
 
     def __init__(self, **kwargs):

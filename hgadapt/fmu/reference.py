@@ -30,6 +30,8 @@ __all__ = ["ReferenceSlave"]
 class ReferenceSlave(HgadaptSlave):
     """Reference FMU adapter; a subclass sets ``data_file``."""
 
+    fmu_kind = "reference"
+
     kind_title = "reference y_r and its derivatives, reference FMU"
 
     def __init__(self, **kwargs):

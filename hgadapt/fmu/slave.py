@@ -41,8 +41,10 @@ optionally ``_first_step(h)`` and ``_before_get()``.
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import re
 import sys
 from xml.etree.ElementTree import SubElement
 
@@ -70,6 +72,24 @@ _CAPABILITIES = {"canHandleVariableCommunicationStepSize": "false", "canInterpol
                  "canSerializeFMUstate": "true", "needsExecutionTool": "true"}
 
 
+STATE_FORMAT = "hgadapt-fmu-state"
+STATE_VERSION = 1
+_UNDECODABLE = "hgadapt-fmu-state-undecodable"
+_PHASES = ("instantiated", "initialization", "stepping", "terminated")
+
+
+def _read_guid(resources):
+    """The GUID in the FMU's modelDescription.xml (beside resources/), or None (not in an FMU)."""
+    try:
+        path = os.path.join(os.path.dirname(os.path.abspath(resources)), "modelDescription.xml")
+        with open(path, encoding="utf-8") as fh:
+            head = fh.read(4096)
+    except Exception:
+        return None
+    found = re.search(r'\sguid="([^"]*)"', head)
+    return found.group(1) if found else None
+
+
 def derivative_unit(unit, k):
     """The unit of the k-th time derivative of a signal in ``unit`` ("1" for dimensionless)."""
     if k == 0:
@@ -87,6 +107,7 @@ class HgadaptSlave(Fmi2Slave):
     """
 
     data_file = None
+    fmu_kind = "fmu"
     author = "hgadapt"
     kind_title = "FMU"
 
@@ -104,6 +125,7 @@ class HgadaptSlave(Fmi2Slave):
         self._real_get, self._real_set = {}, {}
         self._int_get, self._bool_get, self._str_get = {}, {}, {}
         self._other_set = {}
+        self._settable = {}         # vr -> (name, kind) of every parameter and input
         self._fixed = set()
         self._inputs = set()
         self._real_inputs = {}      # vr -> name: the fast path of fmi2SetReal
@@ -113,6 +135,7 @@ class HgadaptSlave(Fmi2Slave):
         self.h = None
         self.refused = None
         self._inputs_dirty = False
+        self.fmu_guid = _read_guid(self.resources)   # pythonfmu's self.guid is the build-time one
 
     # --------------------------------------------------------------- variables
     def add(self, name, kind, causality, *, start=None, unit=None, description, getter=None,
@@ -160,6 +183,8 @@ class HgadaptSlave(Fmi2Slave):
         vr = var.value_reference
         if causality == "input" and kind == "real":
             self._real_inputs[vr] = name
+        if causality != "output":
+            self._settable[vr] = (name, kind)
         self._meta[name] = (kind, causality, unit, depends, init_depends)
         if kind == "real":
             self._real_get[vr] = var.getter
@@ -175,14 +200,46 @@ class HgadaptSlave(Fmi2Slave):
         """The fixed parameters' values, to tell whether a configuration is still current."""
         return tuple(v for k, v in self.values.items() if k in self._fixed)
 
-    def _set_value(self, name, value):
+    def _refusal(self, name, value):
+        """Why setting ``name`` to ``value`` now is refused, or None."""
         if name in self._fixed and self.phase not in ("instantiated", "initialization"):
-            self.log_error(f"{name} is a fixed parameter: set it before fmi2ExitInitializationMode "
-                           f"(the value {value!r} was not used; {name} stays {self.values[name]!r})")
+            return (f"{name} is a fixed parameter: set it before fmi2ExitInitializationMode "
+                    f"(the value {value!r} was not used; {name} stays {self.values[name]!r})")
+        return None
+
+    def _set_value(self, name, value):
+        msg = self._refusal(name, value)
+        if msg:
+            self.log_error(msg)
             return
         self.values[name] = value
         if name in self._inputs:
             self._inputs_dirty = True
+
+    def _set_checked(self, vrs, values, kind, what, not_settable):
+        """Set every value of one fmi2Set* call, or none of them: a refused call changes nothing."""
+        vrs, values = list(vrs), list(values)
+        todo, refused = [], []
+        for vr, v in zip(vrs, values):
+            entry = self._settable.get(vr)
+            if entry is None or entry[1] != kind:
+                refused.append(f"{what}: value reference {vr} {not_settable}")
+                continue
+            msg = self._refusal(entry[0], v)
+            if msg:
+                refused.append(msg)
+            else:
+                todo.append((entry[0], v))
+        if refused:
+            for msg in refused:
+                self.log_error(msg)
+            if todo:
+                self.log_error(f"{what} refused: none of its {len(vrs)} values was set")
+            return
+        for name, v in todo:
+            self.values[name] = v
+            if name in self._inputs:
+                self._inputs_dirty = True
 
     # ----------------------------------------------------------------- logging
     def log_error(self, msg):
@@ -202,39 +259,31 @@ class HgadaptSlave(Fmi2Slave):
     def set_real(self, vrs, values):
         inputs, vals = self._real_inputs, self.values
         try:
-            for vr, v in zip(vrs, values):
-                name = inputs.get(vr)
-                if name is not None:          # an input: no checks needed, the common case
+            names = [inputs.get(vr) for vr in vrs]
+            if None not in names:             # inputs only: no checks needed, the common case
+                for name, v in zip(names, values):
                     vals[name] = v
+                if names:
                     self._inputs_dirty = True
-                    continue
-                s = self._real_set.get(vr)
-                if s is None:
-                    self.log_error(f"fmi2SetReal: value reference {vr} is not a real parameter or input")
-                else:
-                    s(v)
+                return
+            self._set_checked(vrs, values, "real", "fmi2SetReal", "is not a real parameter or input")
         except Exception as exc:  # never let an exception become fmi2Fatal
             self.log_error(f"fmi2SetReal failed: {type(exc).__name__}: {exc}")
 
-    def _set_other(self, vrs, values, what):
+    def _set_other(self, vrs, values, kind, what):
         try:
-            for vr, v in zip(vrs, values):
-                s = self._other_set.get(vr)
-                if s is None:
-                    self.log_error(f"{what}: value reference {vr} is not a settable variable of that type")
-                else:
-                    s(v)
+            self._set_checked(vrs, values, kind, what, "is not a settable variable of that type")
         except Exception as exc:
             self.log_error(f"{what} failed: {type(exc).__name__}: {exc}")
 
     def set_integer(self, vrs, values):
-        self._set_other(vrs, [int(v) for v in values], "fmi2SetInteger")
+        self._set_other(vrs, [int(v) for v in values], "integer", "fmi2SetInteger")
 
     def set_boolean(self, vrs, values):
-        self._set_other(vrs, [bool(v) for v in values], "fmi2SetBoolean")
+        self._set_other(vrs, [bool(v) for v in values], "boolean", "fmi2SetBoolean")
 
     def set_string(self, vrs, values):
-        self._set_other(vrs, [str(v) for v in values], "fmi2SetString")
+        self._set_other(vrs, [str(v) for v in values], "string", "fmi2SetString")
 
     def _get(self, table, vrs, convert, bad, what):
         try:
@@ -279,8 +328,9 @@ class HgadaptSlave(Fmi2Slave):
         try:
             t0 = float(start_time)
             if not math.isfinite(t0):
-                self.log_error(f"start time {start_time!r} is not finite; using 0")
-                t0 = 0.0
+                self.log_error(f"fmi2SetupExperiment refused: start time {start_time!r} is not finite "
+                               f"(the start time stays {self.t0!r})")
+                return
             self.t0 = t0
         except Exception as exc:
             self.log_error(f"fmi2SetupExperiment: {type(exc).__name__}: {exc}")
@@ -350,25 +400,86 @@ class HgadaptSlave(Fmi2Slave):
         return self.t0 + self.k * (self.h or 0.0)
 
     # ------------------------------------------------------------------ state
+    def _state_tag(self):
+        return {"format": STATE_FORMAT, "version": STATE_VERSION, "kind": self.fmu_kind,
+                "model": type(self).__name__, "guid": self.fmu_guid}
+
+    def _raw_state(self):
+        return {"values": dict(self.values), "phase": self.phase, "t0": self.t0, "k": self.k,
+                "h": self.h, "refused": self.refused, "slave": self._save()}
+
     def _get_fmu_state(self):
         try:
-            return {"values": dict(self.values), "phase": self.phase, "t0": self.t0, "k": self.k,
-                    "h": self.h, "refused": self.refused, "slave": self._save()}
+            return dict(self._state_tag(), **self._raw_state())
         except Exception as exc:
             self.log_error(f"fmi2GetFMUstate failed: {type(exc).__name__}: {exc}")
             return {}
+
+    def _state_problem(self, state):
+        """Why ``state`` is not a state of this FMU (checked whole, before anything is merged), or None."""
+        if not isinstance(state, dict):
+            return f"not an FMU state of this FMU (a {type(state).__name__})"
+        if state.get("format") == _UNDECODABLE:
+            return f"the serialized state could not be decoded ({state.get('reason')})"
+        if state.get("format") != STATE_FORMAT or state.get("version") != STATE_VERSION:
+            return (f"not an hgadapt FMU state of format {STATE_FORMAT!r} version {STATE_VERSION} "
+                    f"(format {state.get('format')!r}, version {state.get('version')!r})")
+        mine = self._state_tag()
+        for key in ("kind", "model", "guid"):
+            if key == "guid" and (mine["guid"] is None or state.get("guid") is None):
+                continue
+            if state.get(key) != mine[key]:
+                return (f"the state belongs to another FMU ({key} {state.get(key)!r}, this FMU's is "
+                        f"{mine[key]!r})")
+        values = state.get("values")
+        if not isinstance(values, dict) or set(values) != set(self.values):
+            return "the state's variables are not this FMU's"
+        if state.get("phase") not in _PHASES:
+            return f"the state's phase {state.get('phase')!r} is unknown"
+        k, h, t0 = state.get("k"), state.get("h"), state.get("t0")
+        if not (isinstance(k, int) and k >= 0 and isinstance(t0, (int, float)) and math.isfinite(t0)
+                and (h is None or (isinstance(h, (int, float)) and math.isfinite(h) and h > 0))):
+            return "the state's time (t0, k, h) is malformed"
+        if not isinstance(state.get("slave"), dict):
+            return "the state's model part is missing"
+        return None
+
+    def _apply_state(self, state):
+        self.values = dict(state["values"])
+        self.phase, self.t0, self.k, self.h = state["phase"], float(state["t0"]), state["k"], state["h"]
+        self.refused = state["refused"]
+        self._restore(state["slave"])
 
     def _set_fmu_state(self, state):
         try:
             if not state:
                 self.log_error("fmi2SetFMUstate: empty state (its fmi2GetFMUstate had failed)")
                 return
-            self.values.update(state["values"])
-            self.phase, self.t0, self.k, self.h = state["phase"], state["t0"], state["k"], state["h"]
-            self.refused = state["refused"]
-            self._restore(state["slave"])
+            problem = self._state_problem(state)
+            if problem:
+                self.log_error(f"fmi2SetFMUstate refused: {problem}; the FMU is unchanged")
+                return
+            backup = self._raw_state()
+            try:
+                self._apply_state(state)
+            except Exception as exc:
+                self._apply_state(backup)
+                self.log_error(f"fmi2SetFMUstate failed: {type(exc).__name__}: {exc}; the FMU is unchanged")
         except Exception as exc:
             self.log_error(f"fmi2SetFMUstate failed: {type(exc).__name__}: {exc}")
+
+    @staticmethod
+    def _fmu_state_from_bytes(state):
+        # pythonfmu calls this on the class (no instance to log to) and turns an exception into
+        # fmi2Fatal; undecodable bytes become a marker that fmi2SetFMUstate refuses and names.
+        try:
+            data = json.loads(bytes(state).decode("utf-8"))
+            if isinstance(data, dict):
+                return data
+            reason = f"a JSON {type(data).__name__}, not an object"
+        except Exception as exc:
+            reason = f"{type(exc).__name__}: {exc}"
+        return {"format": _UNDECODABLE, "reason": reason[:200]}
 
     def _save(self):
         return {}

@@ -5,6 +5,7 @@ adapter classes the way pythonfmu's C layer does; built-FMU tests go through fmp
 (the session fixtures of ``tests/conftest.py``) or a fresh Python process.
 """
 
+import json
 import math
 
 import pytest
@@ -79,3 +80,168 @@ def test_rule8_plain_simulate_fmu_at_its_default_output_interval_is_refused_not_
 def test_rule8_the_sweeps_loop_allows_the_unstable_observer(ex3):
     from hgadapt.cosim.closed_loop import LoopSpec, _controller_params
     assert _controller_params(LoopSpec(target="example3"), 3)["allow_unstable_observer"] is True
+
+
+# --------------------------------------------------------------------------------------------
+# Rule 6: a refused call is logged as an Error, changes nothing, and never becomes fmi2Fatal
+# --------------------------------------------------------------------------------------------
+
+def _running(prepared, tmp_path, kind="controller", name="example3", steps=5, h=1e-3, **params):
+    d = Driver(prepared[name], kind, tmp_path / kind, name=kind).init(**params)
+    for k in range(steps):
+        if kind == "controller":
+            d.set(y=0.2 + 0.01 * k, **_ref(prepared[name].example.plant.n, k * h))
+        else:
+            d.set(u=0.1 * k)
+        assert d.step(k * h, h)
+    return d
+
+
+def _snapshot(d):
+    return json.dumps(d.s._raw_state(), sort_keys=True)
+
+
+def test_rule6_setting_a_fixed_parameter_after_initialization_is_refused_and_changes_nothing(prepared, tmp_path):
+    d = _running(prepared, tmp_path)
+    before = _snapshot(d)
+    d.s.set_real([d.vr["epsilon"]], [0.5])
+    assert "epsilon is a fixed parameter" in d.messages(ERROR)[-1]
+    assert _snapshot(d) == before
+
+
+def test_rule6_a_set_call_with_one_refused_value_sets_none_of_them(prepared, tmp_path):
+    d = _running(prepared, tmp_path)
+    before = _snapshot(d)
+    d.s.set_real([d.vr["y"], d.vr["epsilon"]], [0.9, 0.5])
+    assert d.messages(ERROR)[-1] == "fmi2SetReal refused: none of its 2 values was set"
+    assert _snapshot(d) == before
+
+
+@pytest.mark.parametrize("target", ["u", "theta_hat_1", "v_saturated", "invalid_samples"])
+def test_rule6_setting_an_output_is_refused_and_changes_nothing(prepared, tmp_path, target):
+    d = _running(prepared, tmp_path)
+    before = _snapshot(d)
+    var = d.s.vars[d.vr[target]]
+    setter = {"Real": d.s.set_real, "Boolean": d.s.set_boolean, "Integer": d.s.set_integer}[type(var).__name__]
+    setter([d.vr[target]], [1])
+    assert "is not a" in d.messages(ERROR)[-1] and str(d.vr[target]) in d.messages(ERROR)[-1]
+    assert _snapshot(d) == before
+
+
+@pytest.mark.parametrize("getter, bad", [("get_real", None), ("get_integer", 0), ("get_boolean", False),
+                                         ("get_string", "")])
+def test_rule6_getting_an_unknown_value_reference_is_logged_as_an_error(prepared, tmp_path, getter, bad):
+    d = _running(prepared, tmp_path)
+    out = getattr(d.s, getter)([10 ** 6])
+    assert math.isnan(out[0]) if bad is None else out == [bad]
+    assert d.messages(ERROR)[-1].endswith("unknown value reference 1000000")
+
+
+def test_rule6_setup_experiment_with_a_nan_start_time_is_refused_and_keeps_the_start_time(prepared, tmp_path):
+    d = Driver(prepared["example3"], "controller", tmp_path)
+    d.s.setup_experiment(2.0)
+    d.s.setup_experiment(float("nan"))
+    assert d.messages(ERROR)[-1] == "fmi2SetupExperiment refused: start time nan is not finite (the start time stays 2.0)"
+    assert d.s.t0 == 2.0
+
+
+def test_rule6_fmu_states_are_tagged_with_format_kind_model_and_guid(prepared, tmp_path):
+    d = _running(prepared, tmp_path)
+    state = d.s._get_fmu_state()
+    assert {k: state[k] for k in ("format", "version", "kind", "model")} == {
+        "format": "hgadapt-fmu-state", "version": 1, "kind": "controller", "model": "ControllerExample3"}
+    assert "guid" in state
+
+
+def test_rule6_a_plant_state_given_to_the_controller_is_refused_whole(prepared, tmp_path):
+    c = _running(prepared, tmp_path)
+    p = _running(prepared, tmp_path, kind="plant")
+    before = _snapshot(c)
+    c.s._set_fmu_state(p.s._get_fmu_state())
+    assert c.messages(ERROR)[-1] == ("fmi2SetFMUstate refused: the state belongs to another FMU (kind 'plant', "
+                                     "this FMU's is 'controller'); the FMU is unchanged")
+    assert _snapshot(c) == before
+
+
+def test_rule6_a_state_of_another_design_with_the_same_kind_is_refused(prepared, tmp_path):
+    c3 = _running(prepared, tmp_path)
+    c2 = _running(prepared, tmp_path / "two", name="example2")
+    before = _snapshot(c3)
+    c3.s._set_fmu_state(c2.s._get_fmu_state())
+    assert "the state belongs to another FMU (model 'ControllerExample2'" in c3.messages(ERROR)[-1]
+    assert _snapshot(c3) == before
+
+
+def test_rule6_a_state_of_another_build_of_the_same_fmu_is_refused_by_guid(prepared, tmp_path):
+    c = _running(prepared, tmp_path)
+    state = c.s._get_fmu_state()
+    c.s.fmu_guid, state["guid"] = "{1}", "{2}"
+    before = _snapshot(c)
+    c.s._set_fmu_state(state)
+    assert "the state belongs to another FMU (guid '{2}', this FMU's is '{1}')" in c.messages(ERROR)[-1]
+    assert _snapshot(c) == before
+
+
+@pytest.mark.parametrize("damage", ["untagged", "values", "time", "model part"])
+def test_rule6_a_malformed_state_is_refused_and_the_fmu_is_unchanged(prepared, tmp_path, damage):
+    c = _running(prepared, tmp_path)
+    state = json.loads(json.dumps(c.s._get_fmu_state()))
+    if damage == "untagged":
+        del state["format"]
+    elif damage == "values":
+        state["values"]["bogus"] = 1.0
+    elif damage == "time":
+        state["k"] = -3
+    else:
+        state["slave"]["ctrl"] = {"not": "a controller state"}
+    for _ in range(3):                          # move on, so that a merge would show
+        c.set(y=0.5, **_ref(3))
+        assert c.step(c.s.time(), 1e-3)
+    before = _snapshot(c)
+    c.s._set_fmu_state(state)
+    assert c.messages(ERROR)[-1].startswith(("fmi2SetFMUstate refused: ", "fmi2SetFMUstate failed: "))
+    assert c.messages(ERROR)[-1].endswith("; the FMU is unchanged")
+    assert _snapshot(c) == before
+
+
+@pytest.mark.parametrize("blob", [b"\x00\xffgarbage", b"[1, 2]", b"{\"format\": \"hgadapt-fmu-state\""])
+def test_rule6_garbage_state_bytes_decode_to_a_state_that_is_refused(prepared, tmp_path, blob):
+    c = _running(prepared, tmp_path)
+    state = type(c.s)._fmu_state_from_bytes(blob)          # what pythonfmu calls: it must not raise
+    before = _snapshot(c)
+    c.s._set_fmu_state(state)
+    assert c.messages(ERROR)[-1].startswith("fmi2SetFMUstate refused: the serialized state could not be decoded")
+    assert _snapshot(c) == before
+
+
+def test_rule6_built_fmu_survives_garbage_state_bytes_and_a_foreign_state(built):
+    """Through fmpy: garbage bytes were fmi2Fatal; now the FMU refuses them, logs why and runs on unchanged."""
+    from hgadapt.cosim.fmu import FMUInstance
+    c = FMUInstance(built["example3"]["controller"]["path"], "c6")
+    p = FMUInstance(built["example3"]["plant"]["path"], "p6")
+    c.initialize()
+    p.initialize()
+    h = 1e-3
+
+    def run(k0, k1):
+        out = []
+        for k in range(k0, k1):
+            c.set(dict(y=0.3, **_ref(3, k * h)))
+            out.append(c.get(["u", "e_hat_1"]))
+            c.fmu.doStep(k * h, h)
+        return out
+
+    run(0, 20)
+    good = c.fmu.getFMUstate()
+    tail = run(20, 40)
+    c.fmu.setFMUstate(good)
+    bad = c.fmu.deSerializeFMUstate(b"\x00\xffgarbage")          # fmi2Fatal before
+    c.fmu.setFMUstate(bad)
+    assert c.messages[-1] == (ERROR, "fmi2SetFMUstate refused: the serialized state could not be decoded "
+                                     "(UnicodeDecodeError: 'utf-8' codec can't decode byte 0xff in position 1: "
+                                     "invalid start byte); the FMU is unchanged")
+    c.fmu.setFMUstate(p.fmu.getFMUstate())                      # a plant's state: was half merged
+    assert "the state belongs to another FMU (kind 'plant'" in c.messages[-1][1]
+    assert run(20, 40) == tail                                  # unchanged by either
+    c.free()
+    p.free()
