@@ -44,7 +44,19 @@ A thin adapter: the FMI plumbing is hgadapt.fmu.slave, the model hgadapt.fmu.{ki
 ``hgadapt build`` writes {module}.json (the model's data) into the FMU's resources.
 """
 
-from hgadapt.fmu.{kind} import {base} as Fmi2Slave  # pythonfmu finds the model class by "(Fmi2Slave)"
+import importlib.util as _util
+import os as _os
+import sys as _sys
+
+# The FMU runs the hgadapt it carries, under a name of its own (see hgadapt/fmu/boot.py).  pythonfmu
+# runs this code again at each instantiation, where __file__ may name the folder of an earlier
+# copy of this FMU that the host has removed; pythonfmu has just put this copy first on sys.path.
+_here = _os.path.dirname(_os.path.abspath(__file__))
+_here = _here if _os.path.isdir(_here) else _sys.path[0]
+_spec = _util.spec_from_file_location("_hgadapt_fmu_boot", _os.path.join(_here, "hgadapt", "fmu", "boot.py"))
+_boot = _util.module_from_spec(_spec)
+_spec.loader.exec_module(_boot)
+Fmi2Slave = _boot.slave_class(_here, "{kind}", "{base}")
 
 # pythonfmu 0.7.0's loader releases one reference to this module's namespace per instantiation
 # too many; this one keeps it alive (see hgadapt.fmu.slave).
@@ -171,6 +183,16 @@ class Prepared:
         return render_script(kind, self.name, self.example.title)
 
 
+def code_id(pkg_dir):
+    """A hash of the hgadapt package an FMU carries (every file, by relative path and content)."""
+    h = hashlib.sha256()
+    pkg_dir = Path(pkg_dir)
+    for f in sorted(p for p in pkg_dir.rglob("*") if p.is_file()):
+        h.update(f.relative_to(pkg_dir).as_posix().encode("utf-8") + b"\0")
+        h.update(f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
 def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True):
     """Build the FMUs of one target.
 
@@ -215,10 +237,15 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
         module = prep.module(kind)
         with tempfile.TemporaryDirectory(prefix="hgadapt_build_") as tmp:
             tmp = Path(tmp)
-            script = tmp / f"{module}.py"
-            script.write_text(prep.script(kind))
-            pkg_copy = tmp / "pkg" / "hgadapt"
-            shutil.copytree(pkg_dir, pkg_copy, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+            text = prep.script(kind)
+            pkg_copy = tmp / "hgadapt"                 # beside the script, as in the FMU
+            shutil.copytree(pkg_dir, pkg_copy, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "_fmu_id.txt"))
+            ident = code_id(pkg_copy)
+            (pkg_copy / "_fmu_id.txt").write_text(ident + "\n")
+            # The script's module name carries a hash of the code too: pythonfmu imports it by
+            # name, and a module of that name left by another FMU must not stand in for it.
+            script = tmp / f"{module}_{hashlib.sha256((ident + text).encode()).hexdigest()[:16]}.py"
+            script.write_text(text)
             project = [pkg_copy] + prep.stage(kind, tmp / "data")
             dest = out / f"{module}.fmu"
             try:

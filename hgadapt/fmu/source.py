@@ -10,12 +10,43 @@ returns a :class:`hgadapt.examples.Example`.
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import importlib.util
 import json
 import os
 import sys
 
 __all__ = ["read_data", "load_example"]
+
+# What a design file imports from hgadapt (numpy-free); loaded before it runs inside an FMU.
+_USER_MODULES = ("plant", "parameter_set", "sets", "physical", "reference", "examples")
+
+
+@contextlib.contextmanager
+def _as_hgadapt(root):
+    """While a design file runs inside an FMU, ``import hgadapt`` means the FMU's own copy ``root``.
+
+    The file's ``from hgadapt import IOPlant`` then gets the very classes the FMU's
+    code checks against; the process's own ``hgadapt`` modules are put back after.
+    """
+    if root == "hgadapt":
+        yield
+        return
+    for sub in _USER_MODULES:
+        importlib.import_module(f"{root}.{sub}")
+    saved = {k: m for k, m in sys.modules.items() if k == "hgadapt" or k.startswith("hgadapt.")}
+    for k in saved:
+        del sys.modules[k]
+    for k, m in list(sys.modules.items()):
+        if k == root or k.startswith(root + "."):
+            sys.modules["hgadapt" + k[len(root):]] = m
+    try:
+        yield
+    finally:
+        for k in [k for k in sys.modules if k == "hgadapt" or k.startswith("hgadapt.")]:
+            del sys.modules[k]
+        sys.modules.update(saved)
 
 
 def read_data(resources, filename):
@@ -31,7 +62,8 @@ def load_example(resources, source):
         from ..examples import get_example
         return get_example(source["name"])
     if kind == "file":
-        module_name = source["module"]
+        root = __name__.split(".")[0]              # "hgadapt", or "_hgadapt_<id>" inside an FMU
+        module_name = source["module"] + ("" if root == "hgadapt" else root)
         module = sys.modules.get(module_name)
         if module is None:
             path = os.path.join(resources, source["file"])
@@ -39,7 +71,8 @@ def load_example(resources, source):
             module = importlib.util.module_from_spec(spec)
             sys.modules[module_name] = module
             try:
-                spec.loader.exec_module(module)
+                with _as_hgadapt(root):
+                    spec.loader.exec_module(module)
             except BaseException:
                 del sys.modules[module_name]
                 raise

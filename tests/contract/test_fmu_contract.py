@@ -69,9 +69,11 @@ def test_rule8_allow_unstable_observer_is_a_fixed_boolean_parameter_after_state_
     assert "stability limit" in var.description
 
 
-def test_rule8_plain_simulate_fmu_at_its_default_output_interval_is_refused_not_diverging(built, capfd):
+def test_rule8_plain_simulate_fmu_at_its_default_output_interval_is_refused_not_diverging(
+        built, capfd, monkeypatch):
     """fmpy stops at the refused (fmi2Discard) first step instead of driving e_hat to 1e103."""
     from fmpy import simulate_fmu
+    monkeypatch.setenv("HGADAPT_FMU_STDERR", "1")        # hgadapt's master, run before, turns it off
     res = simulate_fmu(built["example3"]["controller"]["path"])
     assert res["time"][-1] == 0.0 and all(abs(v) < 1.0 for v in res["e_hat_1"])
     assert "doStep refused: forward-Euler observer unstable" in capfd.readouterr().err
@@ -245,3 +247,92 @@ def test_rule6_built_fmu_survives_garbage_state_bytes_and_a_foreign_state(built)
     assert run(20, 40) == tail                                  # unchanged by either
     c.free()
     p.free()
+
+
+# --------------------------------------------------------------------------------------------
+# Rule 7: plain fmpy scripts run several different hgadapt FMUs one after another
+# --------------------------------------------------------------------------------------------
+
+SEQUENCE_SCRIPT = """
+import sys
+from fmpy import simulate_fmu
+for path, h in {runs!r}:
+    res = simulate_fmu(path, stop_time=20 * h, output_interval=h)
+    assert len(res) == 21, (path, len(res))
+    print("ran", path.rsplit("/", 1)[-1])
+print("hgadapt imported:", "hgadapt" in sys.modules)
+"""
+
+
+def _fresh_python(code, cwd):
+    import os
+    import subprocess
+    import sys
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    return subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True, cwd=cwd,
+                          env=env, timeout=300)
+
+
+def test_rule7_several_different_fmus_run_one_after_another_in_a_fresh_process(built, tmp_path):
+    """fmpy removes each FMU's folder after its run; the next FMU must not need the one before."""
+    runs = [(built[name][kind]["path"], 1e-3) for name, kind in (
+        ("example3", "controller"), ("example3", "plant"), ("example3", "reference"), ("example2", "controller"),
+        ("pendulum", "controller"), ("pendulum", "plant"), ("example1", "plant"), ("example3", "controller"))]
+    out = _fresh_python(SEQUENCE_SCRIPT.format(runs=runs), tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.count("ran ") == len(runs)
+    assert "hgadapt imported: False" in out.stdout          # each FMU used its own copy, not "hgadapt"
+
+
+def _variant(src, dest, old, new):
+    """A copy of the FMU ``src`` whose carried hgadapt differs (``old`` replaced by ``new`` in slave.py)."""
+    import hashlib
+    import zipfile
+    from hgadapt.fmu.build import code_id
+    folder = dest.with_suffix("")
+    with zipfile.ZipFile(src) as z:
+        z.extractall(folder)
+    res = folder / "resources"
+    slave = res / "hgadapt" / "fmu" / "slave.py"
+    text = slave.read_text()
+    assert old in text
+    slave.write_text(text.replace(old, new))
+    ident = code_id(res / "hgadapt")
+    (res / "hgadapt" / "_fmu_id.txt").write_text(ident + "\n")
+    module = (res / "slavemodule.txt").read_text().strip()
+    script = (res / f"{module}.py").read_text()
+    new_module = module.rsplit("_", 1)[0] + "_" + hashlib.sha256((ident + script).encode()).hexdigest()[:16]
+    (res / f"{module}.py").rename(res / f"{new_module}.py")
+    (res / "slavemodule.txt").write_text(new_module)
+    with zipfile.ZipFile(dest, "w") as z:
+        for f in sorted(folder.rglob("*")):
+            if f.is_file():
+                z.write(f, f.relative_to(folder).as_posix())
+    return str(dest)
+
+
+VARIANT_SCRIPT = """
+import hgadapt.fmu.slave                 # the host has an hgadapt of its own, with the original text
+from hgadapt.cosim.fmu import FMUInstance
+for path in {paths!r}:
+    inst = FMUInstance(path)
+    inst.initialize()
+    try:
+        inst.fmu.doStep(0.0, 0.0)
+    except Exception:
+        pass
+    print([m for s, m in inst.messages if "step size 0.0" in m][-1])
+    inst.free()
+"""
+
+
+def test_rule7_each_fmu_runs_the_code_it_carries_not_the_hosts_or_another_fmus(built, tmp_path):
+    a = built["example3"]["controller"]["path"]
+    b = _variant(a, tmp_path / "variant.fmu", "doStep refused: communication step size",
+                 "doStep REFUSED BY VARIANT: communication step size")
+    import os
+    out = _fresh_python("import sys; sys.path.insert(0, {!r})\n".format(os.getcwd()) +
+                        VARIANT_SCRIPT.format(paths=[a, b, a, b]), tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lines = out.stdout.strip().splitlines()
+    assert [line.startswith("doStep REFUSED BY VARIANT") for line in lines] == [False, True, False, True]
