@@ -346,6 +346,17 @@ def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=
     if S is None or S_i is None or search:
         report = search_maxima(plant, K, P, c4, Z, reference, gamma=gamma, margin=margin,
                                cover_points=cover_points)
+    if report is not None:
+        # A computed level must be certified (rule: never emit a level below the maximum it bounds).
+        computed = ([0] if S is None else []) + (list(range(1, p + 1)) if S_i is None else [])
+        for j in computed:
+            if not report["check_passed"][j]:
+                level = "S" if j == 0 else f"S_{j}"
+                last = report["history"][-1]
+                raise DesignError(
+                    f"{level} could not be certified: after {report['check_rounds'] - 1} refinements an "
+                    f"independent cover still exceeds the maximum found ({last['check_max'][j]:.6g} > "
+                    f"{last['max_found'][j]:.6g}); give {level} by hand or raise cover_points")
     if S is None:
         S = report["levels"][0]
         prov["S"] = "computed"

@@ -16,8 +16,15 @@ estimates "a potential problem".  Here:
 3. level = (1 + margin) * maximum found (``margin`` default 0.1);
 4. a check on an independent, finer cover (``check_factor`` times more points):
    the check passes when no point of the finer cover exceeds the maximum found
-   (to a relative 1e-9).  A failed check means the search missed a peak; the
-   level is then rebuilt from the larger value and the report says so.
+   (to a relative 1e-9).  A failed check means the search missed a peak: the
+   search is refined (local climbs from the check's best points, a global
+   differential-evolution stage) and checked again on a new independent cover,
+   up to ``rounds`` times.  ``check_passed`` says whether the last check passed;
+   :func:`hgadapt.design.design` refuses to emit a computed level that failed.
+
+Before the search, the plant functions are evaluated on the cover and their poles
+sought (:func:`check_plant_functions`): a function that is non-finite or unbounded
+on the set is refused (``PlantError``, naming the function and the point).
 
 The maximum over a cover is a lower bound of the true maximum; the margin is
 what turns the found maximum into an upper bound, and the check is the
@@ -125,8 +132,107 @@ def _values(law, dom, U):
     return out
 
 
+def _fmt(v):
+    return "[" + ", ".join(f"{float(a):.6g}" for a in v) + "]"
+
+
+def _plant_values(plant, x, z):
+    """[f0, f_1 .. f_p] at one point; PlantError names a function that raises or is not a number."""
+    from .errors import PlantError
+    where = f"x = {_fmt(x)}, z = {_fmt(z)}"
+    out = []
+    for name, fun in (("f0", plant.f0), ("f", plant.f)):
+        try:
+            v = fun(list(x), list(z))
+            v = [float(v)] if name == "f0" else [float(a) for a in v]
+        except Exception as exc:
+            raise PlantError(f"{name} raised {type(exc).__name__}: {exc} at {where}, a point of the "
+                             "design set E1 x Z x YR") from exc
+        out.extend(v)
+    return out
+
+
+def _function_names(p):
+    return ["f0"] + [f"f_{i + 1}" for i in range(p)]
+
+
+def check_plant_functions(plant, dom, U, starts=3, pole=1e-4):
+    """Refuse plant functions that are non-finite or unbounded on the design set (PlantError).
+
+    Every point of the cover U is evaluated.  Then 1/|f0| and each 1/|f_i| are minimised
+    locally from the largest cover values (near a pole 1/|f| goes smoothly to 0, where |f|
+    itself is too steep to climb).  Where the minimum h is so small against its gradient g
+    that 1/|f| would reach 0 within h/g < ``pole`` (in the search coordinates, of order 1),
+    the function has a pole there: it is called unbounded.  A large but bounded function
+    (steep growth towards the boundary, or a high narrow peak) has h/g of order 1 or a zero
+    gradient at its peak, and passes.
+    """
+    from .errors import PlantError
+    names = _function_names(plant.p)
+
+    def at(u):
+        e, z, yR, _ = dom.point(u)
+        return [a + b for a, b in zip(e, yR)], z
+
+    vals = np.empty((U.shape[0], len(names)))
+    for r, u in enumerate(U):
+        x, z = at(u)
+        v = _plant_values(plant, x, z)
+        bad = [i for i, a in enumerate(v) if not math.isfinite(a)]
+        if bad:
+            raise PlantError(f"{names[bad[0]]} = {v[bad[0]]} at x = {_fmt(x)}, z = {_fmt(z)}, a point of the "
+                             "design set E1 x Z x YR: the plant functions must be finite there")
+        vals[r] = np.abs(v)
+    bounds, cons = dom.bounds(), dom.constraints()
+    for j, name in enumerate(names):
+        def inverse(u, j=j):
+            try:
+                v = abs(_plant_values(plant, *at(u))[j])
+            except PlantError:
+                return 0.0                                  # raised at the pole itself
+            return 1.0 / v if math.isfinite(v) and v > 0 else (0.0 if v > 0 or v != v else 1e300)
+        for idx in np.argsort(-vals[:, j])[:starts]:
+            with np.errstate(all="ignore"):
+                res = minimize(inverse, U[idx], method="SLSQP", bounds=bounds, constraints=cons,
+                               options={"maxiter": 200, "ftol": 1e-15})
+            if not dom.contains(res.x):
+                continue
+            x, z = at(res.x)
+            where = f"x = {_fmt(x)}, z = {_fmt(z)}"
+            v = _plant_values(plant, x, z)[j]       # raises (naming it) where the function raises
+            if not math.isfinite(v):
+                raise PlantError(f"{name} = {v} at {where}, a point of the design set E1 x Z x YR: "
+                                 "the plant functions must be finite there")
+            h0 = inverse(res.x)
+            if h0 >= 1e-3:                  # |f| <= 1000 at its largest: no pole climbed here
+                continue
+            step = max(1e-9, 1e-3 * h0)
+            grad = 0.0
+            for k in range(len(res.x)):
+                du = np.zeros_like(res.x)
+                du[k] = step
+                grad += ((inverse(res.x + du) - inverse(res.x - du)) / (2 * step)) ** 2
+            if h0 < pole * math.sqrt(grad):
+                raise PlantError(f"{name} is unbounded on the design set E1 x Z x YR: |{name}| reaches "
+                                 f"{abs(v):.3g} near {where} and grows without bound there (a pole); "
+                                 "the plant functions must be bounded there")
+
+
+def _global_max(law, dom, j, seed, maxiter):
+    """Differential evolution over the unit cube, mapped onto the set as the covers are; the best point."""
+    from scipy.optimize import differential_evolution
+
+    def batch(C):                                   # C: d x S candidates (vectorized DE)
+        U = dom.from_cube(np.clip(C.T, 0.0, 1.0))
+        v = _values(law, dom, U)[:, j]
+        return -np.where(np.isfinite(v), v, 0.0)
+    res = differential_evolution(batch, [(0.0, 1.0)] * dom.dim, seed=seed, maxiter=maxiter, popsize=10,
+                                 tol=1e-10, polish=False, init="sobol", vectorized=True, updating="deferred")
+    return dom.from_cube(np.clip(res.x, 0.0, 1.0)[None, :])[0]
+
+
 def search_maxima(plant, K, P, c4, Z, reference, *, gamma, margin=DEFAULT_MARGIN,
-                  cover_points=4096, check_factor=4, starts=6, seed=0):
+                  cover_points=4096, check_factor=4, starts=6, seed=0, rounds=3):
     """Numerical maxima of |psi| and |phi_i| over E1 x Z x YR x Omega_delta.
 
     Parameters
@@ -150,19 +256,23 @@ def search_maxima(plant, K, P, c4, Z, reference, *, gamma, margin=DEFAULT_MARGIN
     starts : int
         Local maximisations per function.
     seed : int
+    rounds : int
+        Refinements allowed after a failed check.
 
     Returns
     -------
     dict
         ``names`` (psi, phi_1..), ``max_found``, ``levels``, ``check_max``,
         ``check_points``, ``cover_points``, ``margin``, ``check_passed`` (list of bool),
-        ``argmax`` (e, z, yR, theta_hat at each maximum).
+        ``check_rounds`` (checks run), ``history`` (per check: its maxima, the maxima found
+        so far, the functions that failed), ``argmax`` (e, z, yR, theta_hat at each maximum).
     """
     Pb = np.asarray(P)[:, -1]
     law = ControlLaw(plant, K, Pb, None, None, gamma)
     dom = _Domain(plant, np.asarray(P), c4, Z, reference)
     m_cover = int(math.ceil(math.log2(max(cover_points, 2))))
     U = dom.from_cube(qmc.Sobol(dom.dim, scramble=True, seed=seed).random_base2(m_cover))
+    check_plant_functions(plant, dom, U)
     vals = _values(law, dom, U)
     nfun = 1 + plant.p
     best = vals.max(axis=0)
@@ -177,22 +287,41 @@ def search_maxima(plant, K, P, c4, Z, reference, *, gamma, margin=DEFAULT_MARGIN
             return -abs(v) if math.isfinite(v) else 0.0
         return fun
 
-    for j in range(nfun):
-        order = np.argsort(-vals[:, j])[:starts]
+    def climb(j, points):
         fun = objective(j)
-        for idx in order:
-            res = minimize(fun, U[idx], method="SLSQP", bounds=bounds, constraints=cons,
+        for u0 in points:
+            res = minimize(fun, u0, method="SLSQP", bounds=bounds, constraints=cons,
                            options={"maxiter": 200, "ftol": 1e-12})
             if dom.contains(res.x) and -res.fun > best[j]:
                 best[j] = -res.fun
                 best_u[j] = res.x.copy()
 
+    for j in range(nfun):
+        climb(j, U[np.argsort(-vals[:, j])[:starts]])
+
+    # Certification: an independent cover, check_factor times finer, must not exceed the maximum
+    # found.  Where it does, the search is refined (local climbs from the check's best points and a
+    # global differential-evolution stage) and checked again on a new independent cover.
     m_check = int(math.ceil(math.log2(max(cover_points * check_factor, 2))))
-    Uc = dom.from_cube(qmc.Sobol(dom.dim, scramble=True, seed=seed + 7919).random_base2(m_check))
-    check = _values(law, dom, Uc).max(axis=0)
-    passed = [bool(check[j] <= best[j] * (1 + 1e-9)) for j in range(nfun)]
-    top = np.maximum(best, check)
-    levels = [(1.0 + margin) * float(v) for v in top]
+    history = []
+    check_max = np.zeros(nfun)
+    for r in range(rounds + 1):
+        Uc = dom.from_cube(qmc.Sobol(dom.dim, scramble=True, seed=seed + 7919 * (r + 1)).random_base2(m_check))
+        cvals = _values(law, dom, Uc)
+        check = cvals.max(axis=0)
+        check_max = np.maximum(check_max, check)
+        failed = [j for j in range(nfun) if not check[j] <= best[j] * (1 + 1e-9)]
+        history.append({"check_max": [float(v) for v in check], "max_found": [float(v) for v in best],
+                        "failed": [int(j) for j in failed]})
+        if not failed or r == rounds:
+            break
+        for j in failed:
+            best[j] = check[j]
+            best_u[j] = Uc[int(np.argmax(cvals[:, j]))].copy()
+            climb(j, Uc[np.argsort(-cvals[:, j])[:2 * starts]])
+            climb(j, [_global_max(law, dom, j, seed + r, maxiter=40 * (r + 1))])
+    passed = [j not in history[-1]["failed"] for j in range(nfun)]
+    levels = [(1.0 + margin) * float(v) for v in best]
     names = ["psi"] + [f"phi_{i + 1}" for i in range(plant.p)]
     argmax = []
     for j in range(nfun):
@@ -201,11 +330,13 @@ def search_maxima(plant, K, P, c4, Z, reference, *, gamma, margin=DEFAULT_MARGIN
     return {
         "names": names,
         "max_found": [float(v) for v in best],
-        "check_max": [float(v) for v in check],
+        "check_max": [float(v) for v in check_max],
         "levels": levels,
         "margin": float(margin),
         "cover_points": int(2 ** m_cover),
         "check_points": int(2 ** m_check),
         "check_passed": passed,
+        "check_rounds": len(history),
+        "history": history,
         "argmax": argmax,
     }

@@ -336,3 +336,133 @@ def test_rule7_each_fmu_runs_the_code_it_carries_not_the_hosts_or_another_fmus(b
     assert out.returncode == 0, out.stderr[-3000:]
     lines = out.stdout.strip().splitlines()
     assert [line.startswith("doStep REFUSED BY VARIANT") for line in lines] == [False, True, False, True]
+
+
+# --------------------------------------------------------------------------------------------
+# Rule 9: the design tool never emits an uncertified level
+# --------------------------------------------------------------------------------------------
+
+def _brute_force_maxima(d, e_pts, r_pts, t_pts, z_pts=5):
+    """max |psi|, |phi_i| over a dense grid of E1 x Z x YR x Omega_delta, from the paper's formulas in numpy.
+
+    Independent of hgadapt's search and control law: its own cover of the ellipsoid E1
+    (a grid of its bounding box, filtered), its own psi and phi.  psi and phi are affine
+    in y_r^(n), so that coordinate takes only the two ends of its interval.
+    """
+    import itertools
+
+    import numpy as np
+    plant, n, m, p = d.plant, d.plant.n, d.plant.m, d.plant.p
+    P = np.asarray(d.P)
+    half = np.sqrt(d.c4 * np.diag(np.linalg.inv(P)))
+    axes = np.meshgrid(*[np.linspace(-h, h, e_pts) for h in half], indexing="ij")
+    E = np.stack([a.ravel() for a in axes], axis=1)
+    E = E[np.einsum("ki,ij,kj->k", E, P, E) <= d.c4 * (1 + 1e-12)]
+    r_lo, r_hi = np.asarray(d.reference.lower), np.asarray(d.reference.upper)
+    r_axes = [np.linspace(r_lo[i], r_hi[i], r_pts) for i in range(n)] + [np.array([r_lo[n], r_hi[n]])]
+    z_axes = [np.linspace(d.Z.lower[i], d.Z.upper[i], z_pts) for i in range(m)] if m else []
+    t_lo, t_hi = plant.omega.bounds(enlarged=True)
+    t_axes = [np.linspace(t_lo[i], t_hi[i], t_pts) for i in range(p)]
+    K, Pb = np.asarray(d.K), P[:, -1]
+    best = np.zeros(1 + p)
+    for rest in itertools.product(*r_axes, *z_axes, *t_axes):
+        yR, z, th = rest[:n + 1], list(rest[n + 1:n + 1 + m]), rest[n + 1 + m:]
+        x = [E[:, i] + yR[i] for i in range(n)]
+        fv = [np.broadcast_to(np.asarray(v, float), E.shape[:1]) for v in plant.f(x, z)]
+        f0 = np.broadcast_to(np.asarray(plant.f0(x, z), float), E.shape[:1])
+        psi = (yR[n] - f0 - E @ K - sum(t * f for t, f in zip(th, fv))) / (
+            plant.g0 + sum(t * g for t, g in zip(th, plant.g)))
+        two_ePb = 2.0 * (E @ Pb)
+        phi = [two_ePb * (f + g * psi) for f, g in zip(fv, plant.g)]
+        best = np.maximum(best, [np.abs(psi).max()] + [np.abs(ph).max() for ph in phi])
+    return best
+
+
+def _small_plant(f, omega=None):
+    from hgadapt import Box, Hypercube, IOPlant
+    from hgadapt.design import design
+    plant = IOPlant(n=1, m=0, f0=lambda x, z: 0.0, f=f, g0=1.0, g=[0.5],
+                    omega=omega or Hypercube([-1.0], [1.0], 0.1), name="small")
+    return lambda **kw: design(plant, K=[2.0], gamma=10.0, alpha=[1.0], epsilon=0.01, E0=Box.symmetric([0.5]),
+                               c4=1.0, reference=Box.symmetric([1.0, 1.0]), **kw)
+
+
+@pytest.mark.parametrize("case", ["example2", "example3", "quadratic", "cubic"])
+def test_rule9_the_search_finds_at_least_the_brute_force_maximum_of_a_dense_grid(case):
+    from hgadapt.examples import get_example
+    if case.startswith("example"):
+        d = get_example(case).design(S=None, S_i=None)
+        grid = dict(example2=dict(e_pts=41, r_pts=7, t_pts=9), example3=dict(e_pts=21, r_pts=4, t_pts=5))[case]
+    else:
+        f = {"quadratic": lambda x, z: [x[0] * x[0]], "cubic": lambda x, z: [x[0] * x[0] * x[0] - x[0]]}[case]
+        d = _small_plant(f)(S=None, S_i=None)
+        grid = dict(e_pts=201, r_pts=41, t_pts=41)
+    sr = d.saturation_search
+    brute = _brute_force_maxima(d, **grid)
+    assert all(sr["check_passed"])
+    for found, level, b in zip(sr["max_found"], [d.S] + d.S_i, brute):
+        assert found >= b * (1 - 1e-9)              # no peak of the grid was missed
+        assert found <= 1.1 * b                     # and the grid is dense enough to say so
+        assert level >= found
+
+
+def test_rule9_example2_computes_a_certified_S_2_at_the_true_maximum(capsys, tmp_path):
+    from hgadapt.cli import main
+    assert main(["design", "example2", "--compute-levels", "--out", str(tmp_path / "d.json")]) == 0
+    out = capsys.readouterr().out
+    assert "FAILED" not in out
+    rep = json.loads((tmp_path / "d.json").read_text())
+    assert rep["saturation_search"]["max_found"][2] >= 50.0
+    assert rep["S_i"][1] >= 1.1 * 50.0
+
+
+def test_rule9_a_level_that_cannot_be_certified_is_an_error_naming_it(monkeypatch):
+    import functools
+
+    import hgadapt.design as design_module
+    from hgadapt.errors import DesignError
+    from hgadapt.examples import get_example
+    monkeypatch.setattr(design_module, "search_maxima", functools.partial(design_module.search_maxima, rounds=0))
+    with pytest.raises(DesignError, match=r"^S_2 could not be certified: after 0 refinements an independent "
+                                          r"cover still exceeds the maximum found \(40\.6\d+ > 34\.8\d+\)"):
+        get_example("example2").design(S=None, S_i=None)
+    d = get_example("example2").design()           # the paper's given levels: reported, not refused
+    assert d.saturation_search["check_passed"][2] is False and d.S_i == [10.0, 32.2]
+
+
+def test_rule9_an_unbounded_plant_function_is_refused_naming_it_and_the_point():
+    from hgadapt.errors import PlantError
+    make = _small_plant(lambda x, z: [1.0 / (x[0] - 0.3)])
+    with pytest.raises(PlantError, match=r"^f_1 is unbounded on the design set E1 x Z x YR: \|f_1\| reaches "
+                                         r"\S+ near x = \[0\.3\d*\]"):
+        make(S=None, S_i=None)
+
+
+def test_rule9_a_plant_function_that_is_nan_inside_the_design_set_is_refused_naming_it_and_the_point():
+    from hgadapt.errors import PlantError
+    make = _small_plant(lambda x, z: [x[0] if abs(x[0]) <= 1.5 else math.nan])     # |y| reaches 3 in the set
+    with pytest.raises(PlantError, match=r"^f_1 = nan at x = \[-?[\d.]+\], z = \[\], a point of the design set"):
+        make(S=None, S_i=None)
+
+
+def test_rule9_the_cli_refuses_an_unbounded_plant_with_exit_2(tmp_path, capsys):
+    from hgadapt.cli import main
+    src = tmp_path / "pole.py"
+    src.write_text(
+        "from hgadapt import Box, Hypercube, IOPlant\n"
+        "from hgadapt.examples import get_example\n"
+        "def make():\n"
+        "    ex = get_example('example2')\n"
+        "    ex.plant = IOPlant(n=2, m=0, f0=lambda x, z: 0.0, f=lambda x, z: [1.0 / (x[0] - 0.3), 0.0],\n"
+        "                       g0=0.0, g=[0.0, 1.0], omega=ex.plant.omega, name='pole')\n"
+        "    return ex\n")
+    assert main(["design", str(src), "--compute-levels", "--out", str(tmp_path / "d.json")]) == 2
+    assert "f_1 is unbounded on the design set" in capsys.readouterr().err
+    assert not (tmp_path / "d.json").exists()
+
+
+@pytest.mark.parametrize("f", [lambda x, z: [math.exp(3.0 * x[0])], lambda x, z: [1.0 / (x[0] * x[0] + 1e-4)]],
+                         ids=["steep_growth", "high_narrow_peak"])
+def test_rule9_a_steep_or_peaked_but_bounded_plant_function_is_accepted(f):
+    d = _small_plant(f)(S=None, S_i=None)
+    assert all(d.saturation_search["check_passed"]) and math.isfinite(d.S)
