@@ -7,7 +7,10 @@ What pythonfmu leaves to the model, and this class supplies once:
   callback here catches, logs with status ``fmi2Error`` and carries on: a refused
   ``fmi2DoStep`` returns ``fmi2Discard`` (pythonfmu's status for a step that
   returns False) and leaves the instance as it was, so the master may retry or
-  terminate cleanly.
+  terminate cleanly.  pythonfmu 0.7.0 cannot return ``fmi2Error`` from Python
+  (a callback that returns is ``fmi2OK``, one that raises is ``fmi2Fatal``), so
+  every other refused call returns ``fmi2OK`` with its Error logged, and changes
+  nothing: a set call with one refused value sets none of its values.
 - **Calling-sequence and step checks.**  Steps before ``fmi2ExitInitializationMode``,
   a step size that is not finite and > 0, a step size other than the first one
   (the FMUs declare ``canHandleVariableCommunicationStepSize="false"``) and a
@@ -32,7 +35,9 @@ What pythonfmu leaves to the model, and this class supplies once:
   input interpolation).
 - **FMU state** holds the parameters, inputs, the step count and the subclass's
   own state (``_save``/``_restore``), as JSON-ready data, so a state serialized in
-  one process restores bit-identically in another.
+  one process restores bit-identically in another.  It is tagged (format, version,
+  kind, model identifier, GUID); a foreign, malformed or undecodable state is
+  refused whole before anything is merged, and a restore that fails is rolled back.
 
 Subclasses register variables with :meth:`HgadaptSlave.add`, and implement
 ``_configure()``, ``_step(t, h)``, ``_save()`` and ``_restore(data)``, and
@@ -445,7 +450,7 @@ class HgadaptSlave(Fmi2Slave):
         return None
 
     def _apply_state(self, state):
-        self.values = dict(state["values"])
+        self.values = {k: state["values"][k] for k in self.values}      # this FMU's order
         self.phase, self.t0, self.k, self.h = state["phase"], float(state["t0"]), state["k"], state["h"]
         self.refused = state["refused"]
         self._restore(state["slave"])
