@@ -32,7 +32,8 @@ from pathlib import Path
 
 from ..errors import HgadaptError
 
-__all__ = ["build", "build_target", "Prepared", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step"]
+__all__ = ["build", "build_target", "Prepared", "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step",
+           "code_id", "current_code_id", "carried_code_id"]
 
 KINDS = ("controller", "plant", "reference")
 _BASES = {"controller": "ControllerSlave", "plant": "PlantSlave", "reference": "ReferenceSlave"}
@@ -191,6 +192,26 @@ def code_id(pkg_dir):
         h.update(f.relative_to(pkg_dir).as_posix().encode("utf-8") + b"\0")
         h.update(f.read_bytes() + b"\0")
     return h.hexdigest()[:16]
+
+
+def current_code_id():
+    """:func:`code_id` of the hgadapt package this process runs (what a fresh build would carry)."""
+    import hgadapt
+    with tempfile.TemporaryDirectory(prefix="hgadapt_id_") as tmp:
+        copy = Path(tmp) / "hgadapt"
+        shutil.copytree(Path(hgadapt.__file__).parent, copy,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "_fmu_id.txt"))
+        return code_id(copy)
+
+
+def carried_code_id(fmu_path):
+    """The code id an FMU file carries (``resources/hgadapt/_fmu_id.txt``), or None (built before ids)."""
+    import zipfile
+    try:
+        with zipfile.ZipFile(fmu_path) as zf:
+            return zf.read("resources/hgadapt/_fmu_id.txt").decode("utf-8").strip()
+    except (KeyError, OSError, zipfile.BadZipFile):
+        return None
 
 
 def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True):

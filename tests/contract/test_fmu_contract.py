@@ -466,3 +466,11 @@ def test_rule9_the_cli_refuses_an_unbounded_plant_with_exit_2(tmp_path, capsys):
 def test_rule9_a_steep_or_peaked_but_bounded_plant_function_is_accepted(f):
     d = _small_plant(f)(S=None, S_i=None)
     assert all(d.saturation_search["check_passed"]) and math.isfinite(d.S)
+
+
+def test_rule7_an_fmu_says_which_code_it_carries(built, tmp_path):
+    """A tool can tell an FMU built from this very hgadapt from an older build of the same version."""
+    from hgadapt.fmu.build import carried_code_id, current_code_id
+    ids = {carried_code_id(built[name][kind]["path"]) for name in built for kind in built[name]}
+    assert ids == {current_code_id()}
+    assert carried_code_id(tmp_path / "missing.fmu") is None
