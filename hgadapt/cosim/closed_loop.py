@@ -118,26 +118,17 @@ def _names(target):
     return _resolve(target, load=example_of)[1]
 
 
-def _built_by_this_version(path, kind, name, runtime):
-    import zipfile
-
-    import hgadapt
-    try:
-        with zipfile.ZipFile(path) as zf:
-            if runtime == "native":
-                from xml.etree import ElementTree as ET
-                tool = ET.fromstring(zf.read("modelDescription.xml")).get("generationTool", "")
-                return tool == f"hgadapt {hgadapt.__version__} (native C)"
-            data = json.loads(zf.read(f"resources/{kind}_{name}.json"))
-            return data.get("hgadapt_version") == hgadapt.__version__
-    except (KeyError, ValueError, zipfile.BadZipFile, OSError):
-        return False
+def _built_by_this_version(path):
+    """True when the FMU at ``path`` carries the code this process runs (its code id)."""
+    from ..fmu.build import carried_code_id, current_code_id
+    return carried_code_id(path) == current_code_id()
 
 
 def ensure_fmus(target, fmu_dir="build", runtime="python"):
     """Paths of the controller, plant and reference FMUs of ``target``, built when missing or stale.
 
-    An FMU counts as stale when it was built by another hgadapt version.  With
+    An FMU counts as stale when it carries other code than this process runs (its
+    code id: a hash of the hgadapt package it was built from).  With
     ``runtime = "native"`` the kinds that have a native FMU use it.
     """
     from ..fmu.build import KINDS, NATIVE_KINDS, RUNTIMES, build_target, fmu_file_name
@@ -148,7 +139,7 @@ def ensure_fmus(target, fmu_dir="build", runtime="python"):
     paths = {k: os.path.join(fmu_dir, fmu_file_name(name, k, rt)) for k, rt in runtimes.items()}
     stale = {}
     for kind, path in paths.items():
-        if not (os.path.isfile(path) and _built_by_this_version(path, kind, name, runtimes[kind])):
+        if not (os.path.isfile(path) and _built_by_this_version(path)):
             stale.setdefault(runtimes[kind], []).append(kind)
     for rt, kinds in stale.items():
         build_target(target, fmu_dir, kinds=kinds, validate=False, runtime=rt)

@@ -22,6 +22,7 @@ Build time (this module) uses numpy and scipy for the design; the FMUs do not.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -34,7 +35,7 @@ from ..errors import HgadaptError
 
 __all__ = ["build", "build_target", "Prepared", "fmu_file_name", "resolve_runtime", "RUNTIMES", "NATIVE_KINDS",
            "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step", "code_id", "current_code_id",
-           "carried_code_id"]
+           "carried_code_id", "native_generation_tool"]
 
 KINDS = ("controller", "plant", "reference")
 _BASES = {"controller": "ControllerSlave", "plant": "PlantSlave", "reference": "ReferenceSlave"}
@@ -195,6 +196,7 @@ def code_id(pkg_dir):
     return h.hexdigest()[:16]
 
 
+@functools.lru_cache(maxsize=1)
 def current_code_id():
     """:func:`code_id` of the hgadapt package this process runs (what a fresh build would carry)."""
     import hgadapt
@@ -205,13 +207,29 @@ def current_code_id():
         return code_id(copy)
 
 
+def native_generation_tool():
+    """The ``generationTool`` of a native FMU built by this code: the version and :func:`current_code_id`."""
+    import hgadapt
+    return f"hgadapt {hgadapt.__version__} (native C, code {current_code_id()})"
+
+
 def carried_code_id(fmu_path):
-    """The code id an FMU file carries (``resources/hgadapt/_fmu_id.txt``), or None (built before ids)."""
+    """The code id an FMU file carries, or None (built before ids).
+
+    A Python FMU carries it in ``resources/hgadapt/_fmu_id.txt``, a native one in the
+    ``generationTool`` of its model description (:func:`native_generation_tool`).
+    """
     import zipfile
+    from xml.etree import ElementTree as ET
     try:
         with zipfile.ZipFile(fmu_path) as zf:
-            return zf.read("resources/hgadapt/_fmu_id.txt").decode("utf-8").strip()
-    except (KeyError, OSError, zipfile.BadZipFile):
+            names = zf.namelist()
+            if "resources/hgadapt/_fmu_id.txt" in names:
+                return zf.read("resources/hgadapt/_fmu_id.txt").decode("utf-8").strip()
+            tool = ET.fromstring(zf.read("modelDescription.xml")).get("generationTool", "")
+            mt = re.search(r"\(native C, code ([0-9a-f]+)\)", tool)
+            return mt.group(1) if mt else None
+    except (KeyError, OSError, ValueError, zipfile.BadZipFile, ET.ParseError):
         return None
 
 

@@ -125,10 +125,10 @@ def _source_text(prep):
 
 
 def _description(root, identifier, guid, sources, title):
-    import hgadapt
+    from ..fmu.build import native_generation_tool
     root.set("guid", guid)
     root.set("modelName", identifier)
-    root.set("generationTool", f"hgadapt {hgadapt.__version__} (native C)")
+    root.set("generationTool", native_generation_tool())
     root.set("description", f"{title}: native C FMU (hgadapt)")
     cs = root.find("CoSimulation")
     cs.set("modelIdentifier", identifier)
