@@ -11,6 +11,8 @@ discretization, the sampled controller) import without numpy or scipy.
 """
 
 import importlib
+import sys
+import types
 
 __version__ = "0.1.0"
 
@@ -41,3 +43,25 @@ def __getattr__(name):
 
 def __dir__():
     return __all__
+
+
+class _Package(types.ModuleType):
+    """Keeps ``hgadapt.design`` and ``hgadapt.simulate`` the exported functions.
+
+    Importing the submodule ``hgadapt.design`` (``get_example(...).design()`` does)
+    makes the import system bind the submodule as the package's attribute
+    ``design``, over the function of the same name.  The export wins here, so
+    ``from hgadapt import design`` is the function whatever ran before; the
+    submodules stay importable as ``from hgadapt.design import Design``.
+    """
+
+    def __setattr__(self, name, value):
+        if (isinstance(value, types.ModuleType) and _EXPORTS.get(name) == name
+                and value.__name__ == f"{__name__}.{name}"):
+            if not hasattr(value, name):       # the submodule is still loading: resolve on first use
+                return
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

@@ -5,6 +5,11 @@
     hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS]
     hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
+    hgadapt --version;  --debug (anywhere) shows the traceback of an error
+
+Exit status: 0 the work succeeded; 1 a run failed (its partial results are
+written); 2 bad input (one line names the option, key or file and the rule);
+130 interrupted (SIGINT or SIGTERM; a sweep prints the command that resumes).
 
 EXAMPLE is a catalogue name (example1, example2, example3).  FILE is a Python
 file that defines ``make()`` returning a :class:`hgadapt.examples.Example`
@@ -16,9 +21,12 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import math
 import os
+import shlex
 import sys
 
+from ._files import atomic_path, out_dir, out_file, write_json
 from .errors import HgadaptError
 
 __all__ = ["main", "load_example", "is_design_file"]
@@ -37,11 +45,28 @@ def load_example(spec):
             raise HgadaptError(f"design file {spec!r} does not exist")
         name = "hgadapt_user_" + os.path.splitext(os.path.basename(spec))[0]
         mod_spec = importlib.util.spec_from_file_location(name, spec)
+        if mod_spec is None:
+            raise HgadaptError(f"design file {spec}: not a Python file (name it x.py)")
         module = importlib.util.module_from_spec(mod_spec)
-        mod_spec.loader.exec_module(module)
-        if not hasattr(module, "make"):
+        try:
+            mod_spec.loader.exec_module(module)
+        except SyntaxError as exc:
+            raise HgadaptError(f"design file {spec}: syntax error at line {exc.lineno}: {exc.msg}") from exc
+        except Exception as exc:
+            raise HgadaptError(f"design file {spec} raised {type(exc).__name__} when run: {exc}") from exc
+        if not callable(getattr(module, "make", None)):
             raise HgadaptError(f"{spec} must define make() returning a hgadapt.examples.Example")
-        return module.make()
+        from .examples import Example
+        try:
+            ex = module.make()
+        except HgadaptError:
+            raise
+        except Exception as exc:
+            raise HgadaptError(f"design file {spec}: make() raised {type(exc).__name__}: {exc}") from exc
+        if not isinstance(ex, Example):
+            raise HgadaptError(f"design file {spec}: make() returned {type(ex).__name__}, "
+                               "not a hgadapt.examples.Example")
+        return ex
     if spec not in EXAMPLES and not spec.lower().startswith("ex"):
         raise HgadaptError(f"unknown example {spec!r}: choose one of {', '.join(EXAMPLES)} or give a .py file")
     return get_example(spec)
@@ -58,6 +83,10 @@ def _fmt_level(name, value, prov, search, idx):
 
 
 def cmd_design(args):
+    if args.out:
+        out_file(args.out)
+    if args.epsilon is not None:
+        _positive(args.epsilon, "--epsilon")
     ex = load_example(args.target)
     overrides = {}
     if args.epsilon is not None:
@@ -89,12 +118,14 @@ def cmd_design(args):
     if rep["comparison"]:
         print(f"  literature: {rep['comparison']}")
     out = args.out or f"design_{ex.name}.json"
-    d.to_json(out)
+    with atomic_path(out) as tmp:
+        d.to_json(tmp)
     print(f"wrote {out}")
     return 0
 
 
 def cmd_reproduce(args):
+    out_dir(args.out)
     from .reproduce import reproduce
     metrics, _ = reproduce(args.out)
     print(json.dumps({k: v for k, v in metrics.items() if k != "levels"}, indent=2))
@@ -104,6 +135,9 @@ def cmd_reproduce(args):
 
 def cmd_build(args):
     from .fmu.build import build
+    out_dir(args.out)
+    if args.epsilon is not None:
+        _positive(args.epsilon, "--epsilon")
     targets = args.targets or ["example1", "example2", "example3"]
     overrides = {"epsilon": args.epsilon} if args.epsilon is not None else None
     results = build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
@@ -122,13 +156,69 @@ def cmd_build(args):
     return 1 if bad else 0
 
 
-COSIM_KEYS = ("target", "fmu_dir", "epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode",
-              "record", "observer_start", "controller", "plant", "reference", "plant_fmu")
+def _positive(value, name):
+    """A number that must be finite and > 0 (refused naming the option or key)."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise HgadaptError(f"{name} {value!r}: must be a finite number > 0")
+    return value
+
+
+def _finite(value, name, minimum=None):
+    if not (isinstance(value, (int, float)) and math.isfinite(value)) or (minimum is not None and value < minimum):
+        rule = "a finite number" + ("" if minimum is None else f" >= {minimum:g}")
+        raise HgadaptError(f"{name} {value!r}: must be {rule}")
+    return value
+
+
+# What a co-simulation CONFIG may hold, and the type of each value.
+COSIM_SCHEMA = {"target": "string", "design_file": "string", "fmu_dir": "string", "epsilon": "number",
+                "T": "number", "stop": "number", "method": "string", "delay": "integer", "noise": "number",
+                "seed": "integer", "y0": "number", "mode": "string", "record": "string",
+                "observer_start": "string", "controller": "parameters", "plant": "parameters",
+                "reference": "parameters", "plant_fmu": "table"}
+PLANT_FMU_SCHEMA = {"path": "string", "y": "string", "u": "string", "y_d": "list of strings",
+                    "y_depends_on_u": "boolean", "parameters": "parameters"}
+COSIM_KEYS = tuple(COSIM_SCHEMA)
+
+
+def _typed(value, kind):
+    if kind == "string":
+        return isinstance(value, str)
+    if kind == "number":
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == "integer":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind == "boolean":
+        return isinstance(value, bool)
+    if kind == "list of strings":
+        return isinstance(value, list) and all(isinstance(v, str) for v in value)
+    if kind == "table":
+        return isinstance(value, dict)
+    if kind == "parameters":       # FMU parameters: names to numbers, booleans or strings
+        return isinstance(value, dict) and all(isinstance(v, (int, float, bool, str)) for v in value.values())
+    raise AssertionError(kind)
+
+
+def _check_table(data, schema, where):
+    unknown = sorted(set(data) - set(schema))
+    if unknown:
+        raise HgadaptError(f"{where}: unknown keys {', '.join(unknown)}; "
+                           f"known: {', '.join(schema)}")
+    for key, kind in schema.items():
+        if key in data and not _typed(data[key], kind):
+            raise HgadaptError(f"{where}: {key} = {data[key]!r} must be a {kind.replace('parameters', 'table of parameter values')}")
 
 
 def load_config(path):
-    """A co-simulation CONFIG (TOML; read as data, never executed) as LoopSpec keywords."""
+    """A co-simulation CONFIG (TOML; read as data, never executed) as LoopSpec keywords.
+
+    Every table is checked: unknown keys and values of the wrong type are refused
+    (HgadaptError naming the file, the table and the key).  A design file is Python
+    code and runs, so it is named explicitly with ``design_file = "x.py"``; ``target``
+    names a catalogue example only.
+    """
     import tomllib
+    import zipfile
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
@@ -136,50 +226,146 @@ def load_config(path):
         raise HgadaptError(f"cannot read config {path}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise HgadaptError(f"config {path} is not valid TOML: {exc}") from None
-    unknown = sorted(set(data) - set(COSIM_KEYS))
-    if unknown:
-        raise HgadaptError(f"config {path}: unknown keys {', '.join(unknown)}; known: {', '.join(COSIM_KEYS)}")
+    _check_table(data, COSIM_SCHEMA, f"config {path}")
+    base = os.path.dirname(os.path.abspath(path))
+    if "target" in data and "design_file" in data:
+        raise HgadaptError(f"config {path}: give target (a catalogue example) or design_file, not both")
+    if "target" in data and is_design_file(data["target"]):
+        raise HgadaptError(f"config {path}: target = {data['target']!r} names a file; a design file is Python "
+                           f"code and runs, so name it with design_file = {data['target']!r}")
+    if "design_file" in data:
+        df = data.pop("design_file")
+        data["target"] = df if os.path.isabs(df) else os.path.join(base, df)
     pf = data.get("plant_fmu")
     if pf is not None:
+        _check_table(pf, PLANT_FMU_SCHEMA, f"config {path}: [plant_fmu]")
         missing = [k for k in ("path", "y", "u") if k not in pf]
         if missing:
             raise HgadaptError(f"config {path}: [plant_fmu] needs {', '.join(missing)} "
                                "(the FMU file and its names for y and u)")
-        base = os.path.dirname(os.path.abspath(path))
-        pf["path"] = os.path.join(base, pf["path"]) if not os.path.isabs(pf["path"]) else pf["path"]
+        given = pf["path"]
+        pf["path"] = os.path.join(base, given) if not os.path.isabs(given) else given
+        if not os.path.isfile(pf["path"]):
+            raise HgadaptError(f"config {path}: [plant_fmu] path {given!r} does not exist ({pf['path']})")
+        try:
+            with zipfile.ZipFile(pf["path"]) as zf:
+                zf.getinfo("modelDescription.xml")
+        except (zipfile.BadZipFile, KeyError, OSError):
+            raise HgadaptError(f"config {path}: [plant_fmu] path {given!r} is not an FMU "
+                               "(a zip archive with modelDescription.xml)") from None
     return data
+
+
+def _check_cosim(kw, origin):
+    """Refuse bad values before anything runs; ``origin[key]`` is how the user named it (--T or T in FILE)."""
+    from .cosim.closed_loop import check_times
+    from .observer import METHODS
+    name = lambda key: origin.get(key, key)  # noqa: E731
+    if kw.get("epsilon") is not None:
+        _positive(kw["epsilon"], name("epsilon"))
+    if kw.get("T") is not None:
+        if not (math.isfinite(kw["T"]) and kw["T"] > 0):
+            raise HgadaptError(f"{name('T')} {kw['T']!r}: the sampling period must be finite and > 0 (seconds)")
+    if kw.get("stop") is not None:
+        if not (math.isfinite(kw["stop"]) and kw["stop"] > 0):
+            raise HgadaptError(f"{name('stop')} {kw['stop']!r}: the stop time must be finite and > 0 (seconds)")
+    if kw.get("T") is not None and kw.get("stop") is not None:
+        check_times(kw["T"], kw["stop"])
+    for key in ("noise", "delay"):
+        if kw.get(key) is not None:
+            _finite(kw[key], name(key), 0)
+    if kw.get("y0") is not None:
+        _finite(kw["y0"], name("y0"))
+    for key, allowed in (("method", METHODS), ("mode", ("output", "state")),
+                         ("observer_start", ("zero", "consistent")), ("record", ("full", "minimal"))):
+        if kw.get(key) is not None and kw[key] not in allowed:
+            raise HgadaptError(f"{name(key)} {kw[key]!r}: choose one of {', '.join(allowed)}")
+
+
+PROGRESS_AFTER = 1.0
+"""Seconds a co-simulation runs before its progress bar shows (on a terminal only)."""
+
+
+class _Progress:
+    """A tqdm bar on standard error that appears once a run has lasted PROGRESS_AFTER seconds."""
+
+    def __init__(self):
+        import time
+        self.clock = time.monotonic
+        self.start = self.clock()
+        self.bar = None
+
+    def __call__(self, k, steps):
+        if self.bar is None:
+            if self.clock() - self.start < PROGRESS_AFTER:
+                return
+            from tqdm import tqdm
+            self.bar = tqdm(total=steps, unit="step", desc="cosim", file=sys.stderr, unit_scale=True)
+        self.bar.update(k - self.bar.n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
 
 
 def cmd_cosim(args):
     import time
 
     from .cosim.closed_loop import LoopSpec, run_loop, spec_metrics
-    kw = load_config(args.target) if args.target.endswith(".toml") else {"target": args.target}
+    origin = {}
+    if args.target.endswith(".toml"):
+        kw = load_config(args.target)
+        origin = {k: f"{k} (in {args.target})" for k in kw}
+    else:
+        kw = {"target": args.target}
     for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start"):
         value = getattr(args, key)
         if value is not None:
             kw[key] = value
+            origin[key] = "--" + key.replace("_", "-")
     if args.fmus:
         kw["fmu_dir"] = args.fmus
+    _check_cosim(kw, origin)
     spec = LoopSpec(**kw)
     out = args.out or f"cosim_{os.path.splitext(os.path.basename(spec.target))[0]}"
-    os.makedirs(out, exist_ok=True)
+    out_dir(out)
+    progress = None
+    if sys.stderr.isatty() and not args.no_progress:
+        try:
+            import tqdm  # noqa: F401
+            progress = _Progress()
+        except ImportError:
+            pass
     t0 = time.perf_counter()
-    run, info = run_loop(spec)
-    wall = time.perf_counter() - t0
-    res = run.result
-    res.to_csv(os.path.join(out, "cosim.csv"))
-    metrics = spec_metrics(spec, res, info, min(5.0, info["stop"] / 3))
-    summary = {"spec": spec.to_dict(), "T": info["T"], "stop": info["stop"], "wall_s": wall,
-               "us_per_step": wall / max(run.report["steps"], 1) * 1e6, "metrics": metrics,
-               "report": run.report, "fmus": info["paths"]}
-    with open(os.path.join(out, "summary.json"), "w") as fh:
-        json.dump(summary, fh, indent=2, default=str)
     try:
-        _cosim_plots(res, info, out)
-    except ImportError:
-        print("matplotlib is not installed: no PNGs (pip install 'hgadapt[plots]')", file=sys.stderr)
+        run, info = run_loop(spec, progress=progress)
+    finally:
+        if progress is not None:
+            progress.close()
+    wall = time.perf_counter() - t0
+    if info["note"]:
+        print(f"note: {info['note']}", file=sys.stderr)
+    res = run.result
     status = run.report["status"]
+    # A failed run never replaces a good one: its files carry the suffix _failed.
+    tag = "_failed" if run.failed else ""
+    csv_name, summary_name = f"cosim{tag}.csv", f"summary{tag}.json"
+    with atomic_path(os.path.join(out, csv_name)) as tmp:
+        res.to_csv(tmp)
+    metrics = spec_metrics(spec, res, info, min(5.0, info["stop"] / 3))
+    summary = {"status": status, "spec": spec.to_dict(), "T": info["T"], "stop": info["stop"], "note": info["note"],
+               "wall_s": wall, "us_per_step": wall / max(run.report["steps"], 1) * 1e6, "metrics": metrics,
+               "report": run.report, "fmus": info["paths"]}
+    write_json(os.path.join(out, summary_name), summary, default=str)
+    pngs = "PNGs"
+    try:
+        if len(res):
+            _cosim_plots(res, info, out, tag)
+        else:
+            pngs = "no PNGs (no rows)"
+    except ImportError:
+        pngs = "no PNGs"
+        print("matplotlib is not installed: no PNGs (pip install 'hgadapt[plots]')", file=sys.stderr)
     print(f"co-simulation of {spec.target}: {status}, {run.report['steps']} steps of T = {info['T']:g} s "
           f"in {wall:.2f} s; rms e after the transient {metrics['rms_e']:.4g}, peak |u| {metrics['peak_u']:.4g}")
     if run.failed:
@@ -187,19 +373,22 @@ def cmd_cosim(args):
         print(f"FAILED: {f['fmu']} at t = {f['time']:.6g} ({f['status']}): {f['message']}", file=sys.stderr)
         for line in f["log"]:
             print(f"  {f['fmu']} said: {line}", file=sys.stderr)
-    print(f"wrote cosim.csv, summary.json and PNGs to {os.path.abspath(out)}")
+    print(f"wrote {csv_name}, {summary_name} and {pngs} to {os.path.abspath(out)}")
     return 1 if run.failed else 0
 
 
-def _cosim_plots(res, info, out):
+def _cosim_plots(res, info, out, tag=""):
     n, p = info["n"], info["p"]
-    res.plot([("y", "yr")], path=os.path.join(out, "tracking.png"), title="y and y_r")
-    res.plot(["u", "v"], path=os.path.join(out, "control.png"), title="control")
-    res.plot([f"theta_hat_{i + 1}" for i in range(p)], path=os.path.join(out, "theta_hat.png"),
-             title="parameter estimates")
+
+    def plot(signals, name, title):
+        with atomic_path(os.path.join(out, f"{name}{tag}.png")) as tmp:
+            res.plot(signals, path=tmp, title=title)
+
+    plot([("y", "yr")], "tracking", "y and y_r")
+    plot(["u", "v"], "control", "control")
+    plot([f"theta_hat_{i + 1}" for i in range(p)], "theta_hat", "parameter estimates")
     pairs = [tuple(x for x in (f"e_{i + 1}", f"e_hat_{i + 1}") if x in res.names) for i in range(n)]
-    res.plot([pr for pr in pairs if pr], path=os.path.join(out, "estimates.png"),
-             title="observer estimates against the true errors")
+    plot([pr for pr in pairs if pr], "estimates", "observer estimates against the true errors")
 
 
 def cmd_sweep(args):
@@ -219,34 +408,86 @@ def cmd_sweep(args):
                      delay=parse_axis(args.delay, int, "delay"), y0=parse_axis(args.y0, name="y0"),
                      params=params, stop=args.stop, transient=args.transient, metric=args.metric,
                      tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
-                     observer_start=args.observer_start)
-    rows = sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers, progress=not args.no_progress)
+                     observer_start=args.observer_start, max_saturated=args.max_saturated)
+    if args.workers < 1:
+        raise HgadaptError(f"--workers {args.workers}: must be >= 1")
+    out_dir(args.out)
+    import signal
+    import threading
+
+    def terminated(signum, frame):
+        raise KeyboardInterrupt
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, terminated) if main_thread else None
+    try:
+        rows = sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
+                     progress=not args.no_progress, scheduler_timeout=args.scheduler_timeout)
+    except KeyboardInterrupt:
+        from .cosim.sweep import done_count
+        done, total = done_count(spec, args.out)
+        print(f"interrupted: {done} of {total} runs are in {os.path.join(args.out, 'runs.csv')}; resume with: "
+              f"hgadapt {shlex.join(args.argv)}", file=sys.stderr)
+        return 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old)
     with open(os.path.join(args.out, "summary.json")) as fh:
         summary = json.load(fh)
-    failed = sum(1 for r in rows if r.get("status") != "ok")
-    print(f"{len(rows)} runs ({failed} failed or diverged-and-stopped) in {os.path.abspath(args.out)}")
-    print(f"criterion: not diverged and {summary['metric']} <= {summary['tolerance']:g}; "
-          f"forward-Euler limit T/epsilon < {summary['forward_euler_alpha_star']:.4g}")
+    c = summary["counts"]
+    print(f"{c['runs']} runs in {os.path.abspath(args.out)}: {c['failed']} failed (stopped early), "
+          f"{c['diverged']} diverged (ran to the end; |e| too large or v saturated more than half the time), "
+          f"{c['passed']} met the criterion")
+    print(f"criterion: not diverged, {summary['metric']} <= {summary['tolerance']:g} and saturated_fraction <= "
+          f"{summary['max_saturated']:g}; forward-Euler limit T/epsilon < {summary['forward_euler_alpha_star']:.4g}")
+    by_alpha = spec.alpha is not None
     for g in summary["groups"]:
         print("  " + ", ".join(f"{k}={v}" for k, v in g["group"].items()))
-        for T, w in g["eps_window_by_T"].items():
+        windows = g["eps_window_by_alpha"] if by_alpha else g["eps_window_by_T"]
+        for s, w in windows.items():
             win = f"[{w['eps_min']:.4g}, {w['eps_max']:.4g}]" if w["eps_ok"] else "none"
-            print(f"    T = {T:>10}: epsilon window {win} ({len(w['eps_ok'])} points)")
+            print(f"    {'alpha' if by_alpha else 'T'} = {s:>10}: epsilon window {win} ({len(w['eps_ok'])} points)")
         for eps, T in g["largest_T_by_eps"].items():
-            print(f"    epsilon = {eps:>10}: largest T {'none' if T is None else f'{T:.4g}'}")
+            extra = ""
+            if by_alpha and T is not None:
+                extra = f" (alpha {g['largest_alpha_by_eps'][eps]:.4g})"
+            print(f"    epsilon = {eps:>10}: largest T {'none' if T is None else f'{T:.4g}'}{extra}")
     if len(summary["smallest_eps_by_noise"]) > 1:
         for nz, eps in summary["smallest_eps_by_noise"].items():
             print(f"  noise {nz}: smallest epsilon meeting the tolerance {eps}")
+    if c["runs"] and c["failed"] == c["runs"]:
+        first = next((r.get("error") for r in rows if r.get("error")), "")
+        print(f"hgadapt: every run failed; the first said: {first}", file=sys.stderr)
+        return 1
     return 0
 
 
+def _number(text):
+    return float(text)
+
+
+_number.__name__ = "number"
+
+
+def _integer(text):
+    return int(text)
+
+
+_integer.__name__ = "integer"
+
+
 def build_parser():
-    p = argparse.ArgumentParser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer")
+    from . import __version__
+    p = argparse.ArgumentParser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer",
+                                epilog="Exit status: 0 success, 1 a run failed (partial results written), "
+                                       "2 bad input, 130 interrupted.")
+    p.add_argument("--version", action="version", version=f"hgadapt {__version__}")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error (accepted anywhere)")
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("design", help="print and write (JSON) a design report")
     d.add_argument("target", help="example1 | example2 | example3 | path/to/plant.py")
     d.add_argument("--out", help="JSON file to write (default design_<name>.json)")
-    d.add_argument("--epsilon", type=float, help="observer epsilon")
+    d.add_argument("--epsilon", type=_number, help="observer epsilon")
     d.add_argument("--compute-levels", action="store_true",
                    help="use the numerically computed saturation levels instead of given ones")
     d.set_defaults(func=cmd_design)
@@ -259,23 +500,24 @@ def build_parser():
     b.add_argument("--out", default="build", help="output folder (default build/)")
     b.add_argument("--kind", action="append", choices=("controller", "plant", "reference"),
                    help="build only this kind (repeatable; default all three)")
-    b.add_argument("--epsilon", type=float, help="observer epsilon of the design (default the example's)")
+    b.add_argument("--epsilon", type=_number, help="observer epsilon of the design (default the example's)")
     b.set_defaults(func=cmd_build)
     c = sub.add_parser("cosim", help="co-simulate controller, plant and reference FMUs (needs hgadapt[cosim])")
     c.add_argument("target", help="example1 | example2 | example3 | path/to/plant.py | CONFIG.toml")
-    c.add_argument("--epsilon", type=float, help="observer epsilon (default the design's)")
-    c.add_argument("--T", type=float, help="sampling period = communication step (default the FMU's)")
-    c.add_argument("--stop", type=float, help="stop time (default the FMU's)")
+    c.add_argument("--epsilon", type=_number, help="observer epsilon (default the design's)")
+    c.add_argument("--T", type=_number, help="sampling period = communication step (default the FMU's)")
+    c.add_argument("--stop", type=_number, help="stop time (default the FMU's)")
     c.add_argument("--method", help="observer discretization (default forward_euler)")
-    c.add_argument("--delay", type=int, help="computation delay in steps (default 0)")
-    c.add_argument("--noise", type=float, help="measurement noise standard deviation (default 0)")
-    c.add_argument("--seed", type=int, help="noise seed")
-    c.add_argument("--y0", type=float, help="initial plant output")
+    c.add_argument("--delay", type=_integer, help="computation delay in steps (default 0)")
+    c.add_argument("--noise", type=_number, help="measurement noise standard deviation (default 0)")
+    c.add_argument("--seed", type=_integer, help="noise seed")
+    c.add_argument("--y0", type=_number, help="initial plant output")
     c.add_argument("--mode", choices=("output", "state"), help="output (observer) or state feedback")
     c.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"),
                    help="observer start: e_hat(0) = 0 (default) or the true initial error (no peaking)")
     c.add_argument("--fmus", help="FMU folder (default build/; built there when missing)")
     c.add_argument("--out", help="output folder (default cosim_<target>/)")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar (shown on a terminal for long runs)")
     c.set_defaults(func=cmd_cosim)
     w = sub.add_parser("sweep", help="sweep the co-simulation over epsilon x T (needs hgadapt[cosim])")
     w.add_argument("target", nargs="?", default="example3", help="design (default example3)")
@@ -289,13 +531,18 @@ def build_parser():
     w.add_argument("--param", action="append", help="plant parameter axis NAME=AXIS (repeatable)")
     w.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"), default="zero",
                    help="observer start: e_hat(0) = 0 (default) or the true initial error")
-    w.add_argument("--stop", type=float, default=10.0, help="run length in s (default 10)")
-    w.add_argument("--transient", type=float, default=4.0, help="tracking measured after this time (default 4 s)")
+    w.add_argument("--stop", type=_number, default=10.0, help="run length in s (default 10)")
+    w.add_argument("--transient", type=_number, default=4.0, help="tracking measured after this time (default 4 s)")
     w.add_argument("--metric", default="rms_e", help="metric the windows test (default rms_e)")
-    w.add_argument("--tolerance", type=float, default=0.005, help="tolerance on the metric (default 0.005)")
-    w.add_argument("--seed", type=int, default=0, help="noise seed")
-    w.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    w.add_argument("--tolerance", type=_number, default=0.005, help="tolerance on the metric (default 0.005)")
+    w.add_argument("--max-saturated", dest="max_saturated", type=_number, default=0.01,
+                   help="a run meets the criterion only if v is saturated at most this fraction of the time "
+                        "after the transient (default 0.01)")
+    w.add_argument("--seed", type=_integer, default=0, help="noise seed")
+    w.add_argument("--workers", type=_integer, default=2, help="local processes (default 2)")
     w.add_argument("--scheduler", help="dask.distributed scheduler address, tcp://host:port")
+    w.add_argument("--scheduler-timeout", dest="scheduler_timeout", type=_number, default=10.0,
+                   help="seconds to wait for the scheduler (default 10)")
     w.add_argument("--fmus", default="build", help="FMU folder (default build/)")
     w.add_argument("--out", default="sweep", help="output folder (default sweep/)")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -303,13 +550,72 @@ def build_parser():
     return p
 
 
+def _join_negative_numbers(parser, argv):
+    """``--T -1e-3`` as ``--T=-1e-3``: argparse takes a value that starts with '-' for an option."""
+    flags = set()
+    for action in _all_actions(parser):
+        if action.nargs == 0:
+            flags.update(action.option_strings)
+    out = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else None
+        if (tok.startswith("--") and "=" not in tok and tok not in flags and nxt is not None
+                and nxt.startswith("-") and _is_number(nxt)):
+            out.append(f"{tok}={nxt}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+def _all_actions(parser):
+    for action in parser._actions:
+        yield action
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                yield from _all_actions(sub)
+
+
+def _is_number(text):
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    """The console script; returns the exit status (0 success, 1 a run failed, 2 bad input, 130 interrupted)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
+    parser = build_parser()
+    try:
+        args = parser.parse_args(_join_negative_numbers(parser, argv))
+    except SystemExit as exc:          # argparse: --help, --version (0) or a usage error (2)
+        return exc.code if isinstance(exc.code, int) else 2
+    args.argv = argv
     try:
         return args.func(args)
     except (HgadaptError, ValueError) as exc:
+        if debug:
+            raise
         print(f"hgadapt: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("hgadapt: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"hgadapt: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

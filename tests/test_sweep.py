@@ -122,14 +122,14 @@ def test_cosim_command_writes_csv_summary_and_plots(fmu_dir, tmp_path, capsys):
         assert os.path.getsize(os.path.join(out, name)) > 500, name
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert summary["report"]["status"] == "ok" and summary["metrics"]["peak_v"] <= 10.1 + 1e-12
-    # A failing run: exit 1, the partial result and the report are written.
+    # A failing run: exit 1, the partial result and the report are written (as *_failed.*).
     out2 = str(tmp_path / "bad")
     assert main(["cosim", "example3", "--epsilon", "0.01", "--T", "0.01", "--fmus", fmu_dir, "--out", out2]) == 1
     err = capsys.readouterr().err
     assert "FAILED: plant at t = 5.66" in err and "became non-finite" in err
-    summary = json.load(open(os.path.join(out2, "summary.json")))
-    assert summary["report"]["failure"]["status"] == "Discard"
-    with open(os.path.join(out2, "cosim.csv")) as fh:
+    summary = json.load(open(os.path.join(out2, "summary_failed.json")))
+    assert summary["report"]["failure"]["status"] == "Discard" and summary["status"] == "failed"
+    with open(os.path.join(out2, "cosim_failed.csv")) as fh:
         assert 500 < sum(1 for _ in fh) < 600
 
 

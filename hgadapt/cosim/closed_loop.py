@@ -28,7 +28,41 @@ from .fmu import FMUInstance
 from .master import Connection, Master
 
 __all__ = ["LoopSpec", "run_loop", "ensure_fmus", "FMUPool", "loop_metrics", "METRIC_KEYS", "example_of",
-           "state_feedback_solution", "true_theta", "spec_metrics"]
+           "state_feedback_solution", "true_theta", "spec_metrics", "check_times", "MAX_STEPS"]
+
+MAX_STEPS = 1_000_000
+"""The most communication steps one run may take (stop / T): the recorded rows are kept in memory."""
+
+
+def check_times(T, stop):
+    """The stop time actually used and the number of steps, for a sampling period T and a stop time.
+
+    Returns ``(stop_used, steps, note)``: ``note`` is None, or says which stop time is used
+    when ``stop`` is not a whole number of T (it is rounded to the nearest one).
+
+    Raises
+    ------
+    HgadaptError
+        For a T or stop that is not finite and > 0, no step at all (T > stop), or more
+        than :data:`MAX_STEPS` steps.
+    """
+    T, stop = float(T), float(stop)
+    if not (math.isfinite(T) and T > 0):
+        raise HgadaptError(f"T = {T:g}: the sampling period must be finite and > 0 (seconds)")
+    if not (math.isfinite(stop) and stop > 0):
+        raise HgadaptError(f"stop = {stop:g}: the stop time must be finite and > 0 (seconds)")
+    ratio = stop / T
+    steps = round(ratio) if math.isfinite(ratio) else math.inf
+    if steps < 1:
+        raise HgadaptError(f"T = {T:g} with stop = {stop:g}: not one step; T must be <= stop")
+    if steps > MAX_STEPS:
+        raise HgadaptError(f"stop / T = {ratio:.4g} steps: at most {MAX_STEPS:,} steps per run "
+                           "(the rows are kept in memory); use a larger T or a shorter stop")
+    used = steps * T
+    note = None
+    if abs(used - stop) > 1e-9 * max(1.0, stop):
+        note = f"stop = {stop:g} is not a whole number of T = {T:g}: running {steps} steps, to t = {used:.9g}"
+    return used, steps, note
 
 
 @dataclass
@@ -189,12 +223,27 @@ def _controller_params(spec, n):
     return prm
 
 
-def run_loop(spec, pool=None, timing=False):
+def _check_names(inst, values, what):
+    """Refuse, before running, a parameter the FMU does not have or cannot take (an output)."""
+    for name in values:
+        var = inst.variables.get(name)
+        if var is None or var.causality in ("output", "independent"):
+            known = sorted(v.name for v in inst.variables.values() if v.causality == "parameter")
+            why = "has no variable" if var is None else "cannot set the output"
+            raise HgadaptError(f"{what}: {os.path.basename(inst.path)} {why} {name!r}; "
+                               f"its parameters: {', '.join(known) or 'none'}")
+
+
+def run_loop(spec, pool=None, timing=False, progress=None):
     """Run one :class:`LoopSpec`; returns ``(CosimRun, info)``.
 
     ``info`` has ``n``, ``p``, ``T`` (the sampling period = communication step),
-    ``stop`` and ``paths`` (the three FMUs).  Failures of the run are in the
-    CosimRun's report, not raised; bad specifications raise HgadaptError.
+    ``stop`` (the one used: a whole number of T), ``note`` (None, or what was
+    rounded) and ``paths`` (the three FMUs that ran, a third-party plant's
+    included).  Failures of the run are in the CosimRun's report, not raised; bad
+    specifications (see :func:`check_times`, unknown FMU parameters) raise
+    HgadaptError.  ``progress(k, steps)``, when given, is called every few
+    thousand steps.
     """
     if spec.mode not in ("output", "state"):
         raise HgadaptError(f"mode must be 'output' or 'state', got {spec.mode!r}")
@@ -206,7 +255,11 @@ def run_loop(spec, pool=None, timing=False):
     p = len([v for v in ctrl.vr if v.startswith("theta_hat_")])
     T = float(spec.T) if spec.T is not None else float(ctrl.md.defaultExperiment.stepSize)
     stop = float(spec.stop) if spec.stop is not None else float(ctrl.md.defaultExperiment.stopTime)
-    stop = round(stop / T) * T
+    try:
+        stop, _, note = check_times(T, stop)
+    except HgadaptError:
+        ctrl.free()
+        raise
     third = spec.plant_fmu
     if third:
         plant_path = third["path"]
@@ -246,11 +299,14 @@ def run_loop(spec, pool=None, timing=False):
     params = {"controller": _controller_params(spec, n), "plant": plant_params,
               "reference": dict(spec.reference)}
     try:
+        _check_names(ctrl, params["controller"], "controller parameter")
+        _check_names(plant, plant_params, "plant parameter")
+        _check_names(ref, params["reference"], "reference parameter")
         independent = ()
         if third and third.get("y_depends_on_u") is False:
             independent = [f"plant.{y_name}"] + [f"plant.{nm}" for nm in yd_names]
         master = Master(fmus, conns, T, record, seed=spec.seed, independent=independent)
-        run = master.run(stop, parameters=params, free=own, timing=timing)
+        run = master.run(stop, parameters=params, free=own, timing=timing, progress=progress)
     except Exception:
         for inst in fmus.values():
             try:
@@ -264,7 +320,7 @@ def run_loop(spec, pool=None, timing=False):
     S = float(params["controller"].get("S", ctrl.variables["S"].start))
     run.result = _with_errors(run.result, n, len(yd_names) if full else 0, S)
     run.result.meta.update({"spec": spec.to_dict(), "T": T, "epsilon": params["controller"].get("epsilon")})
-    info = {"n": n, "p": p, "T": T, "stop": stop, "paths": paths}
+    info = {"n": n, "p": p, "T": T, "stop": stop, "note": note, "paths": dict(paths, plant=plant_path)}
     return run, info
 
 
@@ -287,11 +343,14 @@ def _with_errors(result, n, n_yd, S):
     return Result.from_columns({k: np.asarray(cols[k]) for k in order}, result.meta)
 
 
-METRIC_KEYS = ("diverged", "rms_e", "max_e", "peak_u", "peak_v", "saturated_time", "theta_error_final",
-               "sf_distance_y", "sf_distance_theta")
+METRIC_KEYS = ("diverged", "rms_e", "max_e", "peak_u", "peak_v", "saturated_time", "saturated_fraction",
+               "theta_error_final", "sf_distance_y", "sf_distance_theta")
+
+SATURATED_DIVERGED = 0.5
+"""A run whose v is saturated more than this fraction of the time after the transient counts as diverged."""
 
 
-def loop_metrics(result, theta, T, transient, sf=None, divergence=None):
+def loop_metrics(result, theta, T, transient, sf=None, divergence=None, saturated_diverged=SATURATED_DIVERGED):
     """The sweep's metrics of one run (keys :data:`METRIC_KEYS`).
 
     Parameters
@@ -310,12 +369,16 @@ def loop_metrics(result, theta, T, transient, sf=None, divergence=None):
     divergence : float, optional
         A run diverged when it failed, or when |e| exceeds this after the transient;
         default 1 + 10 max|y_r| (ten times the reference's size, plus one).
+    saturated_diverged : float
+        A run also diverged when v is saturated more than this fraction of the time
+        after the transient (a saturated limit cycle; default 0.5).
 
     Returns
     -------
     dict
         ``diverged`` (bool), ``rms_e`` and ``max_e`` (after the transient), ``peak_u``,
-        ``peak_v``, ``saturated_time`` (s with |psi| > S), ``theta_error_final``
+        ``peak_v``, ``saturated_time`` (s with |psi| > S), ``saturated_fraction`` (the
+        fraction of the rows after the transient with v saturated), ``theta_error_final``
         (Euclidean, at the last row), ``sf_distance_y``, ``sf_distance_theta``
         (None without ``sf``).  Values are NaN where the run has no rows.
     """
@@ -335,6 +398,8 @@ def loop_metrics(result, theta, T, transient, sf=None, divergence=None):
     out["peak_u"] = float(np.max(np.abs(d["u"])))
     out["peak_v"] = float(np.max(np.abs(d["v"])))
     out["saturated_time"] = float(np.count_nonzero(d["v_saturated"]) * T)
+    if e.size:
+        out["saturated_fraction"] = float(np.count_nonzero(d["v_saturated"][late]) / e.size)
     p = len(theta)
     th = np.array([d[f"theta_hat_{i + 1}"][-1] for i in range(p)])
     out["theta_error_final"] = float(np.linalg.norm(th - np.asarray(theta, dtype=float)))
@@ -351,14 +416,39 @@ def loop_metrics(result, theta, T, transient, sf=None, divergence=None):
         divergence = 1.0 + 10.0 * float(np.max(np.abs(d["yr"])))
     if not out["diverged"] and not (math.isfinite(out["max_e"]) and out["max_e"] <= divergence):
         out["diverged"] = True
+    if not out["diverged"] and out["saturated_fraction"] > saturated_diverged:
+        out["diverged"] = True
     return out
 
 
 _SF_CACHE = {}
+SF_TIME_LIMIT = 20.0
+"""Seconds the state-feedback benchmark may take; past that it is abandoned (its distances are None)."""
 
 
-def state_feedback_solution(target, y0, params, stop):
-    """The continuous-time state-feedback solution (Theorem 2's benchmark), cached per process."""
+class _Deadline:
+    """A physical plant whose right-hand side raises once the wall-clock deadline has passed."""
+
+    def __init__(self, physical, seconds):
+        import time
+        self._physical, self._clock = physical, time.monotonic
+        self._deadline = time.monotonic() + seconds
+        self._seconds = seconds
+
+    def __getattr__(self, name):
+        return getattr(self._physical, name)
+
+    def rhs(self, *args):
+        if self._clock() > self._deadline:
+            raise TimeoutError(f"the state-feedback benchmark took more than {self._seconds:g} s")
+        return self._physical.rhs(*args)
+
+
+def state_feedback_solution(target, y0, params, stop, time_limit=None):
+    """The continuous-time state-feedback solution (Theorem 2's benchmark), cached per process.
+
+    None when it fails or takes more than ``time_limit`` seconds (default :data:`SF_TIME_LIMIT`).
+    """
     key = (target, y0, tuple(sorted(params.items())), stop)
     if key not in _SF_CACHE:
         from ..simulate import simulate
@@ -366,9 +456,11 @@ def state_feedback_solution(target, y0, params, stop):
         prm = dict(ex.physical.params)
         prm.update(params)
         d = ex.design()
+        limit = SF_TIME_LIMIT if time_limit is None else float(time_limit)
         try:
-            _SF_CACHE[key] = simulate(d, ex.physical, ex.theta, ex.reference, t_end=stop, mode="state",
-                                      y0=y0, params=prm)
+            res = simulate(d, _Deadline(ex.physical, limit), ex.theta, ex.reference, t_end=stop, mode="state",
+                           y0=y0, params=prm)
+            _SF_CACHE[key] = None if res.failed else res
         except Exception:
             _SF_CACHE[key] = None
     return _SF_CACHE[key]

@@ -255,7 +255,8 @@ class Master:
         self.rec_other = rec_other
 
     # ------------------------------------------------------------------- run
-    def run(self, stop_time, start_time=0.0, parameters=None, free=True, initialize=True, timing=False):
+    def run(self, stop_time, start_time=0.0, parameters=None, free=True, initialize=True, timing=False,
+            progress=None):
         """Initialize every FMU with its parameters, step to ``stop_time``, and return a :class:`CosimRun`.
 
         Parameters
@@ -271,6 +272,8 @@ class Master:
             Also measure the time inside each FMU's fmi2DoStep and its get/set calls
             (report ``timing``: ``do_step_s`` and ``get_set_s``, seconds per FMU, and
             ``loop_s``, the whole stepping loop), for the benchmark.
+        progress : callable, optional
+            Called as ``progress(k, n_steps)`` every 4096 steps (for a progress bar).
         """
         from ..result import Result
 
@@ -373,6 +376,8 @@ class Master:
                                                                     f"returned {STATUS[res]}")
                 if len(messages) < 10000:
                     collect(t)
+                if progress is not None and not k & 4095:
+                    progress(k, n_steps)
             loop_s = clock() - loop_start
         except _Failure as f:
             if f.status is not None:

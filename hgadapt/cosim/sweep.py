@@ -13,22 +13,36 @@ Outputs in the sweep folder:
     ``T``, ``alpha``, ``method``, ``noise``, ``delay``, ``y0``, ``param_<name>``),
     ``status`` (ok or failed), ``error``, the metrics of
     :func:`~hgadapt.cosim.closed_loop.loop_metrics` and ``wall_s``.
+    The file is hgadapt's alone: a folder holds one sweep, described by ``sweep.json``.
+``sweep.json``
+    The specification of the sweep and the CSV header.  Running a sweep into a folder
+    that holds one resumes it only when everything that defines the runs matches
+    (``metric``, ``tolerance`` and ``max_saturated`` may change: the summary is
+    recomputed); otherwise it is refused, naming the difference.  A ``runs.csv``
+    without a matching ``sweep.json`` is never touched.
 ``summary.json``
-    ``axes``, ``metric``, ``tolerance``, ``forward_euler_alpha_star`` and, per group
-    of the other axes, ``eps_window_by_T`` (for each T the epsilons that meet the
-    tolerance, their min and max), ``largest_T_by_eps`` and, across noise levels,
-    ``smallest_eps_by_noise`` (the lower limit on epsilon that noise imposes).
+    ``axes``, ``metric``, ``tolerance``, ``max_saturated``, ``forward_euler_alpha_star``,
+    ``counts`` (``runs``, ``failed``: stopped early, ``diverged``: ran to the end but
+    diverged, ``passed``: met the criterion) and, per group of the other axes, the same
+    counts, ``eps_window_by_T`` (for each T the epsilons that meet the criterion, their
+    min and max), ``largest_T_by_eps`` (with ``--alpha`` also ``eps_window_by_alpha``
+    and ``largest_alpha_by_eps``) and, across noise levels, ``smallest_eps_by_noise``
+    (the lower limit on epsilon that noise imposes).  The criterion: not diverged,
+    metric <= tolerance, and ``saturated_fraction`` <= ``max_saturated``.
 ``heatmap_<metric>_<group>.png``
     The metric over (epsilon, T), diverged runs marked, and the forward-Euler
     stability limit T = alpha* epsilon of the observer's error dynamics drawn on top.
 
 Runs spread over local processes (``concurrent.futures``) by default, or over a
 dask.distributed cluster given its scheduler address.  Each worker process keeps
-its FMU instances and reuses them with ``fmi2Reset``.
+its FMU instances and reuses them with ``fmi2Reset``.  Local workers ignore
+SIGINT, watch their parent and exit when it is gone (also after SIGKILL); on
+KeyboardInterrupt the sweep terminates them before it re-raises.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import itertools
@@ -39,7 +53,7 @@ import time
 
 from ..errors import HgadaptError
 
-__all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS"]
+__all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS", "done_count"]
 
 
 def parse_axis(text, kind=float, name="axis"):
@@ -89,11 +103,14 @@ class SweepSpec:
     fmu_dir : str
     observer_start : {"zero", "consistent"}
         See :class:`~hgadapt.cosim.closed_loop.LoopSpec`.
+    max_saturated : float
+        The criterion also needs ``saturated_fraction`` (v saturated after the
+        transient) <= this (default 0.01).
     """
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
-                 metric="rms_e", tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero"):
+                 metric="rms_e", tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero", max_saturated=0.01):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
         self.target, self.fmu_dir = target, fmu_dir
@@ -117,15 +134,28 @@ class SweepSpec:
         for nm, vals in (("epsilon", self.epsilon), ("T", self.T or [1]), ("alpha", self.alpha or [1])):
             if not vals or any(not (math.isfinite(v) and v > 0) for v in vals):
                 raise HgadaptError(f"every {nm} must be > 0, got {vals}")
-        if any(v < 0 for v in self.noise) or any(v < 0 for v in self.delay):
-            raise HgadaptError("noise and delay must be >= 0")
+        if any(not (math.isfinite(v) and v >= 0) for v in self.noise) or any(v < 0 for v in self.delay):
+            raise HgadaptError(f"--noise {self.noise} and --delay {self.delay}: every value must be finite and >= 0")
+        for nm, vals in [("y0", self.y0)] + [(f"param {k}", v) for k, v in self.params.items()]:
+            if not vals or any(not math.isfinite(v) for v in vals):
+                raise HgadaptError(f"--{nm} {vals}: every value must be finite")
+        if not (math.isfinite(self.stop) and self.stop > 0):
+            raise HgadaptError(f"--stop {self.stop}: must be finite and > 0")
         if not 0 <= self.transient < self.stop:
-            raise HgadaptError(f"transient {self.transient} must lie in [0, stop = {self.stop})")
+            raise HgadaptError(f"--transient {self.transient} must lie in [0, stop = {self.stop})")
+        metrics = [k for k in _metric_keys() if k != "diverged"]
+        if self.metric not in metrics:
+            raise HgadaptError(f"--metric {self.metric!r}: choose one of {', '.join(metrics)}")
+        if not math.isfinite(self.tolerance):
+            raise HgadaptError(f"--tolerance {self.tolerance}: must be a finite number")
+        self.max_saturated = float(max_saturated)
+        if not (math.isfinite(self.max_saturated) and 0 <= self.max_saturated <= 1):
+            raise HgadaptError(f"--max-saturated {self.max_saturated}: must be a fraction in [0, 1]")
 
     def to_dict(self):
         return {k: getattr(self, k) for k in ("target", "epsilon", "T", "alpha", "method", "noise", "delay",
                                               "y0", "params", "stop", "transient", "metric", "tolerance",
-                                              "seed", "observer_start")}
+                                              "seed", "observer_start", "max_saturated")}
 
 
 CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay", "y0"]
@@ -176,11 +206,34 @@ def run_one(run, common):
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
         row["status"] = "failed" if res.failed else "ok"
         f = res.report["failure"]
-        row["error"] = "" if f is None else f"{f['fmu']} at t = {f['time']:.6g}: {f['message']}"
+        row["error"] = "" if f is None else _failure_text(f)
     except Exception as exc:  # a run that fails is a result, not the end of the sweep
         row = _failed_row(run, f"{type(exc).__name__}: {exc}")
     row["wall_s"] = round(time.perf_counter() - t_start, 4)
     return row
+
+
+def _failure_text(f):
+    """The master's line and what the FMU itself logged (its own reason), on one line."""
+    text = f"{f['fmu']} at t = {f['time']:.6g}: {f['message']}"
+    said = [m for m in dict.fromkeys(f.get("log") or []) if m and m not in f["message"]]
+    if said:
+        text += f"; {f['fmu']} logged: " + " | ".join(said)
+    return " ".join(text.split())
+
+
+def _worker_init(parent):
+    """In a local worker: leave Ctrl-C to the main process, and exit as soon as the main process is gone."""
+    import signal
+    import threading
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="hgadapt-parent-watch", daemon=True).start()
 
 
 def _row_head(run):
@@ -205,7 +258,76 @@ def _read_done(path):
         return {r["run_id"]: r for r in csv.DictReader(fh)}
 
 
-def sweep(spec, out, scheduler=None, workers=2, progress=True):
+# What defines the runs of a sweep (a folder resumes only when these match); the rest only judges them.
+_RUN_KEYS = ("target", "epsilon", "T", "alpha", "method", "noise", "delay", "y0", "params", "stop", "transient",
+             "seed", "observer_start")
+_SPEC_FORMAT = "hgadapt sweep 1"
+
+
+def _prepare_folder(spec, out, fields):
+    """Check that ``out`` holds this sweep or none; returns the rows already done (run_id -> row).
+
+    Writes ``sweep.json``; drops (rewriting ``runs.csv`` atomically) a last row cut short by a kill.
+    """
+    from .._files import write_json
+    csv_path = os.path.join(out, "runs.csv")
+    spec_path = os.path.join(out, "sweep.json")
+    now = {"format": _SPEC_FORMAT, "fields": fields, "spec": spec.to_dict()}
+    if os.path.isfile(csv_path):
+        stored = None
+        try:
+            with open(spec_path) as fh:
+                stored = json.load(fh)
+        except (OSError, ValueError):
+            pass
+        if not isinstance(stored, dict) or stored.get("format") != _SPEC_FORMAT:
+            raise HgadaptError(f"--out {out}: its runs.csv was not written by this version of hgadapt sweep "
+                               "(no sweep.json describes it); it is left as it is: choose another --out")
+        diff = [k for k in _RUN_KEYS if stored["spec"].get(k) != now["spec"].get(k)]
+        if diff:
+            said = "; ".join(f"{k}: {stored['spec'].get(k)} there, {now['spec'].get(k)} now" for k in diff)
+            raise HgadaptError(f"--out {out} holds another sweep ({said}); a folder holds one sweep: "
+                               "choose another --out (or run the same sweep again to resume it)")
+        with open(csv_path, newline="") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            body = list(reader)
+        if header != fields or stored.get("fields") != fields:
+            raise HgadaptError(f"--out {out}: runs.csv has other columns than this sweep writes; "
+                               "it is left as it is: choose another --out")
+        complete = [r for r in body if len(r) == len(fields) and r[fields.index("status")] in ("ok", "failed")]
+        if len(complete) != len(body):         # a row cut short (the process was killed while writing)
+            from .._files import atomic_path
+            with atomic_path(csv_path) as tmp:
+                with open(tmp, "w", newline="") as fh:
+                    w = csv.writer(fh)
+                    w.writerow(fields)
+                    w.writerows(complete)
+    write_json(spec_path, now)
+    return _read_done(csv_path)
+
+
+def _check_params(spec, paths):
+    """Refuse, before running, a --param the plant FMU does not have."""
+    if not spec.params:
+        return
+    from fmpy import read_model_description
+    md = read_model_description(paths["plant"])
+    known = {v.name for v in md.modelVariables if v.causality == "parameter"}
+    bad = sorted(set(spec.params) - known)
+    if bad:
+        raise HgadaptError(f"--param {bad[0]}: {os.path.basename(paths['plant'])} has no parameter {bad[0]!r}; "
+                           f"its parameters: {', '.join(sorted(known))}")
+
+
+def done_count(spec, out):
+    """(rows in ``out``/runs.csv that belong to ``spec``, runs in ``spec``)."""
+    runs = plan_runs(spec)
+    done = _read_done(os.path.join(out, "runs.csv"))
+    return sum(1 for r in runs if r["run_id"] in done), len(runs)
+
+
+def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout=10.0):
     """Run (or resume) a sweep into folder ``out``; returns every row of ``runs.csv`` (dicts, numbers parsed).
 
     Parameters
@@ -218,40 +340,53 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True):
         Local processes (ignored with a scheduler).
     progress : bool
         A tqdm progress bar on standard error.
+    scheduler_timeout : float
+        Seconds to wait for the scheduler before giving up (HgadaptError).
+
+    Raises
+    ------
+    HgadaptError
+        Before any run: a folder that holds another sweep (or a runs.csv hgadapt did not
+        write), a ``--param`` the plant FMU does not have, an unreachable scheduler.
+    KeyboardInterrupt
+        After the local workers were terminated; the rows written so far stay, and the
+        same call resumes.
     """
+    from .._files import write_json
     from .closed_loop import ensure_fmus
     os.makedirs(out, exist_ok=True)
-    ensure_fmus(spec.target, spec.fmu_dir)        # build once, before the workers start
     runs = plan_runs(spec)
-    csv_path = os.path.join(out, "runs.csv")
-    done = _read_done(csv_path)
-    todo = [r for r in runs if r["run_id"] not in done]
     fields = CSV_FIELDS(sorted(spec.params))
+    csv_path = os.path.join(out, "runs.csv")
+    done = _prepare_folder(spec, out, fields)
+    paths = ensure_fmus(spec.target, spec.fmu_dir)        # build once, before the workers start
+    _check_params(spec, paths)
+    todo = [r for r in runs if r["run_id"] not in done]
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start}
-    with open(os.path.join(out, "sweep.json"), "w") as fh:
-        json.dump(spec.to_dict(), fh, indent=2)
     new_file = not os.path.isfile(csv_path)
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep")
-    with open(csv_path, "a", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
-        if new_file:
-            writer.writeheader()
-            fh.flush()
-        for row in _execute(todo, common, scheduler, workers):
-            writer.writerow(row)
-            fh.flush()
-            if bar is not None:
-                bar.update(1)
-    if bar is not None:
-        bar.close()
+    try:
+        with open(csv_path, "a", newline="") as fh, \
+                contextlib.closing(_execute(todo, common, scheduler, workers, scheduler_timeout)) as results:
+            writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+            if new_file:
+                writer.writeheader()
+                fh.flush()
+            for row in results:
+                writer.writerow(row)
+                fh.flush()
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
     rows = [_parse(r) for r in _read_done(csv_path).values()]
     summary = summarize(rows, spec)
-    with open(os.path.join(out, "summary.json"), "w") as fh:
-        json.dump(summary, fh, indent=2)
+    write_json(os.path.join(out, "summary.json"), summary)
     try:
         heatmaps(rows, spec, out, summary["forward_euler_alpha_star"])
     except ImportError:
@@ -259,29 +394,64 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True):
     return rows
 
 
-def _execute(todo, common, scheduler, workers):
+def _connect(scheduler, timeout):
+    try:
+        from distributed import Client
+    except ImportError:
+        raise HgadaptError("--scheduler needs dask.distributed: pip install 'hgadapt[dask]'") from None
+    try:
+        return Client(scheduler, timeout=f"{float(timeout)}s")
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        raise HgadaptError(f"--scheduler {scheduler}: cannot reach it within {float(timeout):g} s "
+                           f"({type(exc).__name__}: {exc})") from None
+
+
+def _stop_pool(ex):
+    """Terminate a ProcessPoolExecutor's workers now (they would otherwise finish every queued run)."""
+    procs = list(getattr(ex, "_processes", {}).values())
+    for proc in procs:
+        try:
+            proc.terminate()
+        except Exception:
+            pass
+    ex.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.join(2.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
+
+
+def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
     """Yield CSV rows as runs finish, on local processes or on a dask cluster."""
     if not todo:
         return
-    import contextlib
     with contextlib.ExitStack() as stack:
         if scheduler:
-            from distributed import Client, as_completed
-            client = stack.enter_context(Client(scheduler))
+            from distributed import as_completed
+            client = stack.enter_context(_connect(scheduler, scheduler_timeout))
             futures = {client.submit(run_one, r, common, pure=False): r for r in todo}
             finished = as_completed(list(futures))
+            stop = lambda: client.cancel(list(futures))  # noqa: E731
         else:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor, as_completed
             ctx = multiprocessing.get_context("spawn")    # fresh interpreters: no inherited FMU libraries
-            ex = stack.enter_context(ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx))
+            ex = stack.enter_context(ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx,
+                                                         initializer=_worker_init, initargs=(os.getpid(),)))
             futures = {ex.submit(run_one, r, common): r for r in todo}
             finished = as_completed(futures)
-        for fut in finished:
-            try:
-                yield fut.result()
-            except Exception as exc:         # the worker itself died
-                yield _failed_row(futures[fut], f"worker failed: {type(exc).__name__}: {exc}")
+            stop = lambda: _stop_pool(ex)  # noqa: E731
+        try:
+            for fut in finished:
+                try:
+                    row = fut.result()
+                except Exception as exc:         # the worker itself died
+                    row = _failed_row(futures[fut], f"worker failed: {type(exc).__name__}: {exc}")
+                yield row
+        except BaseException:                    # KeyboardInterrupt, SIGTERM, or the consumer closed us
+            stop()
+            raise
 
 
 def _parse(row):
@@ -313,8 +483,18 @@ def _diverged(row):
     return str(row.get("diverged")) in ("True", "1", "true")
 
 
-def _ok(row, metric, tol):
-    return not _diverged(row) and _num(row.get(metric)) <= tol
+def _ok(row, metric, tol, max_saturated=0.01):
+    """The criterion: not diverged, metric <= tol, and v saturated at most ``max_saturated`` of the time."""
+    sat = _num(row.get("saturated_fraction"))
+    return not _diverged(row) and _num(row.get(metric)) <= tol and not sat > max_saturated and sat == sat
+
+
+def _counts(rows, metric, tol, max_saturated):
+    """runs, failed (stopped early), diverged (ran to the end but diverged), passed (met the criterion)."""
+    failed = sum(1 for r in rows if r.get("status") != "ok")
+    diverged = sum(1 for r in rows if r.get("status") == "ok" and _diverged(r))
+    passed = sum(1 for r in rows if _ok(r, metric, tol, max_saturated))
+    return {"runs": len(rows), "failed": failed, "diverged": diverged, "passed": passed}
 
 
 def _group_key(row, names):
@@ -333,7 +513,7 @@ def summarize(rows, spec):
     for r in rows:
         groups.setdefault(_group_key(r, names), []).append(r)
     out_groups = []
-    metric, tol = spec.metric, spec.tolerance
+    metric, tol, msat = spec.metric, spec.tolerance, spec.max_saturated
     for key, rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
         by_T, by_eps = {}, {}
         for r in rs:
@@ -341,25 +521,38 @@ def summarize(rows, spec):
             by_eps.setdefault(_num(r["epsilon"]), []).append(r)
         window = {}
         for T, rr in sorted(by_T.items()):
-            good = sorted(_num(r["epsilon"]) for r in rr if _ok(r, metric, tol))
+            good = sorted(_num(r["epsilon"]) for r in rr if _ok(r, metric, tol, msat))
             window[f"{T:.6g}"] = {"eps_ok": good, "eps_min": good[0] if good else None,
                                   "eps_max": good[-1] if good else None}
         largest = {}
         for eps, rr in sorted(by_eps.items()):
-            good = sorted(_num(r["T"]) for r in rr if _ok(r, metric, tol))
+            good = sorted(_num(r["T"]) for r in rr if _ok(r, metric, tol, msat))
             largest[f"{eps:.6g}"] = good[-1] if good else None
-        failed = sum(1 for r in rs if r.get("status") != "ok")
-        out_groups.append({"group": dict(key), "runs": len(rs), "failed": failed,
-                           "eps_window_by_T": window, "largest_T_by_eps": largest})
+        group = {"group": dict(key), **_counts(rs, metric, tol, msat),
+                 "eps_window_by_T": window, "largest_T_by_eps": largest}
+        if spec.alpha is not None:        # T = alpha epsilon: the windows that mean something are per alpha
+            by_alpha = {}
+            for r in rs:
+                by_alpha.setdefault(f"{_num(r['alpha']):.6g}", []).append(r)
+            group["eps_window_by_alpha"] = {}
+            for a, rr in sorted(by_alpha.items(), key=lambda kv: float(kv[0])):
+                good = sorted(_num(r["epsilon"]) for r in rr if _ok(r, metric, tol, msat))
+                group["eps_window_by_alpha"][a] = {"eps_ok": good, "eps_min": good[0] if good else None,
+                                                   "eps_max": good[-1] if good else None}
+            group["largest_alpha_by_eps"] = {}
+            for eps, rr in sorted(by_eps.items()):
+                good = sorted(float(f"{_num(r['alpha']):.6g}") for r in rr if _ok(r, metric, tol, msat))
+                group["largest_alpha_by_eps"][f"{eps:.6g}"] = good[-1] if good else None
+        out_groups.append(group)
     smallest = {}
     for r in rows:
-        if _ok(r, metric, tol):
+        if _ok(r, metric, tol, msat):
             nz = f"{_num(r['noise']):.6g}"
             smallest[nz] = min(smallest.get(nz, math.inf), _num(r["epsilon"]))
     for nz in {f"{_num(r['noise']):.6g}" for r in rows}:
         smallest.setdefault(nz, None)
-    return {"axes": spec.to_dict(), "metric": metric, "tolerance": tol,
-            "forward_euler_alpha_star": alpha_star, "groups": out_groups,
+    return {"axes": spec.to_dict(), "metric": metric, "tolerance": tol, "max_saturated": msat,
+            "forward_euler_alpha_star": alpha_star, "counts": _counts(rows, metric, tol, msat), "groups": out_groups,
             "smallest_eps_by_noise": dict(sorted(smallest.items()))}
 
 
@@ -405,7 +598,7 @@ def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "
             for i, j, r in cells:
                 if D[i, j]:
                     ax.plot(ex[j], ey[i], "rx", ms=8, mew=2)
-                elif _ok(r, spec.metric, spec.tolerance):
+                elif _ok(r, spec.metric, spec.tolerance, spec.max_saturated):
                     ax.plot(ex[j], ey[i], "o", ms=4, mfc="w", mec="k")
             xx = np.geomspace(xe[0], xe[-1], 50)
             if use_alpha:
@@ -422,7 +615,9 @@ def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "
             ax.legend(loc="lower right", fontsize=8)
             fig.tight_layout()
             path = os.path.join(out, f"heatmap_{metric}_{tag or gi}.png")
-            fig.savefig(path, dpi=110)
+            from .._files import atomic_path
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=110)
             plt.close(fig)
             paths.append(path)
     return paths
