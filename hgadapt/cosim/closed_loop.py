@@ -426,22 +426,32 @@ SF_TIME_LIMIT = 20.0
 """Seconds the state-feedback benchmark may take; past that it is abandoned (its distances are None)."""
 
 
+class _OutOfTime(BaseException):
+    """Raised from inside the solver's right-hand side: a BaseException, so that it ends solve_ivp."""
+
+
 class _Deadline:
-    """A physical plant whose right-hand side raises once the wall-clock deadline has passed."""
+    """A physical plant whose functions raise once the wall-clock deadline has passed."""
 
     def __init__(self, physical, seconds):
         import time
         self._physical, self._clock = physical, time.monotonic
         self._deadline = time.monotonic() + seconds
-        self._seconds = seconds
 
     def __getattr__(self, name):
         return getattr(self._physical, name)
 
-    def rhs(self, *args):
+    def _check(self):
         if self._clock() > self._deadline:
-            raise TimeoutError(f"the state-feedback benchmark took more than {self._seconds:g} s")
+            raise _OutOfTime
+
+    def rhs(self, *args):
+        self._check()
         return self._physical.rhs(*args)
+
+    def io_state(self, *args):
+        self._check()
+        return self._physical.io_state(*args)
 
 
 def state_feedback_solution(target, y0, params, stop, time_limit=None):
@@ -461,7 +471,7 @@ def state_feedback_solution(target, y0, params, stop, time_limit=None):
             res = simulate(d, _Deadline(ex.physical, limit), ex.theta, ex.reference, t_end=stop, mode="state",
                            y0=y0, params=prm)
             _SF_CACHE[key] = None if res.failed else res
-        except Exception:
+        except (Exception, _OutOfTime):
             _SF_CACHE[key] = None
     return _SF_CACHE[key]
 

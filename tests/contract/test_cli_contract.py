@@ -1,0 +1,456 @@
+"""The command line's contract (issue 10, rules 1-5, 10, 11): each test is a case and the behaviour it must have.
+
+Exit status: 0 the work succeeded, 1 a run failed (partial results written), 2 bad input
+(one line naming the option, key or file and the rule; no traceback), 130 interrupted.
+"""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hgadapt.cli import main
+from hgadapt.errors import HgadaptError
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+USER_DESIGN = os.path.join(REPO, "examples", "my_plant.py")
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(built):
+    return os.path.dirname(built["example3"]["controller"]["path"])
+
+
+@pytest.fixture(scope="module")
+def third_party(tmp_path_factory):
+    from pythonfmu.builder import FmuBuilder
+    out = tmp_path_factory.mktemp("third_party_contract")
+    return str(FmuBuilder.build_FMU(os.path.join(REPO, "tests", "third_party", "thirdpartyplant.py"), dest=out))
+
+
+def _run(capsys, argv):
+    """main(argv) -> (exit status, stdout, stderr); no traceback ever reaches stderr."""
+    code = main(argv)
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.err
+    return code, cap.out, cap.err
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+# ----------------------------------------------------------------------------- rule 1: exit status, messages
+
+COSIM_BAD_INPUT = [
+    (["--T", "0"], "--T 0.0: the sampling period must be finite and > 0"),
+    (["--T", "-1e-3"], "--T -0.001: the sampling period must be finite and > 0"),   # a negative number, not an option
+    (["--T", "nan"], "--T nan: the sampling period must be finite and > 0"),
+    (["--stop", "inf"], "--stop inf: the stop time must be finite and > 0"),
+    (["--stop", "0"], "--stop 0.0: the stop time must be finite and > 0"),
+    (["--T", "1e308"], "not one step; T must be <= stop"),                         # stop: the FMU's default
+    (["--T", "0.5", "--stop", "0.1"], "T = 0.5 with stop = 0.1: not one step"),
+    (["--T", "1e-3", "--stop", "1e7"], "at most 1,000,000 steps per run"),
+    (["--epsilon", "-1"], "--epsilon -1.0: must be a finite number > 0"),
+    (["--noise", "nan"], "--noise nan: must be a finite number >= 0"),
+    (["--y0", "inf"], "--y0 inf: must be a finite number"),
+    (["--method", "rk4"], "--method 'rk4': choose one of"),
+    (["--T", "abc"], "argument --T: invalid number value: 'abc'"),
+]
+
+
+@pytest.mark.parametrize("args, message", COSIM_BAD_INPUT, ids=[" ".join(a) for a, _ in COSIM_BAD_INPUT])
+def test_cosim_bad_input_exits_2_with_one_line_naming_the_option(fmu_dir, tmp_path, capsys, args, message):
+    out = tmp_path / "out"
+    code, _, err = _run(capsys, ["cosim", "example3", "--fmus", fmu_dir, "--out", str(out)] + args)
+    assert code == 2 and message in err
+    assert not out.exists() or not os.listdir(out)          # refused before anything is written
+
+
+def test_cosim_stop_not_a_whole_number_of_T_says_what_is_used(fmu_dir, tmp_path, capsys):
+    code, _, err = _run(capsys, ["cosim", "example3", "--T", "1e-3", "--stop", "0.0504", "--fmus", fmu_dir,
+                                 "--out", str(tmp_path / "o")])
+    assert code == 0
+    assert "stop = 0.0504 is not a whole number of T = 0.001: running 50 steps, to t = 0.05" in err
+    summary = json.load(open(tmp_path / "o" / "summary.json"))
+    assert summary["stop"] == pytest.approx(0.05) and "running 50 steps" in summary["note"]
+
+
+def test_out_naming_a_file_is_refused_for_every_command(fmu_dir, tmp_path, capsys):
+    f = tmp_path / "a_file"
+    f.write_text("keep me")
+    for argv in (["cosim", "example3", "--fmus", fmu_dir], ["sweep", "--fmus", fmu_dir], ["build"], ["reproduce"]):
+        code, _, err = _run(capsys, argv + ["--out", str(f)])
+        assert code == 2 and f"--out {f}: is a file, not a folder" in err, argv
+    assert f.read_text() == "keep me"
+
+
+def test_design_out_in_a_missing_folder_is_refused_before_designing(tmp_path, capsys):
+    code, _, err = _run(capsys, ["design", "example3", "--out", str(tmp_path / "nodir" / "x.json")])
+    assert code == 2 and "the folder" in err and "nodir does not exist" in err
+
+
+def test_design_file_with_a_syntax_error_names_file_and_line(tmp_path, capsys):
+    bad = tmp_path / "bad.py"
+    bad.write_text("def make():\n    return (\n")
+    code, _, err = _run(capsys, ["design", str(bad)])
+    assert code == 2 and f"design file {bad}: syntax error at line" in err
+    bad.write_text("raise RuntimeError('boom')\n")
+    code, _, err = _run(capsys, ["design", str(bad)])
+    assert code == 2 and "raised RuntimeError when run: boom" in err
+    bad.write_text("def make():\n    return 42\n")
+    code, _, err = _run(capsys, ["design", str(bad)])
+    assert code == 2 and "make() returned int, not a hgadapt.examples.Example" in err
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("def make(:\n")
+    with pytest.raises(HgadaptError, match="syntax error"):
+        main(["design", str(bad), "--debug"])
+    res = subprocess.run([sys.executable, "-m", "hgadapt.cli", "--debug", "design", str(bad)],
+                         capture_output=True, text=True)
+    assert res.returncode != 0 and "Traceback" in res.stderr
+
+
+def test_version(capsys):
+    import hgadapt
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"hgadapt {hgadapt.__version__}"
+
+
+def test_usage_errors_exit_2_without_traceback(capsys):
+    code, _, err = _run(capsys, ["cosim"])
+    assert code == 2 and "the following arguments are required: target" in err
+
+
+# ----------------------------------------------------------------------------- rule 1/2: the TOML file
+
+def _config(tmp_path, fmu_dir, text):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(f'fmu_dir = "{fmu_dir}"\nT = 1e-3\nstop = 0.1\n' + text)
+    return str(cfg)
+
+
+TOML_BAD = [
+    ('target = "example3"\nepsilon = [0.01, 0.02]\n', "epsilon = [0.01, 0.02] must be a number"),
+    ('target = "example3"\ndelay = 1.5\n', "delay = 1.5 must be a integer"),
+    ('target = "example3"\nmode = 1\n', "mode = 1 must be a string"),
+    ('target = "example3"\n[controller]\ntheta_hat0_1 = [0.5]\n', "controller = {'theta_hat0_1': [0.5]} must be a table"),
+    ('target = "example3"\n[controller]\nthetahat0_1 = 0.5\n',
+     "controller parameter: controller_example3.fmu has no variable 'thetahat0_1'"),
+    ('target = "example3"\n[plant]\nthetaa = 0.5\n', "plant parameter: plant_example3.fmu has no variable 'thetaa'"),
+    ('target = "example3"\n[reference]\nu = 0.5\n', "reference parameter: reference_example3.fmu has no variable 'u'"),
+    ('target = "example3"\n[controller]\nu = 0.5\n', "cannot set the output 'u'"),
+    ('target = "example3"\n[plant_fmu]\npath = "nowhere.fmu"\ny = "y"\nu = "u"\n',
+     "[plant_fmu] path 'nowhere.fmu' does not exist"),
+    ('target = "example3"\n[plant_fmu]\npath = "corrupt.fmu"\ny = "y"\nu = "u"\n',
+     "[plant_fmu] path 'corrupt.fmu' is not an FMU"),
+    ('target = "example3"\n[plant_fmu]\npath = "corrupt.fmu"\ny = "y"\nu = "u"\nparamters = { a = 1.0 }\n',
+     "[plant_fmu]: unknown keys paramters"),
+    ('target = "example3"\n[plant_fmu]\npath = "corrupt.fmu"\ny = "y"\nu = "u"\ny_d = "v"\n',
+     "y_d = 'v' must be a list of strings"),
+    (f'target = "{USER_DESIGN}"\n', "names a file; a design file is Python code and runs, so name it with design_file"),
+    ('target = "example3"\ndesign_file = "x.py"\n', "give target (a catalogue example) or design_file, not both"),
+]
+
+
+@pytest.mark.parametrize("text, message", TOML_BAD, ids=[m[:40] for _, m in TOML_BAD])
+def test_toml_wrong_types_and_unknown_keys_in_every_table_exit_2(fmu_dir, tmp_path, capsys, text, message):
+    (tmp_path / "corrupt.fmu").write_text("not a zip")
+    code, _, err = _run(capsys, ["cosim", _config(tmp_path, fmu_dir, text), "--out", str(tmp_path / "o")])
+    assert code == 2 and message in err
+
+
+def test_toml_design_file_is_named_explicitly_and_runs(fmu_dir, tmp_path, capsys):
+    cfg = _config(tmp_path, fmu_dir, f'design_file = "{USER_DESIGN}"\n')
+    code, out, _ = _run(capsys, ["cosim", cfg, "--out", str(tmp_path / "o")])
+    assert code == 0 and f"co-simulation of {USER_DESIGN}: ok" in out
+
+
+def test_toml_unknown_parameter_of_a_third_party_plant_is_refused(fmu_dir, third_party, tmp_path, capsys):
+    cfg = _config(tmp_path, fmu_dir, f'target = "example2"\n[plant_fmu]\npath = "{third_party}"\ny = "position"\n'
+                                     'u = "force"\ny_depends_on_u = false\nparameters = { a = 1.0, cc = 2.0 }\n')
+    code, _, err = _run(capsys, ["cosim", cfg, "--out", str(tmp_path / "o")])
+    assert code == 2 and "plant parameter: " in err and "has no variable 'cc'" in err
+
+
+def test_cosim_summary_names_the_third_party_plant_that_ran(fmu_dir, third_party, tmp_path, capsys):
+    cfg = _config(tmp_path, fmu_dir, f'target = "example2"\n[plant_fmu]\npath = "{third_party}"\ny = "position"\n'
+                                     'u = "force"\ny_depends_on_u = false\nparameters = { a = 1.0, c = 2.0 }\n')
+    code, _, _ = _run(capsys, ["cosim", cfg, "--out", str(tmp_path / "o")])
+    assert code == 0
+    fmus = json.load(open(tmp_path / "o" / "summary.json"))["fmus"]
+    assert fmus["plant"] == third_party and fmus["controller"].endswith("controller_example2.fmu")
+
+
+# ----------------------------------------------------------------------------- rule 3: nothing lost (cosim)
+
+def test_a_failed_cosim_run_never_replaces_a_good_result(fmu_dir, tmp_path, capsys):
+    out = str(tmp_path / "R")
+    assert _run(capsys, ["cosim", "example3", "--T", "1e-3", "--stop", "1", "--fmus", fmu_dir, "--out", out])[0] == 0
+    good = {n: open(os.path.join(out, n), "rb").read() for n in os.listdir(out)}
+    assert {"cosim.csv", "summary.json", "tracking.png", "control.png", "theta_hat.png", "estimates.png"} <= set(good)
+    # bad input: refused before running, nothing written
+    assert _run(capsys, ["cosim", "example3", "--epsilon=-1", "--fmus", fmu_dir, "--out", out])[0] == 2
+    assert sorted(os.listdir(out)) == sorted(good)
+    # a run that fails (forward Euler beyond its limit): exit 1, partial results under *_failed names
+    code, out_text, _ = _run(capsys, ["cosim", "example3", "--epsilon", "0.01", "--T", "0.01", "--stop", "6",
+                                      "--fmus", fmu_dir, "--out", out])
+    assert code == 1 and "wrote cosim_failed.csv, summary_failed.json" in out_text
+    for name, data in good.items():
+        assert open(os.path.join(out, name), "rb").read() == data, name
+    failed = json.load(open(os.path.join(out, "summary_failed.json")))
+    assert failed["status"] == "failed" and len(_rows(os.path.join(out, "cosim_failed.csv"))) > 500
+    assert os.path.getsize(os.path.join(out, "tracking_failed.png")) > 1000
+    assert not [n for n in os.listdir(out) if ".tmp" in n]            # no temporary file left behind
+
+
+def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
+    from hgadapt._files import atomic_path
+    target = tmp_path / "x.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(str(target)) as tmp:
+            open(tmp, "w").write("half")
+            raise RuntimeError
+    assert target.read_text() == "old" and os.listdir(tmp_path) == ["x.json"]
+
+
+# ----------------------------------------------------------------------------- rule 5: long work
+
+def test_cosim_shows_progress_on_a_terminal_only(fmu_dir, tmp_path, capsys, monkeypatch):
+    import io
+
+    import hgadapt.cli as cli
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    argv = ["cosim", "example3", "--T", "1e-3", "--stop", "2", "--fmus", fmu_dir, "--out", str(tmp_path / "o")]
+    assert main(argv) == 0
+    assert "step" not in capsys.readouterr().err          # not a terminal: no bar
+    term = Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    monkeypatch.setattr(cli, "PROGRESS_AFTER", 0.0)
+    assert main(argv) == 0
+    assert "cosim:" in term.getvalue() and "step" in term.getvalue()
+
+
+def test_state_feedback_benchmark_is_bounded_in_time(monkeypatch):
+    import hgadapt.cosim.closed_loop as cl
+    t0 = time.monotonic()
+    assert cl.state_feedback_solution("example3", 1e308, {}, 10.0, time_limit=1.0) is None   # hung before
+    assert time.monotonic() - t0 < 15
+
+
+# ----------------------------------------------------------------------------- rule 2/3/10: sweeps
+
+def _sweep(fmu_dir, out, *extra):
+    return ["sweep", "example3", "--epsilon", "0.05", "--T", "2e-3", "--stop", "2", "--transient", "1",
+            "--workers", "1", "--no-progress", "--fmus", fmu_dir, "--out", str(out)] + list(extra)
+
+
+SWEEP_BAD_INPUT = [
+    (["--metric", "bogus"], "--metric 'bogus': choose one of rms_e"),
+    (["--tolerance", "nan"], "--tolerance nan: must be a finite number"),
+    (["--noise", "nan"], "every value must be finite and >= 0"),
+    (["--param", "bogus=1,2"], "--param bogus: plant_example3.fmu has no parameter 'bogus'"),
+    (["--max-saturated", "2"], "--max-saturated 2.0: must be a fraction in [0, 1]"),
+    (["--workers", "0"], "--workers 0: must be >= 1"),
+    (["--scheduler", "tcp://127.0.0.1:9", "--scheduler-timeout", "1"], "--scheduler tcp://127.0.0.1:9: cannot reach it"),
+]
+
+
+@pytest.mark.parametrize("args, message", SWEEP_BAD_INPUT, ids=[a[0] for a, _ in SWEEP_BAD_INPUT])
+def test_sweep_bad_input_is_refused_before_running(fmu_dir, tmp_path, capsys, args, message):
+    code, _, err = _run(capsys, _sweep(fmu_dir, tmp_path / "s", *args))
+    assert code == 2 and message in err
+    assert not (tmp_path / "s" / "runs.csv").exists() or not _rows(tmp_path / "s" / "runs.csv")
+
+
+def test_sweep_in_which_every_run_failed_exits_1_and_rows_keep_the_fmus_reason(fmu_dir, tmp_path, capsys):
+    # T / epsilon = 1, beyond the forward-Euler limit 1/3: the plant's state turns non-finite at t = 5.66 s
+    code, out, err = _run(capsys, ["sweep", "example3", "--epsilon", "0.01", "--T", "0.01", "--stop", "6",
+                                   "--transient", "3", "--workers", "1", "--no-progress", "--fmus", fmu_dir,
+                                   "--out", str(tmp_path / "s")])
+    assert code == 1 and "every run failed" in err
+    assert "1 runs in" in out and "1 failed (stopped early), 0 diverged" in out
+    row, = _rows(tmp_path / "s" / "runs.csv")
+    assert row["status"] == "failed" and "plant at t = 5.66" in row["error"]
+    assert "plant logged:" in row["error"] and "non-finite" in row["error"].split("plant logged:")[1]
+
+
+def test_a_sweep_folder_holds_one_sweep(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "s"
+    assert _run(capsys, _sweep(fmu_dir, out, "--param", "theta=1.0"))[0] == 0
+    before = (out / "runs.csv").read_bytes()
+    # another specification into the same folder: refused, the difference named, nothing appended
+    code, _, err = _run(capsys, _sweep(fmu_dir, out))
+    assert code == 2 and f"--out {out} holds another sweep (params: {{'theta': [1.0]}} there, {{}} now)" in err
+    code, _, err = _run(capsys, _sweep(fmu_dir, out, "--param", "theta=1.0", "--stop", "3"))
+    assert code == 2 and "stop: 2.0 there, 3.0 now" in err
+    assert (out / "runs.csv").read_bytes() == before
+    # the same runs judged by another tolerance: allowed, nothing rerun, the summary recomputed
+    code, text, _ = _run(capsys, _sweep(fmu_dir, out, "--param", "theta=1.0", "--tolerance", "1e-9"))
+    assert code == 0 and "0 met the criterion" in text and (out / "runs.csv").read_bytes() == before
+    # a row cut short by a kill is dropped and its run redone
+    rows = _rows(out / "runs.csv")
+    with open(out / "runs.csv", "a") as fh:
+        fh.write(rows[0]["run_id"][:6])
+    assert _run(capsys, _sweep(fmu_dir, out, "--param", "theta=1.0"))[0] == 0
+    assert len(_rows(out / "runs.csv")) == 1
+
+
+def test_a_runs_csv_hgadapt_did_not_write_is_never_touched(fmu_dir, tmp_path, capsys):
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "runs.csv").write_text("a,b\n1,2\n")
+    code, _, err = _run(capsys, _sweep(fmu_dir, out))
+    assert code == 2 and "its runs.csv was not written by this version of hgadapt sweep" in err
+    assert (out / "runs.csv").read_text() == "a,b\n1,2\n" and not (out / "sweep.json").exists()
+
+
+def _spec(**kw):
+    from hgadapt.cosim.sweep import SweepSpec
+    return SweepSpec("example3", **dict({"epsilon": [0.01, 0.02], "T": [1e-3], "tolerance": 0.01}, **kw))
+
+
+def _row(eps, T, status="ok", diverged=False, rms=0.001, sat=0.0):
+    return {"run_id": f"{eps}-{T}", "epsilon": eps, "T": T, "alpha": T / eps, "method": "forward_euler",
+            "noise": 0.0, "delay": 0, "y0": 0.0, "status": status, "diverged": diverged, "rms_e": rms,
+            "saturated_fraction": sat}
+
+
+def test_summary_counts_failed_and_diverged_runs_separately():
+    from hgadapt.cosim.sweep import summarize
+    rows = [_row(0.01, 1e-3, "failed", True, None, None), _row(0.02, 1e-3, diverged=True, rms=3.2),
+            _row(0.03, 1e-3, diverged=True, rms=2.0), _row(0.04, 1e-3, diverged=True), _row(0.05, 1e-3)]
+    s = summarize(rows, _spec(epsilon=[0.01, 0.02, 0.03, 0.04, 0.05]))
+    assert s["counts"] == {"runs": 5, "failed": 1, "diverged": 3, "passed": 1}
+    assert {k: s["groups"][0][k] for k in ("runs", "failed", "diverged", "passed")} == s["counts"]
+
+
+def test_saturated_limit_cycle_is_diverged_and_saturation_fails_the_criterion():
+    import numpy as np
+
+    from hgadapt.cosim.closed_loop import loop_metrics
+    from hgadapt.result import Result
+    t = np.arange(0, 10, 1e-2)
+    cols = {"time": t, "y": 0.5 * np.sin(t), "yr": np.zeros_like(t), "e": 0.5 * np.sin(t), "u": np.ones_like(t),
+            "v": np.ones_like(t), "theta_hat_1": np.zeros_like(t), "v_saturated": np.ones_like(t, dtype=bool)}
+    m = loop_metrics(Result.from_columns(cols, {}), [0.0], 1e-2, 4.0)
+    assert m["saturated_fraction"] == 1.0 and m["diverged"] is True      # |e| is small: only saturation says it
+    cols["v_saturated"] = t < 4.0                                        # saturated during the transient only
+    m = loop_metrics(Result.from_columns(cols, {}), [0.0], 1e-2, 4.0)
+    assert m["saturated_fraction"] == 0.0 and m["diverged"] is False
+    # a run saturated 76 % of the time after the transient does not meet the criterion, whatever its rms
+    from hgadapt.cosim.sweep import summarize
+    rows = [_row(0.01, 1e-3, sat=0.76), _row(0.02, 1e-3, sat=0.005)]
+    assert summarize(rows, _spec())["groups"][0]["eps_window_by_T"]["0.001"]["eps_ok"] == [0.02]
+    assert summarize(rows, _spec(max_saturated=0.8))["groups"][0]["eps_window_by_T"]["0.001"]["eps_ok"] == [0.01, 0.02]
+
+
+def test_alpha_sweep_is_summarised_by_alpha():
+    from hgadapt.cosim.sweep import summarize
+    rows = [_row(0.01, 5e-4), _row(0.02, 1e-3), _row(0.01, 1e-3, diverged=True), _row(0.02, 2e-3)]
+    g = summarize(rows, _spec(T=None, alpha=[0.05, 0.1]))["groups"][0]
+    assert g["eps_window_by_alpha"]["0.05"]["eps_ok"] == [0.01, 0.02]
+    assert g["eps_window_by_alpha"]["0.1"]["eps_ok"] == [0.02]
+    assert g["largest_alpha_by_eps"] == {"0.01": 0.05, "0.02": 0.1}
+
+
+# ----------------------------------------------------------------------------- rule 4: no orphans
+
+def _children(pid):
+    kids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                kids.append(int(entry))
+    return kids
+
+
+def _running_an_fmu(pid):
+    """The process has an FMU's shared library loaded (a worker inside a run)."""
+    try:
+        with open(f"/proc/{pid}/maps") as fh:
+            return "binaries/linux64" in fh.read()
+    except OSError:
+        return False
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=["SIGINT", "SIGTERM", "SIGKILL"])
+def test_killing_a_sweep_leaves_no_worker_alive(fmu_dir, tmp_path, sig):
+    out = tmp_path / "s"
+    argv = ["sweep", "example3", "--epsilon", "0.01,0.02,0.03,0.04,0.05,0.06", "--T", "1e-4", "--stop", "60",
+            "--workers", "2", "--no-progress", "--fmus", fmu_dir, "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while sum(map(_running_an_fmu, _children(proc.pid))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    kids = _children(proc.pid)                   # the 2 workers, inside a run, and the resource tracker
+    assert len(kids) >= 3 and sum(map(_running_an_fmu, kids)) == 2, "the workers did not start"
+    if sig == signal.SIGINT:
+        os.killpg(proc.pid, sig)              # Ctrl-C reaches the whole foreground process group
+    else:
+        os.kill(proc.pid, sig)
+    out_text, err = proc.communicate(timeout=30)     # returns only when nobody holds the output pipes any more
+    deadline = time.monotonic() + 10
+    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [k for k in kids if _alive(k)]
+    if sig != signal.SIGKILL:
+        assert proc.returncode == 130 and "Traceback" not in err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len(lines) == 1 and lines[0].startswith("interrupted: 0 of 6 runs are in")
+        assert f"resume with: hgadapt {' '.join(argv)}" in lines[0]
+
+
+# ----------------------------------------------------------------------------- rule 11: small ones
+
+def test_from_hgadapt_import_design_stays_the_function():
+    code = ("from hgadapt import get_example, simulate\n"
+            "get_example('example3').design(search=False)\n"
+            "import hgadapt.cosim.closed_loop\n"
+            "from hgadapt import design, simulate as sim2\n"
+            "assert callable(design) and design.__name__ == 'design', design\n"
+            "assert callable(sim2) and sim2 is simulate, sim2\n"
+            "from hgadapt.design import Design\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+
+
+def test_setuptools_build_tree_is_not_the_fmu_folder():
+    """pip install . must not leave build/lib and build/bdist.* in build/ (checked by hand with a scratch venv)."""
+    res = subprocess.run([sys.executable, "-c",
+                          "from setuptools.dist import Distribution\n"
+                          "d = Distribution(); d.parse_config_files()\n"
+                          "b = d.get_command_obj('build'); b.ensure_finalized()\n"
+                          "w = d.get_command_obj('bdist'); w.ensure_finalized()\n"
+                          "print(b.build_base); print(b.build_lib); print(w.bdist_base)"],
+                         cwd=REPO, capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    for path in res.stdout.split():
+        assert not os.path.normpath(path).split(os.sep)[0] == "build", path
