@@ -261,6 +261,8 @@ def _check_cosim(kw, origin):
     from .cosim.closed_loop import check_times
     from .observer import METHODS
     name = lambda key: origin.get(key, key)  # noqa: E731
+    if kw.get("fmu_dir"):
+        out_dir(kw["fmu_dir"], name("fmu_dir"))
     if kw.get("epsilon") is not None:
         _positive(kw["epsilon"], name("epsilon"))
     if kw.get("T") is not None:
@@ -325,6 +327,7 @@ def cmd_cosim(args):
             origin[key] = "--" + key.replace("_", "-")
     if args.fmus:
         kw["fmu_dir"] = args.fmus
+        origin["fmu_dir"] = "--fmus"
     _check_cosim(kw, origin)
     spec = LoopSpec(**kw)
     out = args.out or f"cosim_{os.path.splitext(os.path.basename(spec.target))[0]}"
@@ -411,6 +414,21 @@ def cmd_sweep(args):
                      observer_start=args.observer_start, max_saturated=args.max_saturated)
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
+    out_dir(args.fmus, "--fmus")
+    from .cosim.closed_loop import check_times
+    from .cosim.sweep import plan_runs
+    notes = []
+    for T in sorted({r["T"] for r in plan_runs(spec)}):
+        try:
+            note = check_times(T, spec.stop)[2]
+        except HgadaptError as exc:
+            raise HgadaptError(f"--T/--alpha and --stop: {exc}") from None
+        if note:
+            notes.append(note)
+    for note in notes[:3]:
+        print(f"note: {note}", file=sys.stderr)
+    if len(notes) > 3:
+        print(f"note: and {len(notes) - 3} more sampling periods with a rounded stop time", file=sys.stderr)
     out_dir(args.out)
     import signal
     import threading
@@ -580,8 +598,10 @@ def _all_actions(parser):
 
 
 def _is_number(text):
+    """A number, or a sweep axis of numbers (``-0.5,0.5``, ``-1:1:3``)."""
     try:
-        float(text)
+        for part in text.replace(":", ",").split(","):
+            float(part)
         return True
     except ValueError:
         return False

@@ -88,6 +88,9 @@ def test_out_naming_a_file_is_refused_for_every_command(fmu_dir, tmp_path, capsy
     for argv in (["cosim", "example3", "--fmus", fmu_dir], ["sweep", "--fmus", fmu_dir], ["build"], ["reproduce"]):
         code, _, err = _run(capsys, argv + ["--out", str(f)])
         assert code == 2 and f"--out {f}: is a file, not a folder" in err, argv
+    for argv in (["cosim", "example3"], ["sweep"]):
+        code, _, err = _run(capsys, argv + ["--fmus", str(f), "--out", str(tmp_path / "o")])
+        assert code == 2 and f"--fmus {f}: is a file, not a folder" in err, argv
     assert f.read_text() == "keep me"
 
 
@@ -265,6 +268,8 @@ SWEEP_BAD_INPUT = [
     (["--param", "bogus=1,2"], "--param bogus: plant_example3.fmu has no parameter 'bogus'"),
     (["--max-saturated", "2"], "--max-saturated 2.0: must be a fraction in [0, 1]"),
     (["--workers", "0"], "--workers 0: must be >= 1"),
+    (["--stop", "1e7"], "--T/--alpha and --stop: stop / T = 5e+09 steps: at most 1,000,000 steps per run"),
+    (["--y0", "-0.5,inf"], "--y0 [-0.5, inf]: every value must be finite"),     # a list starting with a minus
     (["--scheduler", "tcp://127.0.0.1:9", "--scheduler-timeout", "1"], "--scheduler tcp://127.0.0.1:9: cannot reach it"),
 ]
 
