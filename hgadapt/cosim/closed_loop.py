@@ -263,7 +263,12 @@ def run_loop(spec, pool=None, timing=False, progress=None):
     third = spec.plant_fmu
     if third:
         plant_path = third["path"]
-        plant = pool.acquire(plant_path, "plant")
+        try:
+            plant = pool.acquire(plant_path, "plant")
+        except Exception as exc:          # a file that is no usable FMU is bad input, not a failed run
+            ctrl.free()
+            raise HgadaptError(f"[plant_fmu] path {plant_path}: cannot load the FMU "
+                               f"({type(exc).__name__}: {exc})") from exc
         y_name, u_name = third["y"], third["u"]
         yd_names = list(third.get("y_d", []))
         plant_params = dict(third.get("parameters", {}))

@@ -155,6 +155,8 @@ TOML_BAD = [
      "[plant_fmu] path 'nowhere.fmu' does not exist"),
     ('target = "example3"\n[plant_fmu]\npath = "corrupt.fmu"\ny = "y"\nu = "u"\n',
      "[plant_fmu] path 'corrupt.fmu' is not an FMU"),
+    ('target = "example3"\n[plant_fmu]\npath = "broken.fmu"\ny = "y"\nu = "u"\ny_depends_on_u = false\n',
+     "broken.fmu: cannot load the FMU (XMLSyntaxError"),
     ('target = "example3"\n[plant_fmu]\npath = "corrupt.fmu"\ny = "y"\nu = "u"\nparamters = { a = 1.0 }\n',
      "[plant_fmu]: unknown keys paramters"),
     ('target = "example3"\n[plant_fmu]\npath = "corrupt.fmu"\ny = "y"\nu = "u"\ny_d = "v"\n',
@@ -167,6 +169,9 @@ TOML_BAD = [
 @pytest.mark.parametrize("text, message", TOML_BAD, ids=[m[:40] for _, m in TOML_BAD])
 def test_toml_wrong_types_and_unknown_keys_in_every_table_exit_2(fmu_dir, tmp_path, capsys, text, message):
     (tmp_path / "corrupt.fmu").write_text("not a zip")
+    import zipfile
+    with zipfile.ZipFile(tmp_path / "broken.fmu", "w") as zf:
+        zf.writestr("modelDescription.xml", "<garbage")
     code, _, err = _run(capsys, ["cosim", _config(tmp_path, fmu_dir, text), "--out", str(tmp_path / "o")])
     assert code == 2 and message in err
 
