@@ -499,7 +499,8 @@ def spec_metrics(spec, result, info, transient):
 
     For a third-party plant neither is known: theta is NaN and the distances are None.
     """
-    if spec.plant_fmu:
-        return loop_metrics(result, [math.nan] * info["p"], info["T"], transient)
+    if spec.plant_fmu or len(result) == 0:        # nothing to compare with the benchmark
+        theta = [math.nan] * info["p"] if spec.plant_fmu else true_theta(spec.target, spec.plant)
+        return loop_metrics(result, theta, info["T"], transient)
     sf = state_feedback_solution(spec.target, spec.y0, spec.plant, info["stop"])
     return loop_metrics(result, true_theta(spec.target, spec.plant), info["T"], transient, sf)
