@@ -317,7 +317,7 @@ def cmd_cosim(args):
     origin = {}
     if args.target.endswith(".toml"):
         kw = load_config(args.target)
-        origin = {k: f"{k} (in {args.target})" for k in kw}
+        origin = {k: f"config {args.target}: {k} =" for k in kw}
     else:
         kw = {"target": args.target}
     for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start"):

@@ -137,7 +137,9 @@ def test_usage_errors_exit_2_without_traceback(capsys):
 
 def _config(tmp_path, fmu_dir, text):
     cfg = tmp_path / "run.toml"
-    cfg.write_text(f'fmu_dir = "{fmu_dir}"\nT = 1e-3\nstop = 0.1\n' + text)
+    top = text.split("[")[0]
+    defaults = "".join(f"{k} = {v}\n" for k, v in (("T", "1e-3"), ("stop", "0.1")) if f"{k} =" not in top)
+    cfg.write_text(f'fmu_dir = "{fmu_dir}"\n' + defaults + text)
     return str(cfg)
 
 
@@ -162,6 +164,8 @@ TOML_BAD = [
     ('target = "example3"\n[plant_fmu]\npath = "corrupt.fmu"\ny = "y"\nu = "u"\ny_d = "v"\n',
      "y_d = 'v' must be a list of strings"),
     (f'target = "{USER_DESIGN}"\n', "names a file; a design file is Python code and runs, so name it with design_file"),
+    ('target = "example3"\nT = 0.0\n', "run.toml: T = 0.0: the sampling period must be finite and > 0"),
+    ('target = "example3"\nstop = 1e9\n', "at most 1,000,000 steps per run"),
     ('target = "example3"\ndesign_file = "x.py"\n', "give target (a catalogue example) or design_file, not both"),
 ]
 
