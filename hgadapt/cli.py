@@ -181,6 +181,11 @@ PLANT_FMU_SCHEMA = {"path": "string", "y": "string", "u": "string", "y_d": "list
 COSIM_KEYS = tuple(COSIM_SCHEMA)
 
 
+_KINDS = {"string": "a string", "number": "a number", "integer": "an integer", "boolean": "true or false",
+          "list of strings": "a list of strings", "table": "a table",
+          "parameters": "a table of parameter values (numbers, booleans, strings)"}
+
+
 def _typed(value, kind):
     if kind == "string":
         return isinstance(value, str)
@@ -206,7 +211,7 @@ def _check_table(data, schema, where):
                            f"known: {', '.join(schema)}")
     for key, kind in schema.items():
         if key in data and not _typed(data[key], kind):
-            raise HgadaptError(f"{where}: {key} = {data[key]!r} must be a {kind.replace('parameters', 'table of parameter values')}")
+            raise HgadaptError(f"{where}: {key} = {data[key]!r} must be {_KINDS[kind]}")
 
 
 def load_config(path):

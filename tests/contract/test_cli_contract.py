@@ -145,9 +145,10 @@ def _config(tmp_path, fmu_dir, text):
 
 TOML_BAD = [
     ('target = "example3"\nepsilon = [0.01, 0.02]\n', "epsilon = [0.01, 0.02] must be a number"),
-    ('target = "example3"\ndelay = 1.5\n', "delay = 1.5 must be a integer"),
+    ('target = "example3"\ndelay = 1.5\n', "delay = 1.5 must be an integer"),
     ('target = "example3"\nmode = 1\n', "mode = 1 must be a string"),
-    ('target = "example3"\n[controller]\ntheta_hat0_1 = [0.5]\n', "controller = {'theta_hat0_1': [0.5]} must be a table"),
+    ('target = "example3"\n[controller]\ntheta_hat0_1 = [0.5]\n',
+     "controller = {'theta_hat0_1': [0.5]} must be a table of parameter values"),
     ('target = "example3"\n[controller]\nthetahat0_1 = 0.5\n',
      "controller parameter: controller_example3.fmu has no variable 'thetahat0_1'"),
     ('target = "example3"\n[plant]\nthetaa = 0.5\n', "plant parameter: plant_example3.fmu has no variable 'thetaa'"),
@@ -279,7 +280,8 @@ SWEEP_BAD_INPUT = [
     (["--workers", "0"], "--workers 0: must be >= 1"),
     (["--stop", "1e7"], "--T/--alpha and --stop: stop / T = 5e+09 steps: at most 1,000,000 steps per run"),
     (["--y0", "-0.5,inf"], "--y0 [-0.5, inf]: every value must be finite"),     # a list starting with a minus
-    (["--scheduler", "tcp://127.0.0.1:9", "--scheduler-timeout", "1"], "--scheduler tcp://127.0.0.1:9: cannot reach it"),
+    (["--scheduler", "tcp://127.0.0.1:9", "--scheduler-timeout", "1"],
+     "--scheduler tcp://127.0.0.1:9: cannot reach it within 1 s"),
 ]
 
 
