@@ -427,22 +427,24 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
     if not todo:
         return
     with contextlib.ExitStack() as stack:
-        if scheduler:
-            from distributed import as_completed
-            client = stack.enter_context(_connect(scheduler, scheduler_timeout))
-            futures = {client.submit(run_one, r, common, pure=False): r for r in todo}
-            finished = as_completed(list(futures))
-            stop = lambda: client.cancel(list(futures))  # noqa: E731
-        else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-            ctx = multiprocessing.get_context("spawn")    # fresh interpreters: no inherited FMU libraries
-            ex = stack.enter_context(ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx,
-                                                         initializer=_worker_init, initargs=(os.getpid(),)))
-            futures = {ex.submit(run_one, r, common): r for r in todo}
-            finished = as_completed(futures)
-            stop = lambda: _stop_pool(ex)  # noqa: E731
+        stop = lambda: None  # noqa: E731
         try:
+            if scheduler:
+                from distributed import as_completed
+                client = stack.enter_context(_connect(scheduler, scheduler_timeout))
+                futures = {}
+                stop = lambda: client.cancel(list(futures))  # noqa: E731
+                futures.update({client.submit(run_one, r, common, pure=False): r for r in todo})
+                finished = as_completed(list(futures))
+            else:
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor, as_completed
+                ctx = multiprocessing.get_context("spawn")    # fresh interpreters: no inherited FMU libraries
+                ex = stack.enter_context(ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx,
+                                                             initializer=_worker_init, initargs=(os.getpid(),)))
+                stop = lambda: _stop_pool(ex)  # noqa: E731
+                futures = {ex.submit(run_one, r, common): r for r in todo}
+                finished = as_completed(futures)
             for fut in finished:
                 try:
                     row = fut.result()
