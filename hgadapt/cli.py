@@ -425,15 +425,17 @@ def cmd_sweep(args):
     notes = []
     for T in sorted({r["T"] for r in plan_runs(spec)}):
         try:
-            note = check_times(T, spec.stop)[2]
+            used, steps, note = check_times(T, spec.stop)
         except HgadaptError as exc:
             raise HgadaptError(f"--T/--alpha and --stop: {exc}") from None
         if note:
-            notes.append(note)
-    for note in notes[:3]:
-        print(f"note: {note}", file=sys.stderr)
-    if len(notes) > 3:
-        print(f"note: and {len(notes) - 3} more sampling periods with a rounded stop time", file=sys.stderr)
+            notes.append((note, T, steps, used))
+    if len(notes) == 1:
+        print(f"note: {notes[0][0]}", file=sys.stderr)
+    elif notes:
+        _, T, steps, used = notes[0]
+        print(f"note: stop = {spec.stop:g} is not a whole number of T for {len(notes)} sampling periods: each run "
+              f"stops at the nearest whole step (T = {T:g}: {steps} steps, to t = {used:.9g})", file=sys.stderr)
     out_dir(args.out)
     import signal
     import threading

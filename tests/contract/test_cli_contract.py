@@ -292,6 +292,14 @@ def test_sweep_bad_input_is_refused_before_running(fmu_dir, tmp_path, capsys, ar
     assert not (tmp_path / "s" / "runs.csv").exists() or not _rows(tmp_path / "s" / "runs.csv")
 
 
+def test_sweep_stop_not_a_whole_number_of_T_says_what_is_used(fmu_dir, tmp_path, capsys):
+    argv = ["sweep", "--T", "3e-3", "--stop", "10", "--fmus", fmu_dir, "--out", str(tmp_path / "s")]
+    _, _, err = _run(capsys, argv + ["--param", "bogus=1"])          # (then refused: no run is needed here)
+    assert "note: stop = 10 is not a whole number of T = 0.003: running 3333 steps, to t = 9.999" in err
+    _, _, err = _run(capsys, argv[:2] + ["3e-3,7e-3"] + argv[3:] + ["--param", "bogus=1"])
+    assert "not a whole number of T for 2 sampling periods: each run stops at the nearest whole step" in err
+
+
 def test_sweep_in_which_every_run_failed_exits_1_and_rows_keep_the_fmus_reason(fmu_dir, tmp_path, capsys):
     # T / epsilon = 1, beyond the forward-Euler limit 1/3: the plant's state turns non-finite at t = 5.66 s
     code, out, err = _run(capsys, ["sweep", "example3", "--epsilon", "0.01", "--T", "0.01", "--stop", "6",
