@@ -18,6 +18,9 @@ typedef struct {
     double w[HG_MAX_N];                   /* reference model state */
     int have_disc;
     double Ad[HG_MAX_N][HG_MAX_N], Bd[HG_MAX_N];
+    int cached;                           /* out holds the outputs at step count cache_k */
+    long cache_k;
+    double out[HG_MAX_N + 1];
     char why[HG_MSG];
 } reference_model;
 
@@ -151,6 +154,7 @@ const char *hg_model_configure(hg_instance *inst) {
     md->built = why == NULL;
     memset(md->w, 0, sizeof md->w);
     md->have_disc = 0;
+    md->cached = 0;
     return why;
 }
 
@@ -164,6 +168,7 @@ const char *hg_model_first_step(hg_instance *inst, double h) {
 
 int hg_model_step(hg_instance *inst) {
     reference_model *md = model_of(inst);
+    md->cached = 0;
     if (D->kind == 0) return 1;
     double t = hg_time(inst), h = inst->core.h, t1 = t + h;
     if (!md->have_disc) {
@@ -201,8 +206,12 @@ double hg_model_get_real(hg_instance *inst, const hg_variable *var) {
         outputs(&probe, inst->core.t0, out);
         return out[var->index];
     }
-    outputs(md, hg_time(inst), out);
-    return out[var->index];
+    if (!md->cached || md->cache_k != inst->core.k) {   /* all n + 1 outputs once per communication point */
+        outputs(md, hg_time(inst), md->out);
+        md->cache_k = inst->core.k;
+        md->cached = 1;
+    }
+    return md->out[var->index];
 }
 
 int hg_model_get_int(hg_instance *inst, const hg_variable *var) {
