@@ -16,9 +16,13 @@ import pytest
 
 from hgadapt.cli import main
 from hgadapt.errors import HgadaptError
+from hgadapt.fmu.build import resolve_runtime
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 USER_DESIGN = os.path.join(REPO, "examples", "my_plant.py")
+
+# The FMUs cosim and sweep run by default: the native ones where a C compiler is available.
+RT = "_native" if resolve_runtime(None)[0] == "native" else ""
 
 
 @pytest.fixture(scope="module")
@@ -150,9 +154,9 @@ TOML_BAD = [
     ('target = "example3"\n[controller]\ntheta_hat0_1 = [0.5]\n',
      "controller = {'theta_hat0_1': [0.5]} must be a table of parameter values"),
     ('target = "example3"\n[controller]\nthetahat0_1 = 0.5\n',
-     "controller parameter: controller_example3.fmu has no variable 'thetahat0_1'"),
-    ('target = "example3"\n[plant]\nthetaa = 0.5\n', "plant parameter: plant_example3.fmu has no variable 'thetaa'"),
-    ('target = "example3"\n[reference]\nu = 0.5\n', "reference parameter: reference_example3.fmu has no variable 'u'"),
+     f"controller parameter: controller_example3{RT}.fmu has no variable 'thetahat0_1'"),
+    ('target = "example3"\n[plant]\nthetaa = 0.5\n', f"plant parameter: plant_example3{RT}.fmu has no variable 'thetaa'"),
+    ('target = "example3"\n[reference]\nu = 0.5\n', f"reference parameter: reference_example3{RT}.fmu has no variable 'u'"),
     ('target = "example3"\n[controller]\nu = 0.5\n', "cannot set the output 'u'"),
     ('target = "example3"\n[plant_fmu]\npath = "nowhere.fmu"\ny = "y"\nu = "u"\n',
      "[plant_fmu] path 'nowhere.fmu' does not exist"),
@@ -200,7 +204,7 @@ def test_cosim_summary_names_the_third_party_plant_that_ran(fmu_dir, third_party
     code, _, _ = _run(capsys, ["cosim", cfg, "--out", str(tmp_path / "o")])
     assert code == 0
     fmus = json.load(open(tmp_path / "o" / "summary.json"))["fmus"]
-    assert fmus["plant"] == third_party and fmus["controller"].endswith("controller_example2.fmu")
+    assert fmus["plant"] == third_party and fmus["controller"].endswith(f"controller_example2{RT}.fmu")
 
 
 # ----------------------------------------------------------------------------- rule 3: nothing lost (cosim)
@@ -275,7 +279,7 @@ SWEEP_BAD_INPUT = [
     (["--metric", "bogus"], "--metric 'bogus': choose one of rms_e"),
     (["--tolerance", "nan"], "--tolerance nan: must be a finite number"),
     (["--noise", "nan"], "every value must be finite and >= 0"),
-    (["--param", "bogus=1,2"], "--param bogus: plant_example3.fmu has no parameter 'bogus'"),
+    (["--param", "bogus=1,2"], f"--param bogus: plant_example3{RT}.fmu has no parameter 'bogus'"),
     (["--max-saturated", "2"], "--max-saturated 2.0: must be a fraction in [0, 1]"),
     (["--workers", "0"], "--workers 0: must be >= 1"),
     (["--stop", "1e7"], "--T/--alpha and --stop: stop / T = 5e+09 steps: at most 1,000,000 steps per run"),
