@@ -226,7 +226,7 @@ class SampledController:
 
 def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="forward_euler",
                      mode="output", y0=0.0, xi0=None, theta_hat0=None, epsilon=None, adapt=None,
-                     substeps=10, params=None):
+                     substeps=10, params=None, noise=0.0, seed=0, q0=None):
     """Sampled-data closed loop without FMI: :class:`SampledController` + the physical plant.
 
     The plant is integrated over each sampling period with ``substeps`` classical
@@ -235,6 +235,12 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
     zero-order-hold matrices, exact when its command switches on the grid).
     This is the in-process twin of the FMU co-simulation, used to check the
     sampled implementation against the continuous one.
+
+    ``noise`` (standard deviation) adds Gaussian noise to the y the controller
+    samples, drawn as the co-simulation master draws it (``random.Random(seed)``,
+    one ``gauss(0, noise)`` per sample), so a noisy run is the same as through the
+    FMUs; the recorded ``y`` is the plant's.  ``q0`` is the observer's initial state
+    (default 0; :func:`hgadapt.simulate.consistent_q0` gives the true initial error).
 
     Returns
     -------
@@ -249,8 +255,12 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
     from .physical import rk4_step
     from .simulate import Recorder
 
+    import random
+
     ctrl = SampledController(design, T, method=method, mode=mode, epsilon=epsilon, adapt=adapt,
-                             theta_hat0=theta_hat0)
+                             theta_hat0=theta_hat0, q0=q0)
+    noise = float(noise)
+    gauss = random.Random(seed).gauss
     prm = dict(physical.params)
     prm.update(params or {})
     xi = list(physical.initial_state(y0) if xi0 is None else xi0)
@@ -271,7 +281,7 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
         yR = reference.output(t, w, tc if disc is not None else None)
         y = physical.output(xi)
         x = physical.io_state(xi, ctrl.z, prm)
-        u, v = ctrl.sample(y, yR, x if mode == "state" else None)
+        u, v = ctrl.sample(y + gauss(0.0, noise) if noise else y, yR, x if mode == "state" else None)
         rec.add(t, y, yR[0], u, v, ctrl.theta_hat, [x[i] - yR[i] for i in range(n)], ctrl.e_hat,
                 ctrl.v_saturated, ctrl.phi_saturated)
         if k == steps:
