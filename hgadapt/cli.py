@@ -5,6 +5,7 @@
     hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS]
     hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
+    hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--out DIR]
 
 EXAMPLE is a catalogue name (example1, example2, example3).  FILE is a Python
 file that defines ``make()`` returning a :class:`hgadapt.examples.Example`
@@ -240,6 +241,20 @@ def cmd_sweep(args):
     return 0
 
 
+def cmd_limits(args):
+    from .cosim.limits import LimitsSpec, format_report, limits
+    from .cosim.sweep import parse_axis
+    noise = None if args.noise in (None, "auto") else parse_axis(args.noise, name="noise")
+    spec = LimitsSpec(args.target, T=parse_axis(args.T, name="T"), methods=parse_axis(args.method, str, "method"),
+                      noise=noise, ratio=args.ratio,
+                      noise_eps=parse_axis(args.epsilon, name="epsilon") if args.epsilon else None,
+                      workers=args.workers, fmu_dir=args.fmus, seed=args.seed)
+    rep = limits(spec, out=args.out, echo=lambda text: print(text, flush=True))
+    print(format_report(rep, predictions=False))
+    print(f"wrote limits.json, limits.txt and limits.png to {os.path.abspath(args.out)}")
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer")
     sub = p.add_subparsers(dest="command", required=True)
@@ -300,6 +315,21 @@ def build_parser():
     w.add_argument("--out", default="sweep", help="output folder (default sweep/)")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
     w.set_defaults(func=cmd_sweep)
+    lm = sub.add_parser("limits", help="a design's epsilon limits: predicted, then measured by a small sweep "
+                        "(needs hgadapt[cosim])")
+    lm.add_argument("target", nargs="?", default="example3", help="design (default example3)")
+    lm.add_argument("--T", default="1e-3", help="sampling periods of the limit rows, AXIS (default 1e-3)")
+    lm.add_argument("--noise", default="auto", help="noise levels, AXIS, or auto (default: placed from the "
+                    "prediction so that eps* falls inside the epsilon grid)")
+    lm.add_argument("--method", default="forward_euler,backward_euler,bilinear,zoh",
+                    help="observer discretizations whose limit is measured (default all four)")
+    lm.add_argument("--ratio", type=float, help="T / epsilon of the noise sweep (default r*/2)")
+    lm.add_argument("--epsilon", help="epsilon grid of the noise sweep, AXIS (default 0.005:0.2:8)")
+    lm.add_argument("--seed", type=int, default=0, help="noise seed")
+    lm.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    lm.add_argument("--fmus", default="build", help="FMU folder (default build/)")
+    lm.add_argument("--out", default="limits", help="output folder (default limits/)")
+    lm.set_defaults(func=cmd_limits)
     return p
 
 

@@ -286,11 +286,11 @@ def verdicts(predicted, measured, n):
     ``measured`` has the shape :func:`hgadapt.cosim.limits.measure` returns
     (``limit``, ``peaking``, ``noise``; each may be missing).  The rules:
 
-    - forward Euler: agree when the measured limit (the largest ratio of the stable
-      prefix of each T's row, the smallest over the T's) lies within one grid step
-      of r*;
-    - other methods: agree when every ratio of the grid (which reaches beyond r*) ran
-      stably;
+    - limits: every run of every row (a T) is compared with its prediction (stable
+      iff T/eps < r*; for the methods without a limit, stable everywhere); runs
+      within one grid step of r* are not judged.  So the verdict agrees when the
+      measured limit lies within one grid step of r* and nothing else in the row
+      fails; a loop that fails below r* (its own sampling limit) disagrees;
     - peaking: agree when every measured slope is within :data:`PEAKING_TOL` of -(i-1);
     - noise: agree when the slope of log eps* against log delta is within
       :data:`SLOPE_TOL` of 1/n (over the noise levels whose minimum lies inside the grid).
@@ -304,22 +304,39 @@ def verdicts(predicted, measured, n):
     lim = measured.get("limit") or {}
     for method, rec in lim.items():
         r_pred = predicted["limit_by_method"].get(method)
-        r_meas, step = rec.get("observed_limit"), rec.get("grid_step")
+        cut = math.inf if r_pred is None else r_pred
+        wrong, parts = [], []
+        for T, row in rec["rows"].items():
+            rs, st = row["ratios"], row["stable"]
+            step = min(np.diff(sorted(rs))) if len(rs) > 1 else 0.0
+            rho = row.get("observer_spectral_radius") or [None] * len(rs)
+            for r, s, q in zip(rs, st, rho):
+                if abs(r - cut) <= step + 1e-12:
+                    continue                       # within one grid step of r*: either is consistent
+                if bool(s) != (r < cut):
+                    wrong.append((T, r, s, q))
+            parts.append(f"T = {T}: stable up to {_fmt(row['last_stable'])}, first unstable "
+                         f"{_fmt(row['first_unstable'])}")
+        ok = not wrong
+        text = "; ".join(parts)
+        beyond = [(T, r) for T, r, s, q in wrong if s]
+        below = [(T, r, q) for T, r, s, q in wrong if not s]
+        if beyond:
+            text += "; stable beyond the predicted limit at T/eps = " + ", ".join(f"{r:.3g}" for _, r in beyond)
+        if below:
+            qs = [q for _, _, q in below if q is not None]
+            text += ("; unstable at T/eps = " + ", ".join(f"{r:.3g}" for _, r, _ in below)
+                     + " where the observer is stable"
+                     + (f" (spectral radius {min(qs):.3f} .. {max(qs):.3f})" if qs else "")
+                     + ": the loop fails for another reason ("
+                     + ("the bias of zoh's estimates at a fixed T/eps" if method == "zoh" else
+                        "the loop's own sampling limit, or an observer too slow for the loop") + ")")
         if r_pred is not None:
-            ok = r_meas is not None and step is not None and abs(r_meas - r_pred) <= step + 1e-12
-            why = ("no run of the grid was stable" if r_meas is None else
-                   f"stable up to T/eps = {_fmt(r_meas)}, first unstable {_fmt(rec.get('first_unstable'))} "
-                   f"(grid step {_fmt(step, '.3g')})")
-            if r_meas is not None and r_meas < r_pred - (step or 0):
-                why += "; the loop fails before the observer's limit (the loop's own sampling limit?)"
-            add(f"{method} limit T/eps < r*", r_pred, r_meas, ok, f"{method}: predicted T/eps < {r_pred:.4g}, {why}")
+            add(f"{method} limit T/eps < r*", r_pred, rec.get("observed_limit"), ok,
+                f"{method}: predicted stable iff T/eps < {r_pred:.4g}; measured {text}")
         else:
-            top = rec.get("max_ratio")
-            ok = rec.get("first_unstable") is None and r_meas is not None
-            why = (f"every run stable up to T/eps = {_fmt(top)}" if ok else
-                   f"first unstable at T/eps = {_fmt(rec.get('first_unstable'))}")
             add(f"{method} has no limit", None, rec.get("first_unstable"), ok,
-                f"{method}: predicted no limit on T/eps, {why}")
+                f"{method}: predicted no limit on T/eps; measured up to T/eps = {_fmt(rec.get('max_ratio'), '.3g')}: {text}")
     pk = measured.get("peaking")
     if pk:
         slopes = pk.get("slopes") or []
