@@ -66,11 +66,23 @@ def spectral_radius(alpha, r, method):
     return ObserverDiscretization(alpha, 1.0, float(r), method).spectral_radius()
 
 
-def scan_limit(alpha, method, r_max=100.0, points=2000):
-    """The first r on a log grid in (1e-3, r_max] with spectral radius >= 1, or None (a numerical check)."""
+def scan_limit(alpha, method, r_max=100.0, points=120):
+    """The smallest r in (1e-3, r_max] with spectral radius >= 1, or None: a numerical check of the prediction.
+
+    A log grid of ``points`` values finds the first unstable one; bisection then
+    pins the crossing to a relative 1e-6.
+    """
+    prev = None
     for r in np.geomspace(1e-3, r_max, points):
         if spectral_radius(alpha, r, method) >= 1.0:
-            return float(r)
+            if prev is None:
+                return float(r)
+            lo, hi = prev, float(r)
+            while hi - lo > 1e-6 * hi:
+                mid = 0.5 * (lo + hi)
+                lo, hi = (lo, mid) if spectral_radius(alpha, mid, method) >= 1.0 else (mid, hi)
+            return hi
+        prev = float(r)
     return None
 
 

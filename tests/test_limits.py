@@ -1,0 +1,179 @@
+"""hgadapt limits: the predictions (pure mathematics), the measurement (in-process sampled loop, which is
+bit-identical to the FMUs), a design whose prediction fails, and the command through the FMUs."""
+
+import json
+import math
+import os
+import random
+
+import numpy as np
+import pytest
+
+from hgadapt import limits as L
+from hgadapt.cosim import limits as CL
+from hgadapt.observer import ObserverDiscretization
+
+ALPHA = {"example2": [1.0, 1.0], "example3": [2.0, 4.0, 3.0]}
+
+
+# ------------------------------------------------------------- predictions
+def test_forward_euler_limit_and_the_other_methods():
+    p3 = L.predictions(ALPHA["example3"], 3)
+    p2 = L.predictions(ALPHA["example2"], 2)
+    assert p3["forward_euler_r_star"] == pytest.approx(1 / 3, rel=1e-9)
+    assert p2["forward_euler_r_star"] == pytest.approx(1.0, rel=1e-9)
+    for p in (p2, p3):
+        r = p["forward_euler_r_star"]
+        assert p["scan_limit_by_method"]["forward_euler"] == pytest.approx(r, rel=1e-5)
+        for m in ("backward_euler", "bilinear", "zoh"):
+            assert p["limit_by_method"][m] is None and p["scan_limit_by_method"][m] is None
+    a = ALPHA["example3"]
+    assert L.spectral_radius(a, 0.99 / 3, "forward_euler") < 1 < L.spectral_radius(a, 1.01 / 3, "forward_euler")
+    assert p3["peaking_exponents"] == [0.0, -1.0, -2.0]
+    assert p3["eps_star_exponent"] == pytest.approx(1 / 3)
+
+
+def test_noise_gain_matches_a_simulated_observer():
+    """The stationary noise gain (a Lyapunov equation) against the observer driven by white noise."""
+    alpha, r = ALPHA["example3"], 1 / 6
+    gain = L.noise_gain(alpha, r)
+    obs = ObserverDiscretization(alpha, 1.0, r, "forward_euler")
+    rng = random.Random(1)
+    q, prev, acc, k0, N = [0.0] * 3, 0.0, np.zeros(3), 2000, 60000
+    for k in range(N):
+        w = rng.gauss(0.0, 1.0)
+        q = obs.step(q, w, prev)
+        prev = w
+        if k >= k0:
+            acc += np.array(q) ** 2
+    measured = np.sqrt(acc / (N - k0))
+    assert np.allclose(measured, gain, rtol=0.05), (measured, gain)
+    assert L.noise_gain(alpha, 0.4) == [math.inf] * 3          # beyond r*: unstable, no stationary gain
+
+
+def test_eps_star_minimises_the_bound_and_the_fits_recover_it():
+    n, c1, c2 = 3, 0.05, 1.2
+    grid = np.geomspace(1e-3, 1, 20001)
+    for d in (1e-7, 1e-6, 1e-5):
+        e = L.eps_star(c1, c2, d, n)
+        assert grid[np.argmin(L.bound(grid, d, n, c1, c2))] == pytest.approx(e, rel=1e-3)
+    eps = np.geomspace(0.005, 0.2, 8)
+    noise = [0.0, 1e-7, 1e-6, 1e-5]
+    E = np.concatenate([eps] * 4)
+    D = np.repeat(noise, 8)
+    fit = L.fit_bound(E, D, L.bound(E, D, n, c1, c2), n)
+    assert fit["c1"] == pytest.approx(c1, rel=1e-6) and fit["c2"] == pytest.approx(c2, rel=1e-6)
+    fit0 = L.fit_bound(E, D, L.bound(E, D, n, c1, c2, c0=0.01), n, floor=True)
+    assert fit0["c0"] == pytest.approx(0.01, rel=1e-6)
+    stars = []
+    for d in noise[1:]:
+        s, inside = L.argmin_loglog(eps, L.bound(eps, d, n, c1, c2))
+        assert inside and s == pytest.approx(L.eps_star(c1, c2, d, n), rel=0.1)
+        stars.append(s)
+    assert L.loglog_slope(noise[1:], stars) == pytest.approx(1 / n, abs=0.03)
+    assert L.argmin_loglog(eps, 1 / eps) == (0.2, False)      # the minimum beyond the grid is flagged
+
+
+def test_a_limit_row_that_fails_below_r_star_disagrees():
+    rows = {"0.001": {"ratios": [0.65, 0.75, 0.85, 0.95, 1.05, 1.15], "stable": [False, True, True, True, False, False],
+                      "last_stable": None, "first_unstable": 0.65}}
+    pred = L.predictions(ALPHA["example2"], 2)
+    v = L.verdicts(pred, {"limit": {"forward_euler": {"rows": rows, "observed_limit": None}}}, 2)
+    assert not v[0]["agree"] and "unstable at T/eps = 0.65" in v[0]["line"]
+    rows["0.001"]["stable"][0] = True
+    v = L.verdicts(pred, {"limit": {"forward_euler": {"rows": rows, "observed_limit": 0.95}}}, 2)
+    assert v[0]["agree"]
+    rows["0.001"]["stable"][5] = True                          # stable beyond r* + one step
+    v = L.verdicts(pred, {"limit": {"forward_euler": {"rows": rows, "observed_limit": 0.95}}}, 2)
+    assert not v[0]["agree"] and "beyond the predicted limit" in v[0]["line"]
+
+
+# ------------------------------------------------------ measured (in-process)
+@pytest.fixture(scope="module", params=["example3", "example2"])
+def measured(request):
+    spec = CL.LimitsSpec(request.param, backend="inprocess", methods=["forward_euler"])
+    return request.param, CL.limits(spec)
+
+
+def test_noise_optimal_epsilon_scales_like_noise_to_the_one_over_n(measured):
+    name, rep = measured
+    n = rep["n"]
+    nz = rep["measured"]["noise"]
+    inside = [k for k, v in nz["interior"].items() if v]
+    assert len(inside) >= 3, nz["eps_star_by_noise"]
+    assert abs(nz["eps_star_slope"] - 1 / n) <= 0.1, nz["eps_star_by_noise"]
+    assert abs(nz["noise_free_slope"] - 1.0) <= 0.3
+    # c2 is the observer's noise gain (predicted from the polynomial), c1 fitted
+    assert 0.5 <= nz["fit"]["c2"] / rep["predicted"]["c2"] <= 2.0
+    v = {x["prediction"]: x for x in rep["verdicts"]}
+    assert v["eps* ~ noise^(1/n)"]["agree"]
+
+
+def test_measured_forward_euler_limit_within_one_grid_step(measured):
+    name, rep = measured
+    r_star = rep["predicted"]["forward_euler_r_star"]
+    rec = rep["measured"]["limit"]["forward_euler"]
+    (row,) = rec["rows"].values()
+    assert row["first_unstable"] is not None
+    assert abs(rec["observed_limit"] - r_star) <= row["grid_step"] + 1e-12
+    assert all(s == (r < r_star) for r, s in zip(row["ratios"], row["stable"]))
+    assert [x for x in rep["verdicts"] if x["prediction"].startswith("forward_euler")][0]["agree"]
+
+
+def test_measured_peaking_slopes(measured):
+    name, rep = measured
+    slopes = rep["measured"]["peaking"]["slopes"]
+    assert len(slopes) == rep["n"]
+    for i, s in enumerate(slopes):
+        assert abs(s - (-i)) <= 0.3, slopes
+
+
+def test_a_loop_faster_than_the_prediction_is_reported_as_a_disagreement():
+    """Example 2 with a 100 rad/s closed loop and no effective saturation: at T = 5 ms the loop fails at every
+    T/eps, also below r* where the observer is stable; the report says so instead of passing."""
+    w = 100.0
+    spec = CL.LimitsSpec("example2", backend="inprocess", methods=["forward_euler"], T=[5e-3],
+                         design=dict(K=[w * w, 1.4 * w], S=1e9, S_i=[1e9, 1e9], c4=None))
+    rep = CL.limits(spec, parts=("limit",))
+    (v,) = rep["verdicts"]
+    assert not v["agree"] and not rep["agree"]
+    assert v["line"].startswith("DISAGREE") and "loop fails for another reason" in v["line"]
+    (row,) = rep["measured"]["limit"]["forward_euler"]["rows"].values()
+    assert not any(row["stable"])
+    assert all(q < 1 for r, q in zip(row["ratios"], row["observer_spectral_radius"]) if r < 1)
+    assert "DISAGREE" in CL.format_report(rep)
+
+
+# --------------------------------------------------------- through the FMUs
+def test_noisy_run_through_the_fmus_is_the_in_process_run(built):
+    fmu_dir = os.path.dirname(built["example3"]["controller"]["path"])
+    job = {"target": "example3", "fmu_dir": fmu_dir, "seed": 3, "design": {}, "kind": "noise",
+           "method": "forward_euler", "epsilon": 0.02, "T": 0.02 / 6, "noise": 1e-4, "y0": 0.0,
+           "start": "consistent", "stop": 2.0, "transient": 1.0}
+    a = CL.run_job(dict(job, backend="fmu"))
+    b = CL.run_job(dict(job, backend="inprocess"))
+    assert not a["failed"] and not b["failed"]
+    for k in ("rms_e", "est_rms", "late_peak"):
+        assert a[k] == b[k], (k, a[k], b[k])
+
+
+def test_limits_command_through_the_fmus(built, tmp_path, capsys):
+    from hgadapt.cli import main
+    fmu_dir = os.path.dirname(built["example2"]["controller"]["path"])
+    out = tmp_path / "lim"
+    rc = main(["limits", "example2", "--method", "forward_euler,bilinear", "--epsilon", "0.01:0.4:6",
+               "--noise", "1e-4,1e-3", "--workers", "1", "--fmus", fmu_dir, "--out", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert text.index("predicted (from the observer polynomial)") < text.index("measured:") < text.index("verdicts:")
+    rep = json.loads((out / "limits.json").read_text())
+    for key in ("target", "n", "m", "p", "alpha", "backend", "spec", "predicted", "measured", "verdicts", "agree",
+                "timing"):
+        assert key in rep
+    assert rep["backend"] == "fmu" and rep["spec"]["noise_levels_run"] == [0.0, 1e-4, 1e-3]
+    assert set(rep["measured"]["limit"]) == {"forward_euler", "bilinear"}
+    v = {x["prediction"]: x for x in rep["verdicts"]}
+    assert v["forward_euler limit T/eps < r*"]["agree"] and v["bilinear has no limit"]["agree"]
+    assert v["peaking max|e_hat_i| ~ eps^-(i-1)"]["agree"]
+    assert all(x["line"] in text for x in rep["verdicts"])
+    assert (out / "limits.png").stat().st_size > 10000 and (out / "limits.txt").is_file()
