@@ -306,7 +306,9 @@ def build_parser():
                    help="observer start: e_hat(0) = 0 (default) or the true initial error")
     w.add_argument("--stop", type=float, default=10.0, help="run length in s (default 10)")
     w.add_argument("--transient", type=float, default=4.0, help="tracking measured after this time (default 4 s)")
-    w.add_argument("--metric", default="rms_e", help="metric the windows test (default rms_e)")
+    w.add_argument("--metric", default="rms_e_excess",
+                   help="metric the windows test (default rms_e_excess: rms_e less the state-feedback "
+                        "benchmark's, so the adaptation floor cancels; rms_e, sf_distance_y, sf_rms_distance_y)")
     w.add_argument("--tolerance", type=float, default=0.005, help="tolerance on the metric (default 0.005)")
     w.add_argument("--seed", type=int, default=0, help="noise seed")
     w.add_argument("--workers", type=int, default=2, help="local processes (default 2)")

@@ -177,3 +177,57 @@ def test_limits_command_through_the_fmus(built, tmp_path, capsys):
     assert v["peaking max|e_hat_i| ~ eps^-(i-1)"]["agree"]
     assert all(x["line"] in text for x in rep["verdicts"])
     assert (out / "limits.png").stat().st_size > 10000 and (out / "limits.txt").is_file()
+
+
+# ------------------------------------------------------------------ sweeps
+def _rows(n, c0, c1, c2, eps, noise, T=1e-3, diverged=()):
+    rows = []
+    for nz in noise:
+        for e in eps:
+            rows.append({"epsilon": e, "T": T, "alpha": T / e, "method": "forward_euler", "noise": nz, "delay": 0,
+                         "y0": 0.0, "diverged": (e, nz) in diverged, "status": "ok",
+                         "rms_e": float(L.bound(e, nz, n, c1, c2, c0))})
+    return rows
+
+
+def test_sweep_summary_states_predictions_beside_measurements():
+    from hgadapt.cosim.sweep import SweepSpec, predicted_vs_measured
+    eps = list(np.geomspace(0.002, 0.2, 12))
+    noise = [0.0, 1e-7, 1e-6, 1e-5]
+    spec = SweepSpec("example3", epsilon=eps, T=[1e-3], noise=noise)
+    rows = _rows(3, 1e-3, 0.02, 1.0, eps, noise, diverged={(0.002, 0.0)})   # T/eps = 0.5 > r*: diverged
+    out = predicted_vs_measured(rows, spec)
+    assert out["predicted"]["forward_euler_r_star"] == pytest.approx(1 / 3)
+    assert out["predicted"]["eps_star_exponent"] == pytest.approx(1 / 3)
+    (m,) = out["measured"]
+    assert m["smallest_diverged_ratio"] == pytest.approx(0.5) and m["largest_stable_ratio"] < 1 / 3
+    assert m["limit_consistent"] is True
+    assert m["fit"]["c0"] == pytest.approx(1e-3, rel=1e-3) and m["fit"]["c2"] == pytest.approx(1.0, rel=1e-3)
+    assert abs(m["eps_star_slope"] - 1 / 3) < 0.05
+    rows = _rows(3, 1e-3, 0.02, 1.0, eps, noise, diverged={(0.1, 0.0)})     # T/eps = 0.01 diverged: not the limit
+    (m,) = predicted_vs_measured(rows, spec)["measured"]
+    assert m["limit_consistent"] is False
+
+
+def test_default_sweep_criterion_is_not_failed_by_the_adaptation_floor(built, tmp_path):
+    """Issue 12's case: Example 3 over 3 .. 8 s from the consistent observer start has rms_e above 0.005 (the
+    adaptation transient, shared with state feedback), so rms_e fails at every epsilon; the default metric
+    (distance from the state-feedback trajectory) passes, and the sweep writes the error-vs-epsilon figure."""
+    from hgadapt.cosim.sweep import DEFAULT_METRIC, SweepSpec, sweep
+    fmu_dir = os.path.dirname(built["example3"]["controller"]["path"])
+    spec = SweepSpec("example3", epsilon=[0.02], T=[1e-3], noise=[0.0, 1e-3], stop=8.0, transient=3.0,
+                     tolerance=0.005, observer_start="consistent", fmu_dir=fmu_dir)
+    assert spec.metric == DEFAULT_METRIC == "rms_e_excess"
+    out = tmp_path / "sw"
+    rows = sweep(spec, str(out), workers=1, progress=False)
+    assert len(rows) == 2 and all(r["status"] == "ok" for r in rows)
+    assert all(r["rms_e"] > 0.005 for r in rows)                    # the floor that has nothing to do with epsilon
+    assert all(r["rms_e_excess"] < 0.005 and r["rms_e_sf"] > 0.005 for r in rows)   # the benchmark has it too
+    assert all(r["sf_rms_distance_y"] < 0.005 for r in rows)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["metric"] == "rms_e_excess"
+    assert summary["smallest_eps_by_noise"] == {"0": 0.02, "0.001": 0.02}
+    assert summary["predicted"]["forward_euler_r_star"] == pytest.approx(1 / 3)
+    (m,) = summary["measured"]
+    assert m["limit_consistent"] is None and m["largest_stable_ratio"] == pytest.approx(0.05)
+    assert (out / "error_vs_eps_rms_e_forward_euler_0_0p0.png").stat().st_size > 5000

@@ -21,6 +21,51 @@ Outputs in the sweep folder:
 ``heatmap_<metric>_<group>.png``
     The metric over (epsilon, T), diverged runs marked, and the forward-Euler
     stability limit T = alpha* epsilon of the observer's error dynamics drawn on top.
+``error_vs_eps_<metric>_<group>.png``
+    For each group of the axes other than noise, one panel per T (or alpha): the
+    metric against epsilon (log-log), one curve per noise level, the bound
+    c0 + c1 eps + c2 noise / eps^(n-1) fitted over the panel, and eps* (the
+    measured minimiser per noise level) marked (:func:`error_vs_epsilon`).
+
+Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_measured`):
+
+``predicted``
+    From the observer polynomial (:func:`hgadapt.limits.predictions`):
+    ``forward_euler_r_star``, ``limit_by_method`` (None: no limit),
+    ``peaking_exponents``, ``eps_star_exponent`` (1/n, for the error of the
+    highest estimate at a fixed T/eps) and ``eps_star_exponent_fixed_T``
+    (2/(2n+1): white noise drawn once per sample is averaged over eps/T samples
+    at a fixed T).
+``measured``
+    One entry per group of the axes other than noise (``group``) and per T or
+    alpha (``sampling``: ``T`` or ``alpha`` and its value); from the runs of the
+    lowest noise level (``limit_noise``) ``largest_stable_ratio`` (the largest T/eps
+    of a run that did not diverge) and ``smallest_diverged_ratio``;
+    ``limit_consistent`` (forward Euler: largest stable <= r* <= smallest
+    diverged, where both exist; other methods: no run diverged; None when the grid
+    says nothing), ``fit`` (c0, c1, c2 of the bound fitted to the metric),
+    ``eps_star_by_noise`` (the grid minimum per noise level, refined in log-log),
+    ``eps_star_interior`` and ``eps_star_slope`` (of log eps* against log noise,
+    over the noise levels > 0 whose minimum lies inside the grid; None for fewer
+    than two).
+
+The pass criterion (``metric <= tolerance``, not diverged).  The default metric is
+``rms_e_excess`` (:data:`DEFAULT_METRIC`): the rms tracking error after the
+transient less that of the continuous-time state-feedback loop over the same
+window (``rms_e_sf``).  The state-feedback loop carries the same adaptation
+transient, so that floor (an rms_e of 5.8e-3 for Example 3 over 3 .. 8 s, which
+an absolute tolerance of 0.005 fails at every epsilon) cancels, and so does, mostly,
+the lasting effect of the observer's initial kick from e_hat(0) = 0; what
+remains is what epsilon, T and the noise do.  Use ``rms_e`` for an absolute
+tracking requirement (it includes the floor); ``sf_distance_y`` (the largest
+distance from the state-feedback trajectory over the whole run, Theorem 2's
+measure, which shrinks like epsilon) or ``sf_rms_distance_y`` (its rms after the
+transient) with ``observer_start = consistent``: from e_hat(0) = 0 the observer's
+initial kick keeps sf_distance_y at about 0.043 and sf_rms_distance_y over 3 .. 6 s
+at about 0.0065 for every epsilon in Example 3.  Without a benchmark (it could not
+be computed) the three are None and no run passes them: use ``rms_e`` there.
+The error-vs-epsilon figure and ``measured`` use the criterion's metric, with
+``rms_e`` in place of ``rms_e_excess`` (which can be negative).
 
 Runs spread over local processes (``concurrent.futures``) by default, or over a
 dask.distributed cluster given its scheduler address.  Each worker process keeps
@@ -39,7 +84,15 @@ import time
 
 from ..errors import HgadaptError
 
-__all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS"]
+__all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS",
+           "DEFAULT_METRIC", "EXTRA_METRICS", "benchmark_metrics", "sf_rms_distance", "predicted_vs_measured",
+           "error_vs_epsilon"]
+
+#: The default pass metric: rms_e less the rms_e of the state-feedback benchmark over the same window
+#: (see the module docstring for when to use rms_e or sf_distance_y instead).
+DEFAULT_METRIC = "rms_e_excess"
+#: Metrics the sweep adds to those of :func:`~hgadapt.cosim.closed_loop.loop_metrics` (see :func:`benchmark_metrics`).
+EXTRA_METRICS = ("rms_e_sf", "rms_e_excess", "sf_rms_distance_y")
 
 
 def parse_axis(text, kind=float, name="axis"):
@@ -93,7 +146,7 @@ class SweepSpec:
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
-                 metric="rms_e", tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero"):
+                 metric=DEFAULT_METRIC, tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero"):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
         self.target, self.fmu_dir = target, fmu_dir
@@ -133,7 +186,41 @@ CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay"
 
 def _metric_keys():
     from .closed_loop import METRIC_KEYS
-    return list(METRIC_KEYS)
+    return list(METRIC_KEYS) + list(EXTRA_METRICS)
+
+
+def benchmark_metrics(result, sf, transient):
+    """The sweep's metrics against the continuous state-feedback benchmark ``sf`` (keys :data:`EXTRA_METRICS`).
+
+    Over t >= transient, on the run's time grid (the benchmark interpolated):
+    ``rms_e_sf`` the benchmark's rms tracking error, ``rms_e_excess`` the run's
+    rms_e less it (negative when the run tracks better), ``sf_rms_distance_y`` the
+    rms of y - y_sf.  None without a benchmark or rows; inf when the run's values
+    are not finite.
+    """
+    import numpy as np
+    out = dict.fromkeys(EXTRA_METRICS)
+    if sf is None or len(result.data) == 0:
+        return out
+    t = result.time
+    late = t >= transient - 1e-12
+    if not np.any(late):
+        return out
+    tl = t[late]
+    e_sf = np.interp(tl, sf.time, sf["y"]) - np.interp(tl, sf.time, sf["yr"])
+    rms_sf = float(np.sqrt(np.mean(e_sf ** 2)))
+    with np.errstate(over="ignore", invalid="ignore"):
+        rms = float(np.sqrt(np.mean(result["e"][late] ** 2)))
+        dy = float(np.sqrt(np.mean((result["y"][late] - np.interp(tl, sf.time, sf["y"])) ** 2)))
+    out["rms_e_sf"] = rms_sf
+    out["rms_e_excess"] = rms - rms_sf if math.isfinite(rms) else math.inf
+    out["sf_rms_distance_y"] = dy if math.isfinite(dy) else math.inf
+    return out
+
+
+def sf_rms_distance(result, sf, transient):
+    """rms over t >= transient of y - y_sf (see :func:`benchmark_metrics`)."""
+    return benchmark_metrics(result, sf, transient)["sf_rms_distance_y"]
 
 
 def CSV_FIELDS(param_names):
@@ -174,6 +261,9 @@ def run_one(run, common):
                         observer_start=common.get("observer_start", "zero"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
+        from .closed_loop import state_feedback_solution
+        row.update(benchmark_metrics(res.result, state_feedback_solution(spec.target, spec.y0, spec.plant,
+                                                                         info["stop"]), common["transient"]))
         row["status"] = "failed" if res.failed else "ok"
         f = res.report["failure"]
         row["error"] = "" if f is None else f"{f['fmu']} at t = {f['time']:.6g}: {f['message']}"
@@ -250,10 +340,12 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True):
         bar.close()
     rows = [_parse(r) for r in _read_done(csv_path).values()]
     summary = summarize(rows, spec)
+    summary.update(predicted_vs_measured(rows, spec))
     with open(os.path.join(out, "summary.json"), "w") as fh:
         json.dump(summary, fh, indent=2)
     try:
         heatmaps(rows, spec, out, summary["forward_euler_alpha_star"])
+        error_vs_epsilon(rows, spec, out, summary)
     except ImportError:
         pass
     return rows
@@ -363,7 +455,7 @@ def summarize(rows, spec):
             "smallest_eps_by_noise": dict(sorted(smallest.items()))}
 
 
-def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "sf_distance_y")):
+def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "sf_distance_y", "sf_rms_distance_y")):
     """One PNG per metric and group: the metric over (epsilon, T), log colour scale, diverged marked."""
     import matplotlib
     matplotlib.use("Agg")
@@ -436,3 +528,139 @@ def _edges(v):
     lv = np.log(v)
     mid = 0.5 * (lv[1:] + lv[:-1])
     return np.exp(np.concatenate([[lv[0] - (mid[0] - lv[0])], mid, [lv[-1] + (lv[-1] - mid[-1])]]))
+
+
+# ------------------------------------------------------- predicted beside measured
+def _noise_free_key(row, names):
+    return tuple((k, row.get(k)) for k in ["method", "delay", "y0"] + [f"param_{n}" for n in names])
+
+
+def _panels(rows, spec):
+    """{(group without noise, sampling value): [rows]}, sampling by T or (with --alpha) alpha."""
+    names = sorted(spec.params)
+    col = "alpha" if spec.T is None else "T"
+    out = {}
+    for r in rows:
+        s = round(_num(r[col]), 12)
+        out.setdefault((_noise_free_key(r, names), s), []).append(r)
+    return col, out
+
+
+def _panel_measure(rs, metric, n):
+    from .. import limits as L
+    eps = sorted({_num(r["epsilon"]) for r in rs})
+    levels = sorted({_num(r["noise"]) for r in rs})
+    val = {(_num(r["noise"]), _num(r["epsilon"])): (None if _diverged(r) else _num(r.get(metric))) for r in rs}
+    fe, fn, fv = [], [], []
+    for (nz, e), v in val.items():
+        if v is not None and math.isfinite(v) and v > 0:
+            fe.append(e), fn.append(nz), fv.append(v)
+    fit = L.fit_bound(fe, fn, fv, n, floor=True)
+    stars, inside = {}, {}
+    for nz in levels:
+        if nz <= 0:
+            continue
+        ys = [val.get((nz, e)) for e in eps]
+        s, ok = L.argmin_loglog(eps, [math.nan if v is None else v for v in ys])
+        stars[f"{nz:.6g}"], inside[f"{nz:.6g}"] = s, ok
+    used = [(float(k), v) for k, v in stars.items() if v is not None and inside[k]]
+    slope = L.loglog_slope([a for a, _ in used], [b for _, b in used]) if len(used) >= 2 else None
+    return eps, levels, val, fit, stars, inside, slope
+
+
+def _shown(metric):
+    """The metric the error-vs-epsilon figure and the fits use (rms_e for the signed rms_e_excess)."""
+    return "rms_e" if metric == "rms_e_excess" else metric
+
+
+def predicted_vs_measured(rows, spec):
+    """``predicted`` and ``measured`` for summary.json (keys in the module docstring)."""
+    from .. import limits as L
+    from .closed_loop import example_of
+    ex = example_of(spec.target)
+    n = ex.plant.n
+    alpha = ex.design_defaults.get("alpha") or [float(math.comb(n, i)) for i in range(1, n + 1)]
+    p = L.predictions(alpha, n, spec.method)
+    predicted = {"forward_euler_r_star": p["forward_euler_r_star"], "limit_by_method": p["limit_by_method"],
+                 "peaking_exponents": p["peaking_exponents"], "eps_star_exponent": 1.0 / n,
+                 "eps_star_exponent_fixed_T": 2.0 / (2 * n + 1)}
+    col, panels = _panels(rows, spec)
+    measured = []
+    for (key, s), rs in sorted(panels.items(), key=lambda kv: str(kv[0])):
+        quiet = min(_num(r["noise"]) for r in rs)          # the limit from the least noisy runs only
+        rq = [r for r in rs if _num(r["noise"]) == quiet]
+        ratios_ok = [_num(r["T"]) / _num(r["epsilon"]) for r in rq if not _diverged(r)]
+        ratios_bad = [_num(r["T"]) / _num(r["epsilon"]) for r in rq if _diverged(r)]
+        method = dict(key).get("method")
+        r_pred = p["limit_by_method"].get(method)
+        lo = max(ratios_ok) if ratios_ok else None
+        hi = min(ratios_bad) if ratios_bad else None
+        if r_pred is None:
+            consistent = not ratios_bad if ratios_ok or ratios_bad else None
+        elif lo is None or hi is None:
+            consistent = None if (lo is None or lo <= r_pred) and (hi is None or hi >= r_pred) else False
+        else:
+            consistent = lo <= r_pred <= hi
+        _, _, _, fit, stars, inside, slope = _panel_measure(rs, _shown(spec.metric), n)
+        measured.append({"group": dict(key), "sampling": {col: s}, "metric": _shown(spec.metric), "limit_noise": quiet,
+                         "largest_stable_ratio": lo, "smallest_diverged_ratio": hi, "limit_consistent": consistent,
+                         "fit": fit, "eps_star_by_noise": stars, "eps_star_interior": inside,
+                         "eps_star_slope": slope})
+    return {"predicted": predicted, "measured": measured}
+
+
+def error_vs_epsilon(rows, spec, out, summary=None):
+    """One PNG per group of the axes other than noise: the metric against epsilon per noise level (log-log),
+    one panel per T (or alpha), with the fitted bound and eps* marked.  Returns the paths."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .. import limits as L
+    from .closed_loop import example_of
+    n = example_of(spec.target).plant.n
+    metric = _shown(spec.metric)
+    col, panels = _panels(rows, spec)
+    groups = {}
+    for (key, s), rs in panels.items():
+        groups.setdefault(key, []).append((s, rs))
+    paths = []
+    for gi, (key, items) in enumerate(sorted(groups.items(), key=lambda kv: str(kv[0]))):
+        items.sort()
+        k = len(items)
+        cols = min(k, 3)
+        nrows = (k + cols - 1) // cols
+        fig, axs = plt.subplots(nrows, cols, figsize=(max(7.0, 4.2 * cols), 3.6 * nrows + 0.6), squeeze=False)
+        for ax in axs.ravel()[k:]:
+            ax.axis("off")
+        for ax, (s, rs) in zip(axs.ravel(), items):
+            eps, levels, val, fit, stars, inside, slope = _panel_measure(rs, metric, n)
+            ee = np.geomspace(eps[0], eps[-1], 100) if eps else []
+            for nz in levels:
+                ys = np.array([np.nan if val.get((nz, e)) is None else val[(nz, e)] for e in eps], dtype=float)
+                line, = ax.plot(eps, ys, "o-", ms=4, lw=1, label=f"noise {nz:g}")
+                if fit:
+                    ax.plot(ee, L.bound(ee, nz, n, fit["c1"], fit["c2"], fit["c0"]), ":", color=line.get_color())
+                st = stars.get(f"{nz:.6g}")
+                if st:
+                    ax.axvline(st, color=line.get_color(), ls="--", lw=0.8)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xlabel("epsilon")
+            ax.set_ylabel(metric)
+            t = f"{col} = {s:g}"
+            if slope is not None:
+                t += f"; eps* slope {slope:.2f} (1/n = {1 / n:.2f})"
+            ax.set_title(t, fontsize=8)
+            ax.legend(fontsize=7)
+        label = ", ".join(f"{a}={b}" for a, b in key)
+        fig.suptitle(f"{metric} against epsilon ({label})\ndotted: fitted c0 + c1 eps + c2 noise/eps^(n-1); "
+                     "dashed: eps* per noise level", fontsize=9)
+        fig.tight_layout()
+        tag = "_".join(str(v) for _, v in key).replace(".", "p").replace("-", "m")
+        path = os.path.join(out, f"error_vs_eps_{metric}_{tag or gi}.png")
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths
