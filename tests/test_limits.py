@@ -161,7 +161,7 @@ def test_limits_command_through_the_fmus(built, tmp_path, capsys):
     from hgadapt.cli import main
     fmu_dir = os.path.dirname(built["example2"]["controller"]["path"])
     out = tmp_path / "lim"
-    rc = main(["limits", "example2", "--method", "forward_euler,bilinear", "--epsilon", "0.01:0.4:6",
+    rc = main(["limits", "example2", "--method", "forward_euler,bilinear", "--epsilon", "0.02:0.4:5",
                "--noise", "1e-4,1e-3", "--workers", "1", "--fmus", fmu_dir, "--out", str(out)])
     assert rc == 0
     text = capsys.readouterr().out

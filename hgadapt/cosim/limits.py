@@ -66,8 +66,12 @@ Keys of ``limits.json``:
     and ``eps_star_by_noise`` (from the noise-free c1 and that c2).
 ``measured.limit``
     method -> ``rows`` (T -> ``ratios``, ``epsilon``, ``stable``, ``rms_e``,
-    ``diverged``, ``last_stable``, ``first_unstable``), ``observed_limit`` (T/eps),
-    ``first_unstable``, ``grid_step``, ``max_ratio``.
+    ``late_peak`` (max |e_hat_n| after the transient), ``diverged``,
+    ``observer_spectral_radius`` (of the discrete observer at each ratio),
+    ``last_stable``, ``first_unstable``, ``grid_step``), ``observed_limit`` (T/eps:
+    the smallest over the rows of the largest ratio of the stable prefix),
+    ``first_unstable``, ``grid_step``, ``max_ratio``.  Non-finite numbers are
+    written as null throughout.
 ``measured.peaking``
     ``epsilon``, ``peaks`` (per i, max|e_hat_i| per eps), ``slopes`` (per i).
 ``measured.noise``
@@ -127,7 +131,7 @@ class LimitsSpec:
     noise_eps, peaking_eps : list of float
         Epsilon grids [8 log-spaced in 0.005 .. 0.2; 5 in 0.005 .. 0.05].
     peaking_y0 : float or None
-        Initial output of the peaking runs [the design set's e_1 bound / 2, or 0.5].
+        Initial output of the peaking runs [0.5].
     stop_limit, stop_noise, transient : float
         Run lengths [3 s (at least 3000 samples), 4 s] and the start of the measurement window [1 s].
     design : dict
@@ -201,7 +205,8 @@ def _example(target):
 def _design(target, overrides):
     key = (id(target) if not isinstance(target, str) else target, json.dumps(overrides, sort_keys=True, default=str))
     if key not in _DESIGNS:
-        _DESIGNS[key] = _example(target).design(**overrides)
+        # search=False: the design's given levels, without the (slow) numerical search that only reports on them.
+        _DESIGNS[key] = _example(target).design(**{"search": False, **overrides})
     return _DESIGNS[key]
 
 
@@ -487,7 +492,7 @@ def limits(spec, out=None, parts=("limit", "peaking", "noise"), echo=None):
     if out:
         os.makedirs(out, exist_ok=True)
         with open(os.path.join(out, "limits.json"), "w") as fh:
-            json.dump(report, fh, indent=2, default=_json_default)
+            json.dump(_finite(report), fh, indent=2, default=_json_default, allow_nan=False)
         with open(os.path.join(out, "limits.txt"), "w") as fh:
             fh.write(format_report(report) + "\n")
         try:
@@ -495,6 +500,17 @@ def limits(spec, out=None, parts=("limit", "peaking", "noise"), echo=None):
         except ImportError:
             pass
     return report
+
+
+def _finite(v):
+    """A copy with every non-finite float replaced by None (strict JSON)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    return v
 
 
 def _json_default(v):
