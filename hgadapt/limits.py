@@ -46,12 +46,14 @@ from .observer import METHODS, ObserverDiscretization, forward_euler_limit
 
 __all__ = ["predicted_limit", "spectral_radius", "scan_limit", "peaking_exponents", "noise_gain", "eps_star",
            "bound", "fit_bound", "loglog_slope", "argmin_loglog", "observed_limit", "predictions",
-           "auto_noise", "verdicts", "PEAKING_TOL", "SLOPE_TOL"]
+           "auto_noise", "verdicts", "PEAKING_TOL", "SLOPE_TOL", "EPS_STAR_FACTOR"]
 
 #: A measured peaking slope agrees when within this of -(i-1).
 PEAKING_TOL = 0.3
 #: The slope of log eps* against log noise agrees when within this of 1/n.
 SLOPE_TOL = 0.1
+#: A measured eps* agrees with the predicted one when within this factor.
+EPS_STAR_FACTOR = 1.5
 
 
 def predicted_limit(alpha, method):
@@ -305,7 +307,11 @@ def verdicts(predicted, measured, n):
       fails; a loop that fails below r* (its own sampling limit) disagrees;
     - peaking: agree when every measured slope is within :data:`PEAKING_TOL` of -(i-1);
     - noise: agree when the slope of log eps* against log delta is within
-      :data:`SLOPE_TOL` of 1/n (over the noise levels whose minimum lies inside the grid).
+      :data:`SLOPE_TOL` of 1/n (over the noise levels whose minimum lies inside the grid);
+      the eps* values when each is within :data:`EPS_STAR_FACTOR` of
+      ((n-1) c2 delta / c1)^(1/n) with c1 from the noise-free runs and c2 the
+      observer's noise gain; the noise-free error's slope when within
+      :data:`PEAKING_TOL` of 1; the fitted c2 when within a factor 2 of the noise gain.
     """
     out = []
 
@@ -366,6 +372,15 @@ def verdicts(predicted, measured, n):
         add("eps* ~ noise^(1/n)", 1.0 / n, s, ok,
             f"slope of log eps* vs log noise {_fmt(s, '.3f')} (predicted 1/n = {1.0 / n:.3f}, tolerance {SLOPE_TOL}); "
             f"eps* by noise {stars}; fitted c1 = {_fmt(fit.get('c1'), '.3g')}, c2 = {_fmt(fit.get('c2'), '.3g')}")
+        pe = predicted.get("eps_star_by_noise") or {}
+        pairs = [(k, v, pe.get(k)) for k, v in (nz.get("eps_star_by_noise") or {}).items()
+                 if v and pe.get(k) and (nz.get("interior") or {}).get(k)]
+        if pairs:
+            worst = max(max(v / p, p / v) for _, v, p in pairs)
+            add("eps* values", {k: p for k, _, p in pairs}, {k: v for k, v, _ in pairs}, worst <= EPS_STAR_FACTOR,
+                "eps* measured / predicted (from the noise-free c1 and the noise gain): "
+                + ", ".join(f"{k}: {v:.3g} / {p:.3g}" for k, v, p in pairs)
+                + f"; agree within a factor {EPS_STAR_FACTOR:g}")
         s0 = nz.get("noise_free_slope")
         if s0 is not None:
             ok0 = abs(s0 - 1.0) <= PEAKING_TOL

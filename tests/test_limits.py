@@ -106,7 +106,9 @@ def test_noise_optimal_epsilon_scales_like_noise_to_the_one_over_n(measured):
     # c2 is the observer's noise gain (predicted from the polynomial), c1 fitted
     assert 0.5 <= nz["fit"]["c2"] / rep["predicted"]["c2"] <= 2.0
     v = {x["prediction"]: x for x in rep["verdicts"]}
-    assert v["eps* ~ noise^(1/n)"]["agree"]
+    assert v["eps* ~ noise^(1/n)"]["agree"] and v["eps* values"]["agree"]
+    for k, e in nz["eps_star_by_noise"].items():            # measured beside predicted, within 1.5x
+        assert 1 / 1.5 <= e / rep["predicted"]["eps_star_by_noise"][k] <= 1.5
 
 
 def test_measured_forward_euler_limit_within_one_grid_step(measured):

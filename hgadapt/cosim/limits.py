@@ -258,7 +258,8 @@ def run_job(job):
             except SimulationError as exc:
                 res = exc.partial
                 out["failed"], out["error"] = True, str(exc)
-        m = loop_metrics(res, ex.theta, job["T"], job["transient"])
+        with np.errstate(over="ignore", invalid="ignore"):      # an unstable run's huge values are expected
+            m = loop_metrics(res, ex.theta, job["T"], job["transient"])
         out["diverged"] = bool(m["diverged"] or out["failed"])
         out["rms_e"] = m["rms_e"] if math.isfinite(m["rms_e"]) else None
         data = res.data
@@ -272,7 +273,8 @@ def run_job(job):
                 out["late_peak"] = float(np.max(tail))
             if f"e_{n}" in res.names and np.any(late):
                 dev = data[f"e_{n}"][late] - data[f"e_hat_{n}"][late]
-                v = float(np.sqrt(np.mean(dev ** 2)))
+                with np.errstate(over="ignore", invalid="ignore"):
+                    v = float(np.sqrt(np.mean(dev ** 2)))
                 out["est_rms"] = v if math.isfinite(v) else None
     except Exception as exc:          # one bad case is a result, not the end of the measurement
         out["failed"], out["error"] = True, f"{type(exc).__name__}: {exc}"
