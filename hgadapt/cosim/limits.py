@@ -566,7 +566,8 @@ def format_report(rep, predictions=True):
             lines.append(f"    noise {k}: eps* measured {_f(v, '.3g')}{'' if nz['interior'][k] else ' (grid end)'}, "
                          f"predicted {_f(pred.get(k), '.3g')}, from the fitted bound "
                          f"{_f((nz.get('eps_star_bound_by_noise') or {}).get(k), '.3g')}; tracking error's minimum at "
-                         f"{_f(nz['tracking']['eps_star_by_noise'].get(k), '.3g')}")
+                         f"{_f(nz['tracking']['eps_star_by_noise'].get(k), '.3g')}"
+                         f"{'' if nz['tracking']['interior'].get(k) else ' (grid end)'}")
         lines.append(f"    slope of log eps* vs log noise: {_f(nz['eps_star_slope'], '.3f')} "
                      f"(tracking error: {_f(nz['tracking']['eps_star_slope'], '.3f')})")
     lines.append("verdicts:")
