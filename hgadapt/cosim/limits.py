@@ -534,7 +534,7 @@ def _prediction_lines(rep):
              f"  forward Euler stable for T/eps < r* = {p['forward_euler_r_star']:.4g}"]
     for m, lim in p["limit_by_method"].items():
         if m != "forward_euler":
-            lines.append(f"  {m}: no limit on T/eps (numerical scan to 100: "
+            lines.append(f"  {m}: no limit on T/eps{' (Dabroom and Khalil recommend it)' if m == 'bilinear' else ''} (numerical scan to 100: "
                          f"{'none found' if p['scan_limit_by_method'][m] is None else p['scan_limit_by_method'][m]})")
     lines.append("  peaking: max|e_hat_i| ~ eps^" + ", ".join(f"{e:g}" for e in p["peaking_exponents"]))
     lines.append(f"  noise: eps* = ((n-1) c2 delta / c1)^(1/n), slope of log eps* vs log delta = 1/n = {1 / n:.4g}; "
