@@ -364,14 +364,18 @@ def verdicts(predicted, measured, n):
         pairs = ", ".join(f"e_hat_{i + 1}: {_fmt(s, '.3f')} (predicted {p:g})" for i, (s, p) in enumerate(zip(slopes, pred)))
         add("peaking max|e_hat_i| ~ eps^-(i-1)", pred, slopes, ok, f"peaking slopes {pairs}; tolerance {PEAKING_TOL}")
     nz = measured.get("noise")
+    if nz and not any(v > 0 for v in nz.get("noise", [])):
+        nz = dict(nz, eps_star_by_noise={}, skip_eps_star=True)       # no noise was run: nothing to say on eps*
     if nz:
         s = nz.get("eps_star_slope")
         ok = s is not None and abs(s - 1.0 / n) <= SLOPE_TOL
+        skip = nz.get("skip_eps_star")
         stars = ", ".join(f"{k}: {_fmt(v, '.3g')}" for k, v in (nz.get("eps_star_by_noise") or {}).items())
         fit = nz.get("fit") or {}
-        add("eps* ~ noise^(1/n)", 1.0 / n, s, ok,
-            f"slope of log eps* vs log noise {_fmt(s, '.3f')} (predicted 1/n = {1.0 / n:.3f}, tolerance {SLOPE_TOL}); "
-            f"eps* by noise {stars}; fitted c1 = {_fmt(fit.get('c1'), '.3g')}, c2 = {_fmt(fit.get('c2'), '.3g')}")
+        if not skip:
+            add("eps* ~ noise^(1/n)", 1.0 / n, s, ok,
+                f"slope of log eps* vs log noise {_fmt(s, '.3f')} (predicted 1/n = {1.0 / n:.3f}, tolerance {SLOPE_TOL}); "
+                f"eps* by noise {stars}; fitted c1 = {_fmt(fit.get('c1'), '.3g')}, c2 = {_fmt(fit.get('c2'), '.3g')}")
         pe = predicted.get("eps_star_by_noise") or {}
         pairs = [(k, v, pe.get(k)) for k, v in (nz.get("eps_star_by_noise") or {}).items()
                  if v and pe.get(k) and (nz.get("interior") or {}).get(k)]
@@ -387,7 +391,7 @@ def verdicts(predicted, measured, n):
             add("noise-free estimation error ~ eps", 1.0, s0, ok0,
                 f"without noise the error of e_hat_{n} grows like eps^{s0:.3f} (predicted eps^1, tolerance {PEAKING_TOL})")
         c2p, c2m = nz.get("c2_predicted"), fit.get("c2")
-        if c2p and c2m:
+        if c2p and c2m and not skip:
             ratio = c2m / c2p
             okc = 0.5 <= ratio <= 2.0
             add("c2 = observer noise gain", c2p, c2m, okc,

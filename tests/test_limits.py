@@ -233,3 +233,13 @@ def test_default_sweep_criterion_is_not_failed_by_the_adaptation_floor(built, tm
     (m,) = summary["measured"]
     assert m["limit_consistent"] is None and m["largest_stable_ratio"] == pytest.approx(0.05)
     assert (out / "error_vs_eps_rms_e_forward_euler_0_0p0.png").stat().st_size > 5000
+
+
+def test_without_noise_there_is_no_eps_star_verdict():
+    pred = L.predictions(ALPHA["example2"], 2, ())
+    nz = {"noise": [0.0], "eps_star_by_noise": {}, "noise_free_slope": 1.02, "fit": {"c1": 0.1, "c2": 0.0},
+          "c2_predicted": 0.78}
+    assert [v["prediction"] for v in L.verdicts(pred, {"noise": nz}, 2)] == ["noise-free estimation error ~ eps"]
+    nz.update(noise=[0.0, 1e-4], eps_star_by_noise={"0.0001": 0.03}, interior={"0.0001": True}, eps_star_slope=None)
+    v = {x["prediction"]: x["agree"] for x in L.verdicts(pred, {"noise": nz}, 2)}
+    assert v["eps* ~ noise^(1/n)"] is False                    # one level: no slope, said so, not passed
