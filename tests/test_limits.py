@@ -209,6 +209,14 @@ def test_sweep_summary_states_predictions_beside_measurements():
     rows = _rows(3, 1e-3, 0.02, 1.0, eps, noise, diverged={(0.1, 0.0)})     # T/eps = 0.01 diverged: not the limit
     (m,) = predicted_vs_measured(rows, spec)["measured"]
     assert m["limit_consistent"] is False
+    # With --alpha each panel holds one ratio; the group-level entry brackets r* across them.
+    spec = SweepSpec("example3", epsilon=eps, alpha=[0.2, 0.5], noise=[0.0])
+    rows = [dict(r, T=a * r["epsilon"], alpha=a, diverged=a > 1 / 3)
+            for a in (0.2, 0.5) for r in _rows(3, 1e-3, 0.02, 1.0, eps, [0.0])]
+    out = predicted_vs_measured(rows, spec)
+    assert [m["limit_consistent"] for m in out["measured"]] == [None, None]
+    (g,) = out["measured_limit"]
+    assert g["limit_consistent"] is True and g["largest_stable_ratio"] == pytest.approx(0.2)
 
 
 def test_default_sweep_criterion_is_not_failed_by_the_adaptation_floor(built, tmp_path):

@@ -48,6 +48,10 @@ Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_
     ``eps_star_interior`` and ``eps_star_slope`` (of log eps* against log noise,
     over the noise levels > 0 whose minimum lies inside the grid; None for fewer
     than two).
+``measured_limit``
+    The same limit fields (``limit_noise``, ``largest_stable_ratio``,
+    ``smallest_diverged_ratio``, ``limit_consistent``) per group of the axes other
+    than noise, over all its T (or alpha) values: what the whole grid says about r*.
 
 The pass criterion (``metric <= tolerance``, not diverged).  The default metric is
 ``rms_e_excess`` (:data:`DEFAULT_METRIC`): the rms tracking error after the
@@ -585,13 +589,12 @@ def predicted_vs_measured(rows, spec):
                  "peaking_exponents": p["peaking_exponents"], "eps_star_exponent": 1.0 / n,
                  "eps_star_exponent_fixed_T": 2.0 / (2 * n + 1)}
     col, panels = _panels(rows, spec)
-    measured = []
-    for (key, s), rs in sorted(panels.items(), key=lambda kv: str(kv[0])):
+
+    def limit(rs, method):
         quiet = min(_num(r["noise"]) for r in rs)          # the limit from the least noisy runs only
         rq = [r for r in rs if _num(r["noise"]) == quiet]
         ratios_ok = [_num(r["T"]) / _num(r["epsilon"]) for r in rq if not _diverged(r)]
         ratios_bad = [_num(r["T"]) / _num(r["epsilon"]) for r in rq if _diverged(r)]
-        method = dict(key).get("method")
         r_pred = p["limit_by_method"].get(method)
         lo = max(ratios_ok) if ratios_ok else None
         hi = min(ratios_bad) if ratios_bad else None
@@ -601,12 +604,25 @@ def predicted_vs_measured(rows, spec):
             consistent = None if (lo is None or lo <= r_pred) and (hi is None or hi >= r_pred) else False
         else:
             consistent = lo <= r_pred <= hi
+        return quiet, lo, hi, consistent
+
+    by_group = {}
+    for (key, s), rs in panels.items():
+        by_group.setdefault(key, []).extend(rs)
+    measured_limit = []
+    for key, rs in sorted(by_group.items(), key=lambda kv: str(kv[0])):
+        quiet, lo, hi, consistent = limit(rs, dict(key).get("method"))
+        measured_limit.append({"group": dict(key), "limit_noise": quiet, "largest_stable_ratio": lo,
+                               "smallest_diverged_ratio": hi, "limit_consistent": consistent})
+    measured = []
+    for (key, s), rs in sorted(panels.items(), key=lambda kv: str(kv[0])):
+        quiet, lo, hi, consistent = limit(rs, dict(key).get("method"))
         _, _, _, fit, stars, inside, slope = _panel_measure(rs, _shown(spec.metric), n)
         measured.append({"group": dict(key), "sampling": {col: s}, "metric": _shown(spec.metric), "limit_noise": quiet,
                          "largest_stable_ratio": lo, "smallest_diverged_ratio": hi, "limit_consistent": consistent,
                          "fit": fit, "eps_star_by_noise": stars, "eps_star_interior": inside,
                          "eps_star_slope": slope})
-    return {"predicted": predicted, "measured": measured}
+    return {"predicted": predicted, "measured": measured, "measured_limit": measured_limit}
 
 
 def error_vs_epsilon(rows, spec, out, summary=None):
