@@ -6,6 +6,7 @@
                   [--platforms linux64,win64,darwin64]
     hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
+    hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--out DIR]
     hgadapt --version;  --debug (anywhere) shows the traceback of an error
 
 Exit status: 0 the work succeeded; 1 a run failed (its partial results are
@@ -515,6 +516,20 @@ def _integer(text):
 _integer.__name__ = "integer"
 
 
+def cmd_limits(args):
+    from .cosim.limits import LimitsSpec, format_report, limits
+    from .cosim.sweep import parse_axis
+    noise = None if args.noise in (None, "auto") else parse_axis(args.noise, name="noise")
+    spec = LimitsSpec(args.target, T=parse_axis(args.T, name="T"), methods=parse_axis(args.method, str, "method"),
+                      noise=noise, ratio=args.ratio,
+                      noise_eps=parse_axis(args.epsilon, name="epsilon") if args.epsilon else None,
+                      workers=args.workers, fmu_dir=args.fmus, seed=args.seed, runtime=_runtime(args.runtime))
+    rep = limits(spec, out=args.out, echo=lambda text: print(text, flush=True))
+    print(format_report(rep, predictions=False))
+    print(f"wrote limits.json, limits.txt and limits.png to {os.path.abspath(args.out)}")
+    return 0
+
+
 def build_parser():
     from . import __version__
     p = argparse.ArgumentParser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer",
@@ -580,7 +595,9 @@ def build_parser():
                    help="observer start: e_hat(0) = 0 (default) or the true initial error")
     w.add_argument("--stop", type=_number, default=10.0, help="run length in s (default 10)")
     w.add_argument("--transient", type=_number, default=4.0, help="tracking measured after this time (default 4 s)")
-    w.add_argument("--metric", default="rms_e", help="metric the windows test (default rms_e)")
+    w.add_argument("--metric", default="rms_e_excess",
+                   help="metric the windows test (default rms_e_excess: rms_e less the state-feedback "
+                        "benchmark's, so the adaptation floor cancels; rms_e, sf_distance_y, sf_rms_distance_y)")
     w.add_argument("--tolerance", type=_number, default=0.005, help="tolerance on the metric (default 0.005)")
     w.add_argument("--max-saturated", dest="max_saturated", type=_number, default=0.01,
                    help="a run meets the criterion only if v is saturated at most this fraction of the time "
@@ -596,6 +613,23 @@ def build_parser():
     w.add_argument("--out", default="sweep", help="output folder (default sweep/)")
     w.add_argument("--no-progress", action="store_true", help="no progress bar")
     w.set_defaults(func=cmd_sweep)
+    lm = sub.add_parser("limits", help="a design's epsilon limits: predicted, then measured by a small sweep "
+                        "(needs hgadapt[cosim])")
+    lm.add_argument("target", nargs="?", default="example3", help="design (default example3)")
+    lm.add_argument("--T", default="1e-3", help="sampling periods of the limit rows, AXIS (default 1e-3)")
+    lm.add_argument("--noise", default="auto", help="noise levels, AXIS, or auto (default: placed from the "
+                    "prediction so that eps* falls inside the epsilon grid)")
+    lm.add_argument("--method", default="forward_euler,backward_euler,bilinear,zoh",
+                    help="observer discretizations whose limit is measured (default all four)")
+    lm.add_argument("--ratio", type=float, help="T / epsilon of the noise sweep (default r*/2)")
+    lm.add_argument("--epsilon", help="epsilon grid of the noise sweep, AXIS (default 0.005:0.2:8)")
+    lm.add_argument("--seed", type=int, default=0, help="noise seed")
+    lm.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
+    lm.add_argument("--fmus", default="build", help="FMU folder (default build/)")
+    lm.add_argument("--out", default="limits", help="output folder (default limits/)")
+    lm.add_argument("--runtime", choices=("native", "python"),
+                    help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
+    lm.set_defaults(func=cmd_limits)
     return p
 
 
