@@ -6,6 +6,19 @@ from hgadapt.examples import get_example
 
 DATA = os.path.join(os.path.dirname(__file__), "data")
 
+# The integration tier: test files that build FMUs, compile C or start processes.  The rest (the
+# mathematics, the adapters in-process, bad input to the library) is the fast tier:
+# pytest -m "not integration".
+INTEGRATION = {"test_fmu_built.py", "test_cosim.py", "test_sweep.py", "test_cli.py", "test_limits.py",
+               "test_native_fmu.py", "test_native_loop.py", "test_native_controller.py", "test_docs.py",
+               "test_cli_contract.py", "test_fmu_contract.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if os.path.basename(str(item.fspath)) in INTEGRATION:
+            item.add_marker(pytest.mark.integration)
+
 
 @pytest.fixture(scope="session")
 def ex2():

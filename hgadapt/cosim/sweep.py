@@ -858,16 +858,21 @@ def error_vs_epsilon(rows, spec, out, summary=None):
         for ax, (s, rs) in zip(axs.ravel(), items):
             eps, levels, val, fit, stars, inside, slope = _panel_measure(rs, metric, n)
             ee = np.geomspace(eps[0], eps[-1], 100) if eps else []
+            positive = False
             for nz in levels:
                 ys = np.array([np.nan if val.get((nz, e)) is None else val[(nz, e)] for e in eps], dtype=float)
+                positive = positive or bool(np.any(np.isfinite(ys) & (ys > 0)))
                 line, = ax.plot(eps, ys, "o-", ms=4, lw=1, label=f"noise {nz:g}")
                 if fit:
                     ax.plot(ee, L.bound(ee, nz, n, fit["c1"], fit["c2"], fit["c0"]), ":", color=line.get_color())
                 st = stars.get(f"{nz:.6g}")
                 if st:
                     ax.axvline(st, color=line.get_color(), ls="--", lw=0.8)
-            ax.set_xscale("log")
-            ax.set_yscale("log")
+            if positive:                  # a log axis needs a positive value (all runs may have failed)
+                ax.set_xscale("log")
+                ax.set_yscale("log")
+            else:
+                ax.text(0.5, 0.5, f"no positive {metric} to show", ha="center", va="center", transform=ax.transAxes)
             ax.set_xlabel("epsilon")
             ax.set_ylabel(metric)
             t = f"{col} = {s:g}"
