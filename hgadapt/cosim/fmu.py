@@ -5,16 +5,33 @@ value references and types resolved once by name, parameters and start values
 set in the right FMI state, and every log message the FMU sends (status, text)
 kept in :attr:`FMUInstance.messages` instead of printed.  Needs fmpy
 (``pip install 'hgadapt[cosim]'``).
+
+Two levels of value access:
+
+- by name, for setup and tests: :meth:`FMUInstance.set`, :meth:`FMUInstance.get`
+  (one FMI call per variable type, conversions on every call);
+- prepared, for a master's inner loop: :meth:`FMUInstance.prepare_get` and
+  :meth:`FMUInstance.prepare_set` resolve the names, build the value-reference
+  array and the value buffer once, and return a :class:`PreparedCall` whose call
+  is one fmi2Get*/fmi2Set* through ctypes that allocates nothing and returns the
+  fmi2Status as an int (it never raises); :meth:`FMUInstance.prepare_do_step`
+  does the same for fmi2DoStep.
+
+The prepared calls go through the FMU's shared library (fmpy's public ``dll`` and
+``component``) with ctypes function objects of their own, so nothing here uses
+fmpy's private attributes.
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import itertools
 import os
 import weakref
 from ctypes import byref
 
-__all__ = ["FMUInstance", "STATUS_NAMES"]
+__all__ = ["FMUInstance", "PreparedCall", "STATUS_NAMES", "message_count"]
 
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
@@ -24,6 +41,12 @@ STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 _REGISTRY = weakref.WeakValueDictionary()
 _COUNTER = itertools.count()
 _CALLBACKS = None
+_RECEIVED = [0]         # messages received by every instance of the process, for a cheap "anything new?"
+
+
+def message_count():
+    """How many log messages all FMUInstances of this process have received so far."""
+    return _RECEIVED[0]
 
 
 def _callbacks():
@@ -39,6 +62,7 @@ def _callbacks():
             text = message.decode("utf-8", "replace") if message else ""
             if inst is not None:
                 inst.messages.append((int(status), text))
+                _RECEIVED[0] += 1
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(on_log)
@@ -47,6 +71,50 @@ def _callbacks():
         addLoggerProxy(byref(cb))
         _CALLBACKS = (cb, on_log)          # kept for the life of the process: the C side points here
     return _CALLBACKS[0]
+
+
+_CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Enumeration": ctypes.c_int,
+           "Boolean": ctypes.c_int}          # fmi2Boolean is an int
+_FUNCTION = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean"}
+
+
+class PreparedCall:
+    """One fmi2Get*/fmi2Set* call on fixed value references and a fixed value buffer.
+
+    Made by :meth:`FMUInstance.prepare_get` / :meth:`FMUInstance.prepare_set`.  Calling it
+    makes exactly one FMI call through ctypes (no conversion, nothing allocated) and
+    returns the fmi2Status as an int (0 OK .. 4 Fatal); it never raises.  A get writes
+    into :attr:`values`; a set sends what :attr:`values` holds.
+
+    Attributes
+    ----------
+    names : tuple of str
+    type : str
+        The FMI type of every variable ("Real", "Integer", "Boolean"; Enumeration as Integer).
+    function : str
+        The FMI function called, e.g. "fmi2GetReal".
+    vr : ctypes array of c_uint
+        The value references, in the order of ``names``.
+    values : ctypes array
+        The buffer (c_double for Real, c_int otherwise), one element per name.
+    call : callable
+        The bare call (no argument, returns the status): what a master's inner loop calls.
+    """
+
+    __slots__ = ("names", "type", "function", "vr", "values", "call", "_keep")
+
+    def __init__(self, names, typ, function, vr, values, call, keep):
+        self.names, self.type, self.function, self.vr, self.values, self.call = names, typ, function, vr, values, call
+        self._keep = keep
+
+    def __call__(self):
+        return self.call()
+
+    def __len__(self):
+        return len(self.names)
+
+    def __repr__(self):
+        return f"PreparedCall({self.function}, {list(self.names)})"
 
 
 class FMUInstance:
@@ -102,6 +170,7 @@ class FMUInstance:
             raise RuntimeError(f"{self.path}: fmi2Instantiate failed ({said})") from exc
         self.freed = False
         self.broken = False     # returned fmi2Fatal (or failed to reset): never call it again
+        self._do_step = None
 
     # ---------------------------------------------------------------- values
     def _variable(self, name):
@@ -127,6 +196,85 @@ class FMUInstance:
                 self.fmu.setBoolean(vrs, [bool(v) for v in vals])
             elif typ == "String":
                 self.fmu.setString(vrs, [str(v) for v in vals])
+
+    # ------------------------------------------------------- prepared calls
+    def _c_function(self, name):
+        """A ctypes function object of our own for ``name`` (restype int, no argtypes: the
+        prepared calls pass ctypes objects only, which is the fastest way through ctypes)."""
+        fn = self.fmu.dll[name]          # a new function object; fmpy's own are left as they are
+        fn.restype = ctypes.c_int
+        return fn
+
+    def _prepare(self, names, values, direction):
+        names = tuple(names)
+        if not names:
+            raise ValueError(f"{self.name}: prepare_{direction} needs at least one variable")
+        variables = [self._variable(n) for n in names]
+        types = {_FUNCTION.get(v.type) for v in variables}
+        if None in types:
+            bad = [n for n, v in zip(names, variables) if v.type not in _FUNCTION]
+            raise TypeError(f"{self.name}: {', '.join(bad)}: String variables have no prepared {direction}")
+        if len(types) != 1:
+            raise TypeError(f"{self.name}: one prepared {direction} takes variables of one FMI type, "
+                            f"got {', '.join(f'{n} ({v.type})' for n, v in zip(names, variables))}")
+        typ = types.pop()
+        ctype = _CTYPES[typ]
+        n = len(names)
+        if values is None:
+            values = (ctype * n)()
+        elif getattr(values, "_type_", None) is not ctype or len(values) != n:
+            raise TypeError(f"{self.name}: the buffer of a prepared {direction} of {n} {typ} values "
+                            f"must be a ctypes array of {n} {ctype.__name__}")
+        vr = (ctypes.c_uint * n)(*[v.valueReference for v in variables])
+        function = f"fmi2{direction.capitalize()}{typ}"
+        component = ctypes.c_void_p(self.fmu.component)
+        count = ctypes.c_size_t(n)
+        call = functools.partial(self._c_function(function), component, vr, count, values)
+        return PreparedCall(names, typ, function, vr, values, call, (component, count))
+
+    def prepare_get(self, names, values=None):
+        """A :class:`PreparedCall` that reads ``names`` (one FMI type) into a buffer in one fmi2Get* call.
+
+        ``values``: the buffer to read into (a ctypes array of the type's C type and of
+        ``len(names)`` elements, for instance a view into a larger array made with
+        ``from_buffer``); default a new one.  Valid until the instance is freed.
+        """
+        return self._prepare(names, values, "get")
+
+    def prepare_set(self, names, values=None):
+        """A :class:`PreparedCall` that sets ``names`` (one FMI type) from a buffer in one fmi2Set* call.
+
+        Fill :attr:`PreparedCall.values`, then call it.  ``values`` as for :meth:`prepare_get`.
+        """
+        return self._prepare(names, values, "set")
+
+    def prepare_do_step(self, step, time=None):
+        """A callable without arguments that makes one ``fmi2DoStep(time.value, step, fmi2True)``.
+
+        ``time`` is a ``ctypes.c_double`` the caller sets before each call (share one among
+        the FMUs a master steps together); default a new one, reachable as the callable's
+        ``args[1]``.  Returns the fmi2Status as an int; never raises.
+        """
+        time = ctypes.c_double() if time is None else time
+        if not isinstance(time, ctypes.c_double):
+            raise TypeError("prepare_do_step: time must be a ctypes.c_double")
+        return functools.partial(self._c_function("fmi2DoStep"), ctypes.c_void_p(self.fmu.component), time,
+                                 ctypes.c_double(float(step)), ctypes.c_int(1))
+
+    def do_step(self, time, step):
+        """One ``fmi2DoStep(time, step, fmi2True)``; returns the fmi2Status as an int (never raises)."""
+        if self._do_step is None:
+            self._do_step = self._c_function("fmi2DoStep")
+        return self._do_step(ctypes.c_void_p(self.fmu.component), ctypes.c_double(float(time)),
+                             ctypes.c_double(float(step)), ctypes.c_int(1))
+
+    def reset(self):
+        """``fmi2Reset``: back to the state after instantiation, and the message log emptied.
+
+        Raises (fmpy's ``FMICallException``, with ``status``) when the FMU refuses.
+        """
+        self.fmu.reset()
+        self.messages.clear()
 
     def get(self, names):
         """Values by name (list), in the order given."""
@@ -154,13 +302,24 @@ class FMUInstance:
             self.set(inputs)
         self.fmu.exitInitializationMode()
 
-    def free(self):
-        """Terminate (when possible) and free the instance; safe to call twice."""
+    def free(self, terminate=True):
+        """Terminate (when possible, and unless ``terminate`` is false) and free the instance.
+
+        Safe to call twice.  After fmi2Error the standard allows only fmi2Reset or
+        fmi2FreeInstance: pass ``terminate=False`` then.  After fmi2Fatal no call at all is
+        allowed: use :meth:`abandon` instead.
+        """
         if self.freed:
             return
-        try:
-            self.fmu.terminate()
-        except Exception:
-            pass
+        if terminate:
+            try:
+                self.fmu.terminate()
+            except Exception:
+                pass
         self.fmu.freeInstance()
         self.freed = True
+
+    def abandon(self):
+        """Mark the instance unusable without calling it (after fmi2Fatal nothing may be called)."""
+        self.freed = True
+        self.broken = True
