@@ -143,6 +143,9 @@ class Master:
         "fmu.variable" outputs to treat as depending on no input, whatever the FMU's
         ModelStructure says (for third-party FMUs that declare no dependencies: a
         physical plant's y does not depend on u at the same instant).
+    chunk_rows : int
+        The recording is preallocated in chunks of this many rows (at most the run's
+        number of rows), added as the run goes; the result is assembled at the end.
 
     Raises
     ------
@@ -152,7 +155,7 @@ class Master:
         For a loop of undelayed connections through direct feedthrough.
     """
 
-    def __init__(self, fmus, connections, step, record, seed=0, independent=()):
+    def __init__(self, fmus, connections, step, record, seed=0, independent=(), chunk_rows=65536):
         if not (math.isfinite(step) and step > 0):
             raise HgadaptError(f"communication step must be finite and > 0, got {step!r}")
         self.fmus = dict(fmus)
@@ -161,6 +164,9 @@ class Master:
         self.record = dict(record)
         self.seed = seed
         self.independent = set(independent)
+        self.chunk_rows = int(chunk_rows)
+        if self.chunk_rows < 1:
+            raise HgadaptError(f"chunk_rows must be >= 1, got {chunk_rows!r}")
         self._plan()
 
     # ------------------------------------------------------------------ plan
@@ -272,6 +278,8 @@ class Master:
             (report ``timing``: ``do_step_s`` and ``get_set_s``, seconds per FMU, and
             ``loop_s``, the whole stepping loop), for the benchmark.
         """
+        import numpy as np
+
         from ..result import Result
 
         h, t0 = self.step, float(start_time)
@@ -282,14 +290,12 @@ class Master:
         unknown = set(parameters) - set(self.fmus)
         if unknown:
             raise HgadaptError(f"parameters given for unknown FMUs: {', '.join(sorted(unknown))}")
-        rng = random.Random(self.seed)
-        cols = {"time": []}
-        cols.update({c: [] for c in self.record})
         failure = None
         messages = []
         seen = {n: 0 for n in self.fmus}
         status_of = {n: 0 for n in self.fmus}
         k = -1
+        loop = None
 
         def collect(t):
             for n, inst in self.fmus.items():
@@ -308,190 +314,330 @@ class Master:
                         raise _Failure(n, getattr(exc, "function", "initialize"),
                                        getattr(exc, "status", 3), str(exc)) from None
             collect(t0)
-            ops, slots, buffers, rec_real, rec_bool, steppers = self._compile()
-            from time import perf_counter as clock
-            step_time = {n: 0.0 for n in self.fmus}
-            call_time = {n: 0.0 for n in self.fmus}
-            loop_start = clock()
-            vals = [0.0] * len(slots)
-            isfinite = math.isfinite
-            gauss = rng.gauss
-            time_col = cols["time"]
-            rec_cols = [cols[c] for c, _ in rec_real]
-            rec_slots = [slot for _, slot in rec_real]
-            for k in range(n_steps + 1):
-                t = t0 + k * h
-                for is_read, fn, comp, vr, count, buf, items, name in ops:
-                    if not is_read:                                 # a set: gather what the connections carry
-                        for i, (src, ring, noise, tslot) in enumerate(items):
-                            x = vals[src] if ring is None else ring[0]
-                            if noise:
-                                x += gauss(0.0, noise)
-                            buf[i] = x
-                            vals[tslot] = x
-                    if timing:
-                        c0 = clock()
-                        res = fn(comp, vr, count, buf)
-                        call_time[name] += clock() - c0
-                    else:
-                        res = fn(comp, vr, count, buf)
-                    if res > 1:
-                        what = "fmi2GetReal" if is_read else "fmi2SetReal"
-                        raise _Failure(name, what, res, f"{name}: {what} returned {STATUS[res]}")
-                    if is_read:
-                        for i, slot in items:
-                            x = buf[i]
-                            if not isfinite(x):
-                                raise _Failure(name, "fmi2GetReal", None,
-                                               f"output {slots[slot]} turned non-finite ({x}) at t = {t:.9g}")
-                            vals[slot] = x
-                for ring, src in buffers:
-                    ring.pop(0)
-                    ring.append(vals[src])
-                time_col.append(t)
-                for col, slot in zip(rec_cols, rec_slots):
-                    col.append(vals[slot])
-                for fn, comp, vr, count, buf, targets, name in rec_bool:
-                    res = fn(comp, vr, count, buf)
-                    if res > 1:
-                        raise _Failure(name, "fmi2GetBoolean", res, f"{name}: fmi2GetBoolean returned {STATUS[res]}")
-                    for i, col in targets:
-                        cols[col].append(bool(buf[i]))
-                if k == n_steps:
-                    break
-                for name, fn, comp in steppers:
-                    if timing:
-                        c0 = clock()
-                        res = fn(comp, t, h, 1)
-                        step_time[name] += clock() - c0
-                    else:
-                        res = fn(comp, t, h, 1)
-                    if res:
-                        status_of[name] = max(status_of[name], res)
-                        if res > 1:
-                            raise _Failure(name, "fmi2DoStep", res, f"{name}: fmi2DoStep(t = {t:.9g}, h = {h:g}) "
-                                                                    f"returned {STATUS[res]}")
-                if len(messages) < 10000:
-                    collect(t)
-            loop_s = clock() - loop_start
+            loop = _Loop(self, n_steps + 1, timing, messages, collect, status_of)
+            loop_s = loop.run(t0, h, n_steps)
         except _Failure as f:
+            k = getattr(f, "step", -1)
             if f.status is not None:
                 status_of[f.fmu] = f.status
             collect(t0 + max(k, 0) * h)
             fmu_log = [m["message"] for m in messages if m["fmu"] == f.fmu][-5:]
-            failure = {"fmu": f.fmu, "time": t0 + max(k, 0) * h, "status": STATUS[f.status]
+            failure = {"fmu": f.fmu, "time": t0 + max(k, 0) * h, "status": _status_name(f.status)
                        if isinstance(f.status, int) else "non-finite output",
                        "function": f.function, "message": f.message, "log": fmu_log}
-            # Rows must have equal length: drop a half-recorded row.
-            length = min(len(v) for v in cols.values())
-            for key in cols:
-                cols[key] = cols[key][:length]
         finally:
             if free or failure:
                 self._release(status_of, failure)
-        import numpy as np
-        arrays = {key: np.asarray(val, dtype=float if (key == "time" or not self._is_bool(key)) else bool)
-                  for key, val in cols.items()}
+        arrays = loop.columns(t0, h) if loop is not None else self._empty_columns()
         meta = {"step": h, "start_time": t0, "stop_time": stop_time, "seed": self.seed}
         if failure:
             meta["error"] = failure["message"]
-        report = {"status": "failed" if failure else "ok", "steps": max(len(cols["time"]) - 1, 0),
+        rows = len(arrays["time"])
+        report = {"status": "failed" if failure else "ok", "steps": max(rows - 1, 0),
                   "failure": failure, "messages": messages}
         if timing and not failure:
-            report["timing"] = {"do_step_s": step_time, "get_set_s": call_time, "loop_s": loop_s}
+            report["timing"] = {"do_step_s": loop.step_time, "get_set_s": loop.call_time, "loop_s": loop_s}
         return CosimRun(Result.from_columns(arrays, meta), report)
 
-    def _is_bool(self, col):
-        end = self.record.get(col)
-        if end is None:
-            return False
-        fmu, var = Connection.split(end)
-        return self.fmus[fmu].variables[var].type == "Boolean"
-
-    def _compile(self):
-        """The per-step operations with their ctypes functions, value references and buffers."""
-        slots = []
-        index = {}
-
-        def slot(end):
-            if end not in index:
-                index[end] = len(slots)
-                slots.append(end)
-            return index[end]
-
-        fns = {}
-        for n, inst in self.fmus.items():
-            table = inst.fmu._functions
-            fns[n] = (table["fmi2GetReal"], table["fmi2SetReal"], table["fmi2DoStep"], table["fmi2GetBoolean"],
-                      inst.fmu.component)
-        buffers = []
-        rings = {}
-        for c in self.connections:
-            if c.delay:
-                sf, sv = Connection.split(c.source)
-                inst = self.fmus[sf]
-                try:
-                    v0 = float(inst.fmu.getReal([inst.vr[sv]])[0])
-                except Exception as exc:
-                    raise _Failure(sf, "fmi2GetReal", getattr(exc, "status", 3), str(exc)) from None
-                ring = [v0] * int(c.delay)
-                rings[id(c)] = ring
-                buffers.append((ring, slot(c.source)))
-        ops = []
-        for n, phase in self.order:
-            inst = self.fmus[n]
-            get_real, set_real, _, _, comp = fns[n]
-            if phase == "set":
-                conns = self.sets[n]
-                if not conns:
-                    continue
-                targets = [Connection.split(c.target)[1] for c in conns]
-                vr = (ctypes.c_uint * len(targets))(*[inst.vr[v] for v in targets])
-                buf = (ctypes.c_double * len(targets))()
-                sources = [(slot(c.source), rings.get(id(c)), float(c.noise), slot(c.target)) for c in conns]
-                ops.append((False, set_real, comp, vr, len(targets), buf, sources, n))
-            else:
-                names = self.reads[(n, phase)]
-                if not names:
-                    continue
-                vr = (ctypes.c_uint * len(names))(*[inst.vr[v] for v in names])
-                buf = (ctypes.c_double * len(names))()
-                ops.append((True, get_real, comp, vr, len(names), buf,
-                            [(i, slot(f"{n}.{v}")) for i, v in enumerate(names)], n))
-        rec_real = [(col, index[end]) for col, end in self.record.items() if end in index]
-        missing = [col for col, end in self.record.items()
-                   if end not in index and self.fmus[Connection.split(end)[0]].variables[
-                       Connection.split(end)[1]].type == "Real"]
-        if missing:
-            raise HgadaptError(f"cannot record {missing}: not read in the loop")
-        rec_bool = []
-        for n, items in self.rec_other.items():
-            if not items:
-                continue
-            bools = [(col, var) for col, var, typ in items if typ == "Boolean"]
-            if len(bools) != len(items):
-                raise HgadaptError("only Real and Boolean variables can be recorded")
-            inst = self.fmus[n]
-            vr = (ctypes.c_uint * len(bools))(*[inst.vr[v] for _, v in bools])
-            buf = (ctypes.c_int * len(bools))()
-            rec_bool.append((fns[n][3], fns[n][4], vr, len(bools), buf,
-                             [(i, col) for i, (col, _) in enumerate(bools)], n))
-        steppers = [(n, fns[n][2], fns[n][4]) for n in self.fmus]
-        return ops, slots, buffers, rec_real, rec_bool, steppers
+    def _empty_columns(self):
+        import numpy as np
+        arrays = {"time": np.zeros(0)}
+        for col, end in self.record.items():
+            fmu, var = Connection.split(end)
+            arrays[col] = np.zeros(0, dtype=bool if self.fmus[fmu].variables[var].type == "Boolean" else float)
+        return arrays
 
     def _release(self, status_of, failure):
         """Terminate and free every FMU as the standard allows after its last status."""
         for n, inst in self.fmus.items():
             st = status_of.get(n, 0)
             if st >= 4:          # Fatal: no further call on this FMU is allowed
-                inst.freed = True
-                inst.broken = True
+                inst.abandon()
                 continue
             if st == 3:          # Error: only fmi2Reset or fmi2FreeInstance
                 try:
-                    inst.fmu.fmi2FreeInstance(inst.fmu.component)
+                    inst.free(terminate=False)
                 except Exception:
-                    pass
-                inst.freed = True
+                    inst.freed = True
                 continue
             inst.free()
+
+
+def _status_name(status):
+    return STATUS[status] if 0 <= status < len(STATUS) else str(status)
+
+
+def _runs(pairs):
+    """(dst, src) slot pairs -> [(dst, src, length)] with consecutive dst and src merged."""
+    out = []
+    for dst, src in pairs:
+        if out and out[-1][0] + out[-1][2] == dst and out[-1][1] + out[-1][2] == src:
+            out[-1][2] += 1
+        else:
+            out.append([dst, src, 1])
+    return out
+
+
+class _Loop:
+    """The stepping loop of one run, prepared once: value buffers, FMI calls, recorder, generated code.
+
+    Every Real value the loop handles has a slot in one array ``V`` of doubles.  Each
+    prepared fmi2GetReal writes straight into the slots of the outputs it reads (a
+    contiguous segment), each prepared fmi2SetReal sends a contiguous segment that holds
+    the values its inputs receive (gathered from the source slots, noise added), and a
+    delayed connection reads from a ring of past source values through a slot of its
+    own.  Recording copies ``V`` (and the Boolean/Integer buffer) into a row of
+    preallocated arrays that grow by chunks.  The per-step code is generated once as
+    straight-line Python for this plan (:attr:`source`), so a step does the FMI calls,
+    the copies and the checks and nothing else: no dispatch, no allocation beyond
+    Python floats.
+    """
+
+    NOISE_BLOCK = 1024          # noise is drawn for this many steps at a time
+
+    def __init__(self, master, total_rows, timing, messages, collect, status_of):
+        import numpy as np
+        from time import perf_counter as clock
+
+        from .fmu import message_count
+
+        self.master = master
+        fmus = master.fmus
+        self.status_of = status_of
+        self.step_time = {n: 0.0 for n in fmus}
+        self.call_time = {n: 0.0 for n in fmus}
+        # ---- slots: read segments and set segments in the order of the plan
+        slots, index, ops = [], {}, []
+        for n, phase in master.order:
+            if phase == "set":
+                conns = master.sets[n]
+                if conns:
+                    ops.append(["set", n, [Connection.split(c.target)[1] for c in conns], conns])
+            else:
+                names = master.reads[(n, phase)]
+                if names:
+                    ops.append(["get", n, list(names), None])
+        for op in ops:
+            op.append(len(slots))                    # the op's segment starts here
+            for v in op[2]:
+                index[f"{op[1]}.{v}"] = len(slots)
+                slots.append(f"{op[1]}.{v}")
+        delays = []
+        for c in master.connections:
+            if c.delay:
+                sf, sv = Connection.split(c.source)
+                try:
+                    v0 = float(fmus[sf].get([sv])[0])
+                except Exception as exc:
+                    raise _Failure(sf, "fmi2GetReal", getattr(exc, "status", 3), str(exc)) from None
+                delays.append((c, len(slots), [v0] * int(c.delay)))
+                slots.append(f"{c.source}@-{int(c.delay)}")
+        n_slots = max(len(slots), 1)
+        V = (ctypes.c_double * n_slots)()
+        self.V = V
+        self.slots = slots
+        Vn = np.ctypeslib.as_array(V)
+        S = memoryview(V).cast("B").cast("d")
+        delay_slot = {id(c): (slot, ring) for c, slot, ring in delays}
+        # ---- the Boolean and Integer outputs to record, one buffer of ints
+        bool_ops, int_cols = [], {}
+        n_ints = 0
+        for n, items in master.rec_other.items():
+            for typ in ("Boolean", "Integer", "Enumeration"):
+                names = [var for col, var, t in items if t == typ]
+                if names:
+                    bool_ops.append((n, names, n_ints))
+                    for col, var, t in items:
+                        if t == typ:
+                            int_cols[col] = (n_ints + names.index(var), typ)
+                    n_ints += len(names)
+            bad = [f"{col} ({t})" for col, var, t in items if t not in ("Boolean", "Integer", "Enumeration")]
+            if bad:
+                raise HgadaptError(f"only Real, Boolean and Integer variables can be recorded, not {', '.join(bad)}")
+        B = (ctypes.c_int * max(n_ints, 1))()
+        Bn = np.ctypeslib.as_array(B)
+        # ---- recorded columns
+        real_cols = {}
+        missing = []
+        for col, end in master.record.items():
+            if col in int_cols:
+                continue
+            if end in index:
+                real_cols[col] = index[end]
+            else:
+                missing.append(col)
+        if missing:
+            raise HgadaptError(f"cannot record {missing}: not read in the loop")
+        self.real_cols, self.int_cols = real_cols, int_cols
+        # ---- the prepared calls and the generated step code
+        env = {"S": S, "Vn": Vn, "Bn": Bn, "isfinite": math.isfinite, "_Failure": _Failure,
+               "count": message_count}
+        tcell = ctypes.c_double()
+        env["tcell"] = tcell
+        calls = []                                   # (fmu, PreparedCall) in call order, for failures
+        body = []
+        emit = body.append
+        for c, slot, ring in delays:
+            env[f"ring{slot}"] = ring
+            emit(f"S[{slot}] = ring{slot}[k % {len(ring)}]")
+        sigmas = []
+        for kind, n, names, conns, start in ops:
+            inst = fmus[n]
+            seg = (ctypes.c_double * len(names)).from_buffer(V, 8 * start)
+            ci = len(calls)
+            if kind == "set":
+                pairs = []
+                for i, c in enumerate(conns):
+                    src = delay_slot[id(c)][0] if c.delay else index[c.source]
+                    pairs.append((start + i, src))
+                for dst, src, length in _runs(pairs):
+                    if length == 1:
+                        emit(f"S[{dst}] = S[{src}]")
+                    else:
+                        emit(f"S[{dst}:{dst + length}] = S[{src}:{src + length}]")
+                for i, c in enumerate(conns):
+                    if float(c.noise):
+                        emit(f"S[{start + i}] += nz[j]; j += 1")
+                        sigmas.append(float(c.noise))
+                pc = inst.prepare_set(names, values=seg)
+            else:
+                pc = inst.prepare_get(names, values=seg)
+            calls.append((n, pc))
+            env[f"call{ci}"] = self._timed(pc.call, self.call_time, n) if timing else pc.call
+            emit(f"r = call{ci}()")
+            emit(f"if r > 1: fail({ci}, r)")
+            if kind == "get":
+                env[f"seg{ci}"] = S[start:start + len(names)]
+                emit(f"if not isfinite(sum(seg{ci})): nonfinite({ci}, {start}, t)")
+        for c, slot, ring in delays:
+            emit(f"ring{slot}[k % {len(ring)}] = S[{index[c.source]}]")
+        for n, names, start in bool_ops:
+            seg = (ctypes.c_int * len(names)).from_buffer(B, ctypes.sizeof(ctypes.c_int) * start)
+            ci = len(calls)
+            pc = fmus[n].prepare_get(names, values=seg)
+            calls.append((n, pc))
+            env[f"call{ci}"] = self._timed(pc.call, self.call_time, n) if timing else pc.call
+            emit(f"r = call{ci}()")
+            emit(f"if r > 1: fail({ci}, r)")
+        emit("if i == cap: rec, recb, i, cap = grow()")
+        emit("rec[i] = Vn")
+        if n_ints:
+            emit("recb[i] = Bn")
+        emit("i += 1")
+        emit("if k == k1: break")
+        emit("tcell.value = t")
+        steppers = []
+        for s, n in enumerate(fmus):
+            fn = fmus[n].prepare_do_step(master.step, tcell)
+            steppers.append(n)
+            env[f"step{s}"] = self._timed(fn, self.step_time, n) if timing else fn
+            emit(f"r = step{s}()")
+            emit(f"if r: stepped({s}, r, t)")
+        emit("if count() != seen: seen = collect_new(t)")
+        self.calls, self.steppers, self.sigmas = calls, steppers, sigmas
+        lines = ["def steps(k1, t0, h, rec, recb, i, cap, nz, j):",
+                 "    seen = count()",
+                 "    k = -1",
+                 "    try:",
+                 "        for k in range(k1 + 1):",
+                 "            t = t0 + k * h"]
+        if sigmas:
+            lines += [f"            if j == {len(sigmas) * self.NOISE_BLOCK}:",
+                      "                nz = refill(); j = 0"]
+        lines += ["            " + line for line in body]
+        lines += ["    except _Failure as f:",
+                  "        f.step, f.rows = k, i",
+                  "        raise",
+                  "    return rec, recb, i"]
+        self.source = "\n".join(lines) + "\n"
+        env.update(fail=self._fail, nonfinite=self._nonfinite, stepped=self._stepped, grow=self._grow,
+                   refill=self._refill, collect_new=self._collect_new)
+        self._messages, self._collect, self._count = messages, collect, message_count
+        code = compile(self.source, "<hgadapt.cosim.master step loop>", "exec")
+        exec(code, env)
+        self._steps = env["steps"]
+        self.clock = clock
+        self.S = S
+        # ---- recorder: chunks of rows
+        self.chunk = max(1, min(total_rows, master.chunk_rows))
+        self.n_slots, self.n_ints = n_slots, max(n_ints, 1)
+        self.chunks = []
+        self.rows = 0
+        self._rng = random.Random(master.seed)
+
+    @staticmethod
+    def _timed(fn, acc, name):
+        from time import perf_counter as clock
+
+        def timed():
+            c0 = clock()
+            res = fn()
+            acc[name] += clock() - c0
+            return res
+        return timed
+
+    # ---- helpers called from the generated code (only on the rare paths, and grow/refill)
+    def _fail(self, ci, res):
+        n, pc = self.calls[ci]
+        raise _Failure(n, pc.function, res, f"{n}: {pc.function} returned {_status_name(res)}")
+
+    def _nonfinite(self, ci, start, t):
+        n, pc = self.calls[ci]
+        for i, x in enumerate(self.S[start:start + len(pc.names)]):
+            if not math.isfinite(x):
+                raise _Failure(n, "fmi2GetReal", None,
+                               f"output {self.slots[start + i]} turned non-finite ({x}) at t = {t:.9g}")
+
+    def _stepped(self, s, res, t):
+        n = self.steppers[s]
+        self.status_of[n] = max(self.status_of[n], res)
+        if res > 1:
+            raise _Failure(n, "fmi2DoStep", res, f"{n}: fmi2DoStep(t = {t:.9g}, h = {self.master.step:g}) "
+                                                 f"returned {_status_name(res)}")
+
+    def _grow(self):
+        import numpy as np
+        rec = np.empty((self.chunk, self.n_slots))
+        recb = np.empty((self.chunk, self.n_ints), dtype=np.intc)
+        self.chunks.append((rec, recb))
+        return rec, recb, 0, self.chunk
+
+    def _refill(self):
+        gauss = self._rng.gauss
+        return [gauss(0.0, sigma) for _ in range(self.NOISE_BLOCK) for sigma in self.sigmas]
+
+    def _collect_new(self, t):
+        if len(self._messages) < 10000:
+            self._collect(t)
+        return self._count()
+
+    # ---- the run
+    def run(self, t0, h, n_steps):
+        """Step 0 .. n_steps (recording each row); returns the wall time of the loop (s)."""
+        start = self.clock()
+        try:
+            _, _, i = self._steps(n_steps, t0, h, None, None, 0, 0, [], len(self.sigmas) * self.NOISE_BLOCK)
+        except _Failure as f:
+            self.rows = max(len(self.chunks) - 1, 0) * self.chunk + getattr(f, "rows", 0)
+            raise
+        self.rows = max(len(self.chunks) - 1, 0) * self.chunk + i
+        return self.clock() - start
+
+    def columns(self, t0, h):
+        """The recorded columns (time first, then the master's record order) as 1-D arrays."""
+        import numpy as np
+        rows = self.rows
+        if self.chunks:
+            real = np.concatenate([c[0] for c in self.chunks])[:rows]
+            ints = np.concatenate([c[1] for c in self.chunks])[:rows]
+        else:
+            real = np.zeros((0, self.n_slots))
+            ints = np.zeros((0, self.n_ints), dtype=np.intc)
+        arrays = {"time": t0 + np.arange(rows) * h}
+        for col in self.master.record:
+            if col in self.int_cols:
+                j, typ = self.int_cols[col]
+                arrays[col] = ints[:, j] != 0 if typ == "Boolean" else ints[:, j].astype(float)
+            else:
+                arrays[col] = real[:, self.real_cols[col]].copy()
+        return arrays
