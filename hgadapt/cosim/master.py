@@ -504,8 +504,7 @@ class _Loop:
                 pc = inst.prepare_get(names, values=seg)
             calls.append((n, pc))
             env[f"call{ci}"] = self._timed(pc.call, self.call_time, n) if timing else pc.call
-            emit(f"r = call{ci}()")
-            emit(f"if r > 1: fail({ci}, r)")
+            emit(f"if (r := call{ci}()) > 1: fail({ci}, r)")
             if kind == "get":
                 env[f"seg{ci}"] = S[start:start + len(names)]
                 emit(f"if not isfinite(sum(seg{ci})): nonfinite({ci}, {start}, t)")
@@ -517,8 +516,7 @@ class _Loop:
             pc = fmus[n].prepare_get(names, values=seg)
             calls.append((n, pc))
             env[f"call{ci}"] = self._timed(pc.call, self.call_time, n) if timing else pc.call
-            emit(f"r = call{ci}()")
-            emit(f"if r > 1: fail({ci}, r)")
+            emit(f"if (r := call{ci}()) > 1: fail({ci}, r)")
         emit("if i == cap: rec, recb, i, cap = grow()")
         emit("rec[i] = Vn")
         if n_ints:
@@ -531,11 +529,13 @@ class _Loop:
             fn = fmus[n].prepare_do_step(master.step, tcell)
             steppers.append(n)
             env[f"step{s}"] = self._timed(fn, self.step_time, n) if timing else fn
-            emit(f"r = step{s}()")
-            emit(f"if r: stepped({s}, r, t)")
+            emit(f"if r := step{s}(): stepped({s}, r, t)")
         emit("if count() != seen: seen = collect_new(t)")
         self.calls, self.steppers, self.sigmas = calls, steppers, sigmas
-        lines = ["def steps(k1, t0, h, rec, recb, i, cap, nz, j):",
+        env.update(fail=self._fail, nonfinite=self._nonfinite, stepped=self._stepped, grow=self._grow,
+                   refill=self._refill, collect_new=self._collect_new)
+        bound = sorted(name for name in env if not name.startswith("_"))   # passed as locals: fastest lookup
+        lines = [f"def steps(k1, t0, h, rec, recb, i, cap, nz, j, *, {', '.join(f'{b}={b}' for b in bound)}):",
                  "    seen = count()",
                  "    k = -1",
                  "    try:",
@@ -550,8 +550,6 @@ class _Loop:
                   "        raise",
                   "    return rec, recb, i"]
         self.source = "\n".join(lines) + "\n"
-        env.update(fail=self._fail, nonfinite=self._nonfinite, stepped=self._stepped, grow=self._grow,
-                   refill=self._refill, collect_new=self._collect_new)
         self._messages, self._collect, self._count = messages, collect, message_count
         code = compile(self.source, "<hgadapt.cosim.master step loop>", "exec")
         exec(code, env)
