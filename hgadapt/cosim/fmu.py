@@ -141,6 +141,16 @@ class FMUInstance:
         Log messages received, status first.
     freed, broken : bool
         Freed; unusable (it returned fmi2Fatal, so no FMI call is allowed any more).
+
+    Methods
+    -------
+    initialize, set, get
+        Set-up and access by name.
+    prepare_get, prepare_set, prepare_do_step, do_step
+        Prepared calls for a master's inner loop: one FMI call each, the status returned.
+    reset, free, abandon
+        fmi2Reset (log emptied); terminate and free (``terminate=False`` after fmi2Error);
+        give up without a call (after fmi2Fatal).
     """
 
     def __init__(self, path, instance_name=None, logging=True, unzip_dir=None):
