@@ -493,8 +493,9 @@ class _Loop:
                 for dst, src, length in _runs(pairs):
                     if length == 1:
                         emit(f"S[{dst}] = S[{src}]")
-                    else:
-                        emit(f"S[{dst}:{dst + length}] = S[{src}:{src + length}]")
+                    else:                            # views made once: a slice copy allocates nothing
+                        env[f"to{dst}"], env[f"from{dst}"] = S[dst:dst + length], S[src:src + length]
+                        emit(f"to{dst}[:] = from{dst}")
                 for i, c in enumerate(conns):
                     if float(c.noise):
                         emit(f"S[{start + i}] += nz[j]; j += 1")
