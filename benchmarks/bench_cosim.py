@@ -17,8 +17,10 @@ Prints:
   each, on 2 local processes (``--quick``: 4 x 4, 6 s each; ``--no-sweep``: skipped).
 
 Per-step costs are slopes: (time of a long run - time of a short run) / (extra steps),
-the best of several interleaved repeats, so set-up, instantiation and the result's
-assembly do not count and a busy machine disturbs the figures less.
+the best of several repeats, so set-up, instantiation and the result's assembly do not
+count.  They are CPU time of this process (``time.process_time``; every FMU here runs in
+this process and thread), which a machine busy with other work disturbs far less than
+wall time; the 15 s runs and the sweep are wall time.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import types
 
 BEFORE = "9bf532e"          # the master before the prepared loop (issue 9)
 HERE = os.path.dirname(os.path.abspath(__file__))
+CLOCK = time.process_time
 
 
 def load_master(rev):
@@ -59,9 +62,9 @@ def per_step(spec_of, pool, master, repeats, short=2.0, long=8.0):
         best = {}
         for stop in (short, long):
             for _ in range(repeats):
-                t0 = time.perf_counter()
+                t0 = CLOCK()
                 run, info = run_loop(spec_of(stop), pool)
-                wall = time.perf_counter() - t0
+                wall = CLOCK() - t0
                 assert not run.failed, run.report["failure"]
                 best[stop] = min(best.get(stop, wall), wall)
         return (best[long] - best[short]) / ((long - short) / info["T"])
@@ -107,12 +110,12 @@ def bare_calls(spec, pool, steps=20000):
     calls = [c.call if hasattr(c, "call") else c for c in calls]
     best = None
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         for k in range(steps):
             tcell.value = k * m.step
             for c in calls:
                 c()
-        wall = (time.perf_counter() - t0) / steps
+        wall = (CLOCK() - t0) / steps
         best = wall if best is None else min(best, wall)
     return best, len(calls)
 
@@ -146,7 +149,7 @@ def main(argv=None):
     elif args.before:
         print(f"(git cannot show revision {args.before}: no before figures)")
 
-    print("\nthe master's own cost, Example 3 loop through trivially cheap C FMUs, us/step:")
+    print("\nthe master's own cost, Example 3 loop through trivially cheap C FMUs, us/step (CPU):")
     pool = FMUPool()
     for record in ("minimal", "full"):
         def spec(stop, record=record):
@@ -157,12 +160,12 @@ def main(argv=None):
               + f"   (the {n_calls} FMI calls alone, bare loop: {calls * 1e6:.2f}; "
               f"the master's Python after: {figures['after'] - calls * 1e6:.2f})")
 
-    print("\nthe same loop through the pythonfmu FMUs, us/step:")
+    print("\nthe same loop through the pythonfmu FMUs, us/step (CPU):")
     run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=1.0), pool)       # warm up
     for record in ("minimal", "full"):
         def spec(stop, record=record):
             return LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=stop, y0=0.45, record=record)
-        figures = {label: per_step(spec, pool, M, max(2, args.repeats // 2)) * 1e6 for label, M in masters}
+        figures = {label: per_step(spec, pool, M, args.repeats) * 1e6 for label, M in masters}
         print(f"  record={record:7s} " + "   ".join(f"{label}: {v:5.1f}" for label, v in figures.items()))
         run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=15.0, y0=0.45, record=record),
                           pool, timing=True)
@@ -172,7 +175,7 @@ def main(argv=None):
         fmu_us = {k: v / steps * 1e6 for k, v in tm["do_step_s"].items()}
         gs_us = {k: v / steps * 1e6 for k, v in tm["get_set_s"].items()}
         rest = loop_us - sum(fmu_us.values()) - sum(gs_us.values())
-        print(f"    timed split (after; timing adds its own cost): loop {loop_us:.1f}")
+        print(f"    timed split (after; wall time, and timing adds its own cost): loop {loop_us:.1f}")
         print("      doStep:  " + ", ".join(f"{k} {v:.1f}" for k, v in fmu_us.items())
               + f" (sum {sum(fmu_us.values()):.1f})")
         print("      get/set: " + ", ".join(f"{k} {v:.1f}" for k, v in gs_us.items())
