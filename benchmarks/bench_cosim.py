@@ -53,23 +53,28 @@ def load_master(rev):
     return mod
 
 
-def per_step(spec_of, pool, master, repeats, short=2.0, long=8.0):
-    """Seconds per step of run_loop with ``master``: the slope between a short and a long run."""
+def per_step(spec_of, pool, masters, repeats, short=2.0, long=8.0):
+    """Seconds per step of run_loop with each master (label -> class): the slope between a short and
+    a long run, the best of ``repeats``; the masters take turns, so a change of load hits them alike."""
     import hgadapt.cosim.closed_loop as cl
     from hgadapt.cosim.closed_loop import run_loop
-    saved, cl.Master = cl.Master, master
+    saved = cl.Master
+    best = {}
     try:
-        best = {}
-        for stop in (short, long):
-            for _ in range(repeats):
-                t0 = CLOCK()
-                run, info = run_loop(spec_of(stop), pool)
-                wall = CLOCK() - t0
-                assert not run.failed, run.report["failure"]
-                best[stop] = min(best.get(stop, wall), wall)
-        return (best[long] - best[short]) / ((long - short) / info["T"])
+        for _ in range(repeats):
+            for label, master in masters:
+                cl.Master = master
+                for stop in (short, long):
+                    t0 = CLOCK()
+                    run, info = run_loop(spec_of(stop), pool)
+                    wall = CLOCK() - t0
+                    assert not run.failed, run.report["failure"]
+                    key = (label, stop)
+                    best[key] = min(best.get(key, wall), wall)
     finally:
         cl.Master = saved
+    return {label: (best[(label, long)] - best[(label, short)]) / ((long - short) / info["T"])
+            for label, _ in masters}
 
 
 def bare_calls(spec, pool, steps=20000):
@@ -154,7 +159,7 @@ def main(argv=None):
     for record in ("minimal", "full"):
         def spec(stop, record=record):
             return LoopSpec(target="example3", fmu_dir=cheap, T=1e-3, stop=stop, y0=0.45, record=record)
-        figures = {label: per_step(spec, pool, M, args.repeats) * 1e6 for label, M in masters}
+        figures = {label: v * 1e6 for label, v in per_step(spec, pool, masters, args.repeats).items()}
         calls, n_calls = bare_calls(spec(1.0), pool)
         print(f"  record={record:7s} " + "   ".join(f"{label}: {v:5.2f}" for label, v in figures.items())
               + f"   (the {n_calls} FMI calls alone, bare loop: {calls * 1e6:.2f}; "
@@ -165,7 +170,7 @@ def main(argv=None):
     for record in ("minimal", "full"):
         def spec(stop, record=record):
             return LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=stop, y0=0.45, record=record)
-        figures = {label: per_step(spec, pool, M, args.repeats) * 1e6 for label, M in masters}
+        figures = {label: v * 1e6 for label, v in per_step(spec, pool, masters, args.repeats).items()}
         print(f"  record={record:7s} " + "   ".join(f"{label}: {v:5.1f}" for label, v in figures.items()))
         run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=15.0, y0=0.45, record=record),
                           pool, timing=True)
