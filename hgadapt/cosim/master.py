@@ -27,6 +27,13 @@ run stops: the rows recorded so far are kept, every FMU is terminated and freed
 as the standard allows (nothing more is called on an FMU that returned Fatal),
 and the report says which FMU, at what time, what status, and what it logged.
 Warnings and other log messages are kept with the time they arrived.
+
+The loop is prepared once per run (:class:`_Loop`): value references and buffers
+through :class:`~hgadapt.cosim.fmu.FMUInstance`'s prepared calls, so that a step makes
+one fmi2GetReal or fmi2SetReal per FMU and direction group of the ordering, one
+fmi2GetBoolean/fmi2GetInteger per FMU only for recorded flags, and one fmi2DoStep per
+FMU, all through ctypes on buffers made once; the recording goes into preallocated
+arrays (chunks of ``chunk_rows`` rows) and the structured result is built at the end.
 """
 
 from __future__ import annotations
