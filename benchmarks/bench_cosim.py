@@ -26,6 +26,7 @@ wall time; the 15 s runs and the sweep are wall time.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import subprocess
@@ -53,9 +54,11 @@ def load_master(rev):
     return mod
 
 
-def per_step(spec_of, pool, masters, repeats, short=2.0, long=8.0):
+def per_step(spec_of, pool, masters, repeats, short=2.0, long=8.0, extra=None):
     """Seconds per step of run_loop with each master (label -> class): the slope between a short and
-    a long run, the best of ``repeats``; the masters take turns, so a change of load hits them alike."""
+    a long run, the best of ``repeats``; the masters take turns, so a change of load hits them alike.
+
+    ``extra``: label -> callable(steps) returning seconds per step, measured in the same turns."""
     import hgadapt.cosim.closed_loop as cl
     from hgadapt.cosim.closed_loop import run_loop
     saved = cl.Master
@@ -71,14 +74,19 @@ def per_step(spec_of, pool, masters, repeats, short=2.0, long=8.0):
                     assert not run.failed, run.report["failure"]
                     key = (label, stop)
                     best[key] = min(best.get(key, wall), wall)
+            for label, fn in (extra or {}).items():
+                best[label] = min(best.get(label, math.inf), fn(int(round((long - short) / info["T"]))))
     finally:
         cl.Master = saved
-    return {label: (best[(label, long)] - best[(label, short)]) / ((long - short) / info["T"])
-            for label, _ in masters}
+    out = {label: (best[(label, long)] - best[(label, short)]) / ((long - short) / info["T"])
+           for label, _ in masters}
+    out.update({label: best[label] for label in (extra or {})})
+    return out
 
 
-def bare_calls(spec, pool, steps=20000):
-    """Seconds per step of the FMI calls the master makes per step (record as in ``spec``), in a bare loop."""
+def bare_calls(spec):
+    """The FMI calls the master makes per step (record as in ``spec``) in a bare loop, on instances of
+    their own: returns (callable(steps) -> seconds per step, number of calls per step)."""
     import ctypes
 
     import hgadapt.cosim.closed_loop as cl
@@ -92,7 +100,7 @@ def bare_calls(spec, pool, steps=20000):
 
     saved, cl.Master = cl.Master, Keep
     try:
-        run_loop(spec, pool)                  # the plan of that loop, its FMUs released to the pool
+        run_loop(spec, cl.FMUPool())          # the plan of that loop, on FMU instances nobody else uses
     finally:
         cl.Master = saved
     m = made["m"]
@@ -113,16 +121,15 @@ def bare_calls(spec, pool, steps=20000):
     tcell = ctypes.c_double()
     calls += [inst.prepare_do_step(m.step, tcell) for inst in insts.values()]
     calls = [c.call if hasattr(c, "call") else c for c in calls]
-    best = None
-    for _ in range(3):
+
+    def burst(steps):
         t0 = CLOCK()
         for k in range(steps):
             tcell.value = k * m.step
             for c in calls:
                 c()
-        wall = (CLOCK() - t0) / steps
-        best = wall if best is None else min(best, wall)
-    return best, len(calls)
+        return (CLOCK() - t0) / steps
+    return burst, len(calls)
 
 
 def main(argv=None):
@@ -159,11 +166,13 @@ def main(argv=None):
     for record in ("minimal", "full"):
         def spec(stop, record=record):
             return LoopSpec(target="example3", fmu_dir=cheap, T=1e-3, stop=stop, y0=0.45, record=record)
-        figures = {label: v * 1e6 for label, v in per_step(spec, pool, masters, args.repeats).items()}
-        calls, n_calls = bare_calls(spec(1.0), pool)
+        burst, n_calls = bare_calls(spec(1.0))
+        figures = {label: v * 1e6 for label, v in
+                   per_step(spec, pool, masters, args.repeats, extra={"calls": burst}).items()}
+        calls = figures.pop("calls")
         print(f"  record={record:7s} " + "   ".join(f"{label}: {v:5.2f}" for label, v in figures.items())
-              + f"   (the {n_calls} FMI calls alone, bare loop: {calls * 1e6:.2f}; "
-              f"the master's Python after: {figures['after'] - calls * 1e6:.2f})")
+              + f"   (the {n_calls} FMI calls alone, bare loop: {calls:.2f}; "
+              f"the master's Python after: {figures['after'] - calls:.2f})")
 
     print("\nthe same loop through the pythonfmu FMUs, us/step (CPU):")
     run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=1.0), pool)       # warm up
