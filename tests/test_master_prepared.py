@@ -183,3 +183,16 @@ def test_no_module_uses_fmpy_private_attributes():
                         if pattern.search(line):
                             offenders.append(f"{os.path.relpath(path, REPO)}:{i}: {line.strip()}")
     assert offenders == []
+
+
+@pytest.mark.parametrize("record", ["minimal", "full"])
+def test_a_non_finite_output_is_caught_whether_read_alone_or_with_others(fmu_dir, third_party, record):
+    """The plant's position is read alone (minimal) or with its velocity (full): either way the run
+    stops at the first non-finite value, before anything is set from it."""
+    plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+             "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "nan_after": 0.5}}
+    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=2.0, plant_fmu=plant, record=record))
+    f = run.report["failure"]
+    assert f["status"] == "non-finite output" and f["time"] == 0.5
+    assert f["message"] == "output plant.position turned non-finite (nan) at t = 0.5"
+    assert len(run.result) == 500 and np.all(np.isfinite(run.result["y"]))

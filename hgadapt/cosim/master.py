@@ -513,9 +513,12 @@ class _Loop:
             calls.append((n, pc))
             env[f"call{ci}"] = self._timed(pc.call, self.call_time, n) if timing else pc.call
             emit(f"if (r := call{ci}()) > 1: fail({ci}, r)")
-            if kind == "get":
-                env[f"seg{ci}"] = S[start:start + len(names)]
-                emit(f"if not isfinite(sum(seg{ci})): nonfinite({ci}, {start}, t)")
+            if kind == "get":                       # a finite sum: all finite (else look closer)
+                if len(names) == 1:
+                    emit(f"if not isfinite(S[{start}]): nonfinite({ci}, {start}, t)")
+                else:
+                    env[f"seg{ci}"] = S[start:start + len(names)]
+                    emit(f"if not isfinite(sum(seg{ci})): nonfinite({ci}, {start}, t)")
         for c, slot, ring in delays:
             emit(f"ring{slot}[k % {len(ring)}] = S[{index[c.source]}]")
         for n, names, start in bool_ops:
