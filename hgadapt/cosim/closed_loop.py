@@ -193,8 +193,7 @@ class FMUPool:
         while stack:
             inst = stack.pop()
             try:
-                inst.fmu.reset()
-                inst.messages.clear()
+                inst.reset()
                 return inst
             except Exception:
                 inst.broken = True
