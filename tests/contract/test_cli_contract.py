@@ -272,7 +272,7 @@ def test_state_feedback_benchmark_is_bounded_in_time(monkeypatch):
 
 def _sweep(fmu_dir, out, *extra):
     return ["sweep", "example3", "--epsilon", "0.05", "--T", "2e-3", "--stop", "2", "--transient", "1",
-            "--workers", "1", "--no-progress", "--fmus", fmu_dir, "--out", str(out)] + list(extra)
+            "--metric", "rms_e", "--workers", "1", "--no-progress", "--fmus", fmu_dir, "--out", str(out)] + list(extra)
 
 
 SWEEP_BAD_INPUT = [
@@ -348,7 +348,9 @@ def test_a_runs_csv_hgadapt_did_not_write_is_never_touched(fmu_dir, tmp_path, ca
 
 def _spec(**kw):
     from hgadapt.cosim.sweep import SweepSpec
-    return SweepSpec("example3", **dict({"epsilon": [0.01, 0.02], "T": [1e-3], "tolerance": 0.01}, **kw))
+    # rms_e: these rows carry it (the default metric, rms_e_excess, needs the state-feedback benchmark too)
+    return SweepSpec("example3", **dict({"epsilon": [0.01, 0.02], "T": [1e-3], "tolerance": 0.01, "metric": "rms_e"},
+                                        **kw))
 
 
 def _row(eps, T, status="ok", diverged=False, rms=0.001, sat=0.0):

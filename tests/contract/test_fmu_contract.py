@@ -418,8 +418,9 @@ def test_rule9_example2_computes_a_certified_S_2_at_the_true_maximum(capsys, tmp
 
 def test_rule9_a_level_that_cannot_be_certified_is_an_error_naming_it(monkeypatch):
     import functools
+    import importlib
 
-    import hgadapt.design as design_module
+    design_module = importlib.import_module("hgadapt.design")     # the module (hgadapt.design is the function)
     from hgadapt.errors import DesignError
     from hgadapt.examples import get_example
     monkeypatch.setattr(design_module, "search_maxima", functools.partial(design_module.search_maxima, rounds=0))
