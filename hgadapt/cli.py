@@ -21,7 +21,6 @@ file that defines ``make()`` returning a :class:`hgadapt.examples.Example`
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import os
@@ -30,48 +29,9 @@ import sys
 
 from ._files import atomic_path, out_dir, out_file, write_json
 from .errors import HgadaptError
+from .targets import is_design_file, load_example
 
 __all__ = ["main", "load_example", "is_design_file"]
-
-
-def is_design_file(spec):
-    """True when ``spec`` names a user's design file rather than a catalogue example."""
-    return str(spec).endswith(".py") or os.path.sep in str(spec)
-
-
-def load_example(spec):
-    """A catalogue example by name, or the ``make()`` of a user's Python file."""
-    from .examples import EXAMPLES, get_example
-    if is_design_file(spec):
-        if not os.path.isfile(spec):
-            raise HgadaptError(f"design file {spec!r} does not exist")
-        name = "hgadapt_user_" + os.path.splitext(os.path.basename(spec))[0]
-        mod_spec = importlib.util.spec_from_file_location(name, spec)
-        if mod_spec is None:
-            raise HgadaptError(f"design file {spec}: not a Python file (name it x.py)")
-        module = importlib.util.module_from_spec(mod_spec)
-        try:
-            mod_spec.loader.exec_module(module)
-        except SyntaxError as exc:
-            raise HgadaptError(f"design file {spec}: syntax error at line {exc.lineno}: {exc.msg}") from exc
-        except Exception as exc:
-            raise HgadaptError(f"design file {spec} raised {type(exc).__name__} when run: {exc}") from exc
-        if not callable(getattr(module, "make", None)):
-            raise HgadaptError(f"{spec} must define make() returning a hgadapt.examples.Example")
-        from .examples import Example
-        try:
-            ex = module.make()
-        except HgadaptError:
-            raise
-        except Exception as exc:
-            raise HgadaptError(f"design file {spec}: make() raised {type(exc).__name__}: {exc}") from exc
-        if not isinstance(ex, Example):
-            raise HgadaptError(f"design file {spec}: make() returned {type(ex).__name__}, "
-                               "not a hgadapt.examples.Example")
-        return ex
-    if spec not in EXAMPLES and not spec.lower().startswith("ex"):
-        raise HgadaptError(f"unknown example {spec!r}: choose one of {', '.join(EXAMPLES)} or give a .py file")
-    return get_example(spec)
 
 
 def _fmt_level(name, value, prov, search, idx):

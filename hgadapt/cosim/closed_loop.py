@@ -17,13 +17,14 @@ theta_hat_*, e_1.., e_hat_*, v_saturated, phi_saturated``) and its metrics.
 
 from __future__ import annotations
 
-import functools
-import json
 import math
 import os
 from dataclasses import asdict, dataclass, field
 
 from ..errors import HgadaptError
+from ..fmu.build import NATIVE_KINDS, build_target
+from ..targets import (KINDS, RUNTIMES, carried_code_id, current_code_id, example_of, fmu_file_name,
+                       is_design_file, resolve)
 from .fmu import FMUInstance
 from .master import Connection, Master
 
@@ -133,28 +134,13 @@ class LoopSpec:
         return asdict(self)
 
 
-@functools.lru_cache(maxsize=32)
-def _cached_example(target, mtime):
-    from ..cli import load_example
-    return load_example(target)
-
-
-def example_of(target):
-    """The Example of a target, loaded once per process (a design file again when it changed)."""
-    from ..cli import is_design_file
-    mtime = os.path.getmtime(target) if is_design_file(target) and os.path.isfile(target) else None
-    return _cached_example(target, mtime)
-
-
 def _names(target):
     """The FMU name of a target (the FMUs are ``<kind>_<name>.fmu``)."""
-    from ..fmu.build import _resolve
-    return _resolve(target, load=example_of)[1]
+    return resolve(target, load=example_of)[1]
 
 
 def _built_by_this_version(path):
     """True when the FMU at ``path`` carries the code this process runs (its code id)."""
-    from ..fmu.build import carried_code_id, current_code_id
     return carried_code_id(path) == current_code_id()
 
 
@@ -165,7 +151,6 @@ def ensure_fmus(target, fmu_dir="build", runtime="python"):
     code id: a hash of the hgadapt package it was built from).  With
     ``runtime = "native"`` the kinds that have a native FMU use it.
     """
-    from ..fmu.build import KINDS, NATIVE_KINDS, RUNTIMES, build_target, fmu_file_name
     if runtime not in RUNTIMES:
         raise HgadaptError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
     name = _names(target)
@@ -487,7 +472,6 @@ def state_feedback_solution(target, y0, params, stop, time_limit=None):
 
 def true_theta(target, params):
     """The true parameters (input-output form) of the target with the plant parameters ``params``."""
-    from ..cli import is_design_file
     ex = example_of(target)
     if params and not is_design_file(target):
         from ..examples import get_example

@@ -288,7 +288,6 @@ class Master:
         progress : callable, optional
             Called as ``progress(k, n_steps)`` every 4096 steps (for a progress bar).
         """
-        import numpy as np
 
         from ..result import Result
 

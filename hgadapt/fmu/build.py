@@ -22,7 +22,6 @@ Build time (this module) uses numpy and scipy for the design; the FMUs do not.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import math
@@ -32,12 +31,13 @@ import tempfile
 from pathlib import Path
 
 from ..errors import HgadaptError
+from ..targets import (KINDS, RUNTIMES, carried_code_id, code_id, current_code_id, fmu_file_name,
+                       native_generation_tool, resolve)
 
 __all__ = ["build", "build_target", "Prepared", "fmu_file_name", "resolve_runtime", "RUNTIMES", "NATIVE_KINDS",
            "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step", "code_id", "current_code_id",
            "carried_code_id", "native_generation_tool"]
 
-KINDS = ("controller", "plant", "reference")
 _BASES = {"controller": "ControllerSlave", "plant": "PlantSlave", "reference": "ReferenceSlave"}
 _WHAT = {"controller": "Controller", "plant": "Plant", "reference": "Reference"}
 
@@ -94,23 +94,6 @@ def default_step(epsilon, forward_euler_limit):
     return target
 
 
-def _resolve(target, load=None):
-    """(Example, FMU name, source dict, user file path or None); ``load`` loads the example.
-
-    The FMU name is the example's (``example3``) or ``user_<name>`` for a design file:
-    the FMUs are ``<kind>_<FMU name>.fmu``.
-    """
-    from ..cli import is_design_file, load_example
-    ex = (load or load_example)(target)
-    if is_design_file(target):
-        path = Path(target).resolve()
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:10]
-        name = re.sub(r"[^0-9A-Za-z_]+", "_", ex.name).strip("_").lower() or "user"
-        module = f"hgadapt_user_{name}_{digest}"
-        return ex, f"user_{name}", {"kind": "file", "file": module + ".py", "module": module}, path
-    return ex, ex.name, {"kind": "example", "name": ex.name}, None
-
-
 def _fmu_src_dir():
     import importlib.util
     spec = importlib.util.find_spec("fmu_src")
@@ -139,7 +122,7 @@ class Prepared:
         from ..design_data import DesignData
         from ..observer import forward_euler_limit
 
-        ex, name, source, user_file = _resolve(target)
+        ex, name, source, user_file = resolve(target)
         self.example, self.source, self.user_file = ex, source, user_file
         self.name = name
         design = ex.design(**(design_overrides or {}))
@@ -186,54 +169,6 @@ class Prepared:
         return render_script(kind, self.name, self.example.title)
 
 
-def code_id(pkg_dir):
-    """A hash of the hgadapt package an FMU carries (every file, by relative path and content)."""
-    h = hashlib.sha256()
-    pkg_dir = Path(pkg_dir)
-    for f in sorted(p for p in pkg_dir.rglob("*") if p.is_file()):
-        h.update(f.relative_to(pkg_dir).as_posix().encode("utf-8") + b"\0")
-        h.update(f.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
-
-
-@functools.lru_cache(maxsize=1)
-def current_code_id():
-    """:func:`code_id` of the hgadapt package this process runs (what a fresh build would carry)."""
-    import hgadapt
-    with tempfile.TemporaryDirectory(prefix="hgadapt_id_") as tmp:
-        copy = Path(tmp) / "hgadapt"
-        shutil.copytree(Path(hgadapt.__file__).parent, copy,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "_fmu_id.txt"))
-        return code_id(copy)
-
-
-def native_generation_tool():
-    """The ``generationTool`` of a native FMU built by this code: the version and :func:`current_code_id`."""
-    import hgadapt
-    return f"hgadapt {hgadapt.__version__} (native C, code {current_code_id()})"
-
-
-def carried_code_id(fmu_path):
-    """The code id an FMU file carries, or None (built before ids).
-
-    A Python FMU carries it in ``resources/hgadapt/_fmu_id.txt``, a native one in the
-    ``generationTool`` of its model description (:func:`native_generation_tool`).
-    """
-    import zipfile
-    from xml.etree import ElementTree as ET
-    try:
-        with zipfile.ZipFile(fmu_path) as zf:
-            names = zf.namelist()
-            if "resources/hgadapt/_fmu_id.txt" in names:
-                return zf.read("resources/hgadapt/_fmu_id.txt").decode("utf-8").strip()
-            tool = ET.fromstring(zf.read("modelDescription.xml")).get("generationTool", "")
-            mt = re.search(r"\(native C, code ([0-9a-f]+)\)", tool)
-            return mt.group(1) if mt else None
-    except (KeyError, OSError, ValueError, zipfile.BadZipFile, ET.ParseError):
-        return None
-
-
-RUNTIMES = ("python", "native")
 NATIVE_KINDS = ("controller", "plant", "reference")
 
 
@@ -257,11 +192,6 @@ def resolve_runtime(runtime):
     if runtime not in RUNTIMES:
         raise HgadaptError(f"unknown runtime {runtime!r}: choose from {', '.join(RUNTIMES)}")
     return runtime, None
-
-
-def fmu_file_name(name, kind, runtime="python"):
-    """The file name of an FMU: ``<kind>_<name>.fmu`` (Python), ``<kind>_<name>_native.fmu`` (C)."""
-    return f"{kind}_{name}.fmu" if runtime == "python" else f"{kind}_{name}_native.fmu"
 
 
 def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True, runtime="python",

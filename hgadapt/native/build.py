@@ -125,7 +125,7 @@ def _source_text(prep):
 
 
 def _description(root, identifier, guid, sources, title):
-    from ..fmu.build import native_generation_tool
+    from ..targets import native_generation_tool
     root.set("guid", guid)
     root.set("modelName", identifier)
     root.set("generationTool", native_generation_tool())
