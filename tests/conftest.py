@@ -68,3 +68,14 @@ def built(tmp_path_factory):
         key = "pendulum" if name.startswith("user_") else name
         table.setdefault(key, {})[kind] = r
     return table
+
+
+def assert_picture(path, min_size=100):
+    """``path`` is a PNG that decodes to an image of at least ``min_size`` pixels a side with something drawn
+    (not one flat colour): more than that a file was written."""
+    import matplotlib.image as mpimg
+    import numpy as np
+    img = mpimg.imread(str(path))
+    assert img.ndim == 3 and min(img.shape[:2]) >= min_size, (path, img.shape)
+    rgb = img[..., :3]
+    assert float(np.std(rgb)) > 0.01 and len(np.unique(rgb.reshape(-1, 3), axis=0)) > 8, path

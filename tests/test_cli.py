@@ -9,6 +9,8 @@ import pytest
 
 from hgadapt.cli import main
 
+from conftest import assert_picture
+
 KEYS = {
     "fig1_2": {"ahat_at_20s", "max_abs_e_40_50s"},
     "fig3_5": {"ahat_at_50s", "chat_at_50s", "u_max_abs_0_0p3s", "u_saturated_seconds", "e2hat_min_0_0p3s"},
@@ -29,9 +31,14 @@ def reproduced(tmp_path_factory):
 
 def test_reproduce_writes_figures_and_metrics(reproduced):
     out, metrics = reproduced
-    for name in [f"fig{i}.png" for i in range(1, 9)] + ["example1.png", "fig3_5.csv", "design_example3.json",
-                                                         "example1_q0_zero.csv"]:
-        assert (out / name).stat().st_size > 1000, name
+    for name in [f"fig{i}.png" for i in range(1, 9)] + ["example1.png"]:
+        assert_picture(out / name)
+    import numpy as np
+    rows = np.genfromtxt(out / "fig3_5.csv", delimiter=",", names=True)
+    assert rows.dtype.names[0] == "time" and len(rows) > 1000 and np.all(np.isfinite(rows["y"]))
+    assert len(np.genfromtxt(out / "example1_q0_zero.csv", delimiter=",", names=True)) > 1000
+    with open(out / "design_example3.json") as fh:
+        assert json.load(fh)["S"] == 75.0
     for group, keys in KEYS.items():
         assert keys <= set(metrics[group]), group
 
@@ -75,8 +82,14 @@ def test_unknown_example_is_a_clear_error(capsys):
 
 
 def test_console_script_is_installed():
-    res = subprocess.run([sys.executable, "-m", "hgadapt.cli", "--help"], capture_output=True, text=True)
-    assert res.returncode == 0 and "reproduce" in res.stdout
+    """The `hgadapt` console script of this environment (pyproject's [project.scripts]) runs main()."""
+    exe = os.path.join(os.path.dirname(sys.executable), "hgadapt")
+    assert os.path.isfile(exe), f"no console script beside {sys.executable}: pip install the project"
+    res = subprocess.run([exe, "--help"], capture_output=True, text=True)
+    assert res.returncode == 0 and "reproduce" in res.stdout and "limits" in res.stdout
+    res = subprocess.run([exe, "--version"], capture_output=True, text=True)
+    import hgadapt
+    assert res.returncode == 0 and res.stdout.strip() == f"hgadapt {hgadapt.__version__}"
 
 
 def test_design_command_warns_when_given_levels_are_below_the_maxima(tmp_path, capsys):

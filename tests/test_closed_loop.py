@@ -26,13 +26,14 @@ def fig3_5(ex2, d2):
 
 @pytest.mark.parametrize("case", ["fig1_2", "fig3_5"])
 def test_agrees_with_independent_reference(ex2, d2, case):
-    """Within fmpy's validate_result-like band: 1e-4 of the signal's range plus 1e-6."""
+    """Within 1e-5 of each signal's range (measured: at most 2.3e-6, e_hat_2 of Figs. 1-2; the two
+    implementations use different integrators with tolerances near 1e-9)."""
     ref = np.genfromtxt(os.path.join(DATA, f"example2_{case}_ref.csv"), delimiter=",", names=True)
     r = run2(ex2, d2, case, t_eval=ref["time"])
     for ours, theirs in (("y", "y"), ("u", "u"), ("theta_hat_1", "ahat"), ("theta_hat_2", "chat"),
                          ("e_2", "e2"), ("e_hat_2", "e2hat")):
-        tol = 1e-4 * max(np.ptp(ref[theirs]), 1e-12) + 1e-6
-        assert np.max(np.abs(r[ours] - ref[theirs])) < tol, ours
+        tol = 1e-5 * np.ptp(ref[theirs])
+        assert np.max(np.abs(r[ours] - ref[theirs])) <= tol, ours
 
 
 def test_fig5_control_saturates_during_peaking_then_leaves_for_good(fig3_5, d2):

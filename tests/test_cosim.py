@@ -48,7 +48,7 @@ def _manual_loop(prep, T, steps, y0, delay):
     ph, prm = ex.physical, dict(ex.physical.params)
     c = SampledController(prep.design.data(), T)
     xi = ph.initial_state(y0)
-    pending = [0.0 if ex.plant.m else 0.0] * delay     # the controller's u after initialization is 0 here
+    pending = [0.0] * delay     # the controller's u after initialization is 0 (v = 0, z_1 = 0) either way
     ys = []
     for k in range(steps + 1):
         t = k * T

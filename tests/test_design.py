@@ -22,8 +22,11 @@ def test_paper_gains_give_paper_poles():
 
 
 def test_example3_constants_match_paper(d3):
-    assert d3.c1 == pytest.approx(2.0)
-    assert d3.c2 == pytest.approx(0.2205)
+    # c2 = max over theta_hat in Omega_delta = [-0.1, 2.1], theta in Omega = [0, 2] of theta_tilde^2 / (2 Gamma),
+    # by brute force on a grid that contains the vertices, against the design's closed form and the paper's 0.2205
+    th_hat, th = np.linspace(-0.1, 2.1, 221), np.linspace(0.0, 2.0, 201)
+    brute = float(np.max((th_hat[:, None] - th[None, :]) ** 2) / (2 * 10.0))
+    assert d3.c2 == pytest.approx(brute, rel=1e-12) and d3.c2 == pytest.approx(0.2205)
     assert d3.c1 + d3.c2 < d3.c3 < d3.c4 == 2.4
 
 

@@ -15,6 +15,8 @@ from hgadapt.observer import ObserverDiscretization
 
 ALPHA = {"example2": [1.0, 1.0], "example3": [2.0, 4.0, 3.0]}
 
+from conftest import assert_picture
+
 
 # ------------------------------------------------------------- predictions
 def test_forward_euler_limit_and_the_other_methods():
@@ -178,7 +180,8 @@ def test_limits_command_through_the_fmus(built, tmp_path, capsys):
     assert v["forward_euler limit T/eps < r*"]["agree"] and v["bilinear has no limit"]["agree"]
     assert v["peaking max|e_hat_i| ~ eps^-(i-1)"]["agree"]
     assert all(x["line"] in text for x in rep["verdicts"])
-    assert (out / "limits.png").stat().st_size > 10000 and (out / "limits.txt").is_file()
+    assert_picture(out / "limits.png")
+    assert (out / "limits.txt").read_text().count("\n") > 5
 
 
 # ------------------------------------------------------------------ sweeps
@@ -240,7 +243,7 @@ def test_default_sweep_criterion_is_not_failed_by_the_adaptation_floor(built, tm
     assert summary["predicted"]["forward_euler_r_star"] == pytest.approx(1 / 3)
     (m,) = summary["measured"]
     assert m["limit_consistent"] is None and m["largest_stable_ratio"] == pytest.approx(0.05)
-    assert (out / "error_vs_eps_rms_e_forward_euler_0_0p0.png").stat().st_size > 5000
+    assert_picture(out / "error_vs_eps_rms_e_forward_euler_0_0p0.png")
 
 
 def test_without_noise_there_is_no_eps_star_verdict():

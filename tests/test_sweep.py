@@ -4,9 +4,12 @@ import csv
 import json
 import os
 
+import numpy as np
 import pytest
 
 from hgadapt.cli import main
+
+from conftest import assert_picture
 from hgadapt.cosim.sweep import SweepSpec, parse_axis, plan_runs, run_one, summarize, sweep
 from hgadapt.errors import HgadaptError
 
@@ -58,7 +61,7 @@ def test_sweep_writes_rows_resumes_and_summarizes(fmu_dir, tmp_path):
     assert g["largest_T_by_eps"] == {"0.01": 0.001, "0.05": 0.01}
     assert abs(summary["forward_euler_alpha_star"] - 1 / 3) < 1e-12
     for metric in ("rms_e", "max_e", "peak_u", "sf_distance_y"):
-        assert os.path.getsize(os.path.join(out, f"heatmap_{metric}_forward_euler_0p0_0_0p0.png")) > 5000
+        assert_picture(os.path.join(out, f"heatmap_{metric}_forward_euler_0p0_0_0p0.png"))
     # Interrupted: lose one row, run again: only that run is redone, the others are kept as they were.
     kept = _rows(out)
     with open(os.path.join(out, "runs.csv"), "w", newline="") as fh:
@@ -118,8 +121,10 @@ def test_sweep_command(fmu_dir, tmp_path, capsys):
 def test_cosim_command_writes_csv_summary_and_plots(fmu_dir, tmp_path, capsys):
     out = str(tmp_path / "c")
     assert main(["cosim", "example2", "--T", "2e-3", "--stop", "5", "--fmus", fmu_dir, "--out", out]) == 0
-    for name in ("cosim.csv", "summary.json", "tracking.png", "control.png", "theta_hat.png", "estimates.png"):
-        assert os.path.getsize(os.path.join(out, name)) > 500, name
+    for name in ("tracking.png", "control.png", "theta_hat.png", "estimates.png"):
+        assert_picture(os.path.join(out, name))
+    rows = np.genfromtxt(os.path.join(out, "cosim.csv"), delimiter=",", names=True)
+    assert rows.dtype.names[0] == "time" and len(rows) == 2501 and rows["time"][-1] == pytest.approx(5.0)
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert summary["report"]["status"] == "ok" and summary["metrics"]["peak_v"] <= 10.1 + 1e-12
     # A failing run: exit 1, the partial result and the report are written (as *_failed.*).
