@@ -111,7 +111,7 @@ def main(argv=None):
     if folder is None:
         folder = os.path.join(tmp, "fmus")
         build(["example1", "example2", "example3"], folder, validate=False)
-        build(["example1", "example2", "example3"], folder, kinds=("controller",), validate=False, runtime="native")
+        build(["example1", "example2", "example3"], folder, validate=False, runtime="native")
     script = os.path.join(tmp, "trivial_bench.py")
     with open(script, "w") as fh:
         fh.write(TRIVIAL)

@@ -455,11 +455,31 @@ def cmd_sweep(args):
     if len(summary["smallest_eps_by_noise"]) > 1:
         for nz, eps in summary["smallest_eps_by_noise"].items():
             print(f"  noise {nz}: smallest epsilon meeting the tolerance {eps}")
+    _print_predictions(summary)
     if c["runs"] and c["failed"] == c["runs"]:
         first = next((r.get("error") for r in rows if r.get("error")), "")
         print(f"hgadapt: every run failed; the first said: {first}", file=sys.stderr)
         return 1
     return 0
+
+
+def _print_predictions(summary):
+    """The sweep's predictions next to what it measured (summary.json: predicted, measured_limit)."""
+    pred = summary.get("predicted") or {}
+    if not pred:
+        return
+    r_star = pred.get("forward_euler_r_star")
+    print(f"predicted: forward-Euler observer stable for T/epsilon < r* = {r_star:.4g} (backward Euler, bilinear, "
+          f"zoh: no limit); e_hat_i peaks like epsilon^{pred.get('peaking_exponents')}; "
+          f"noise-optimal epsilon ~ noise^{pred.get('eps_star_exponent', float('nan')):.3g}")
+    for m in summary.get("measured_limit", []):
+        if m["group"].get("method") != "forward_euler":
+            continue
+        lo, hi = m["largest_stable_ratio"], m["smallest_diverged_ratio"]
+        verdict = {True: "brackets r*", False: "does not bracket r*", None: "cannot tell"}[m["limit_consistent"]]
+        group = ", ".join(f"{k}={v}" for k, v in m["group"].items())
+        print(f"measured ({group}): largest stable T/epsilon {'none' if lo is None else f'{lo:.4g}'}, smallest "
+              f"diverged {'none' if hi is None else f'{hi:.4g}'}: {verdict}")
 
 
 def _number(text):
