@@ -5,6 +5,9 @@
   square wave r(t), y_r^(n) = -c_1 y_r^(n-1) - ... - c_n y_r + c_n r(t)
   (Example 2: y_r'' = -2 zeta w y_r' - w^2 y_r + w^2 r, the square wave's amplitude
   and period are parameters; **reconstructed** defaults 1 and 20 s, starting at +1).
+* :class:`ExpressionReference`: y_r given as an expression in t (a sympy expression or
+  a string, e.g. ``"0.5*sin(t) + 0.3*sin(2.3*t)"``), its n derivatives taken
+  symbolically with sympy; evaluated with plain :mod:`math` functions.
 
 Each generator has ``n_states``, ``initial_state()``, ``rhs(t, w)``,
 ``output(t, w) -> list of n + 1 floats``, ``breakpoints(t0, t1)`` (times where
@@ -20,7 +23,8 @@ from . import _linalg as la
 from .errors import DesignError
 from .sets import Box
 
-__all__ = ["Sinusoid", "ReferenceModel", "SquareWave"]
+__all__ = ["Sinusoid", "ReferenceModel", "SquareWave", "ExpressionReference", "math_functions",
+           "outside_reference_set"]
 
 
 class Sinusoid:
@@ -182,3 +186,176 @@ class ReferenceModel:
             d["command"] = {"kind": "square_wave", "amplitude": self.command.amplitude,
                             "period": self.command.period}
         return d
+
+
+# The names an expression string may use when evaluated without sympy (math's functions and constants).
+_MATH_NAMES = {k: getattr(math, k) for k in dir(math) if not k.startswith("_")}
+
+
+def math_functions(texts):
+    """Plain-``math`` functions of t from expression strings (as :meth:`ExpressionReference.to_dict` writes).
+
+    No sympy: each string is compiled once and evaluated with the :mod:`math`
+    module's functions (``sin``, ``cos``, ``exp``, ``pi``, ...) and ``t`` only.
+    """
+    out = []
+    for text in texts:
+        code = compile(str(text), "<reference expression>", "eval")
+        bad = [nm for nm in code.co_names if nm != "t" and nm not in _MATH_NAMES]
+        if bad:
+            raise DesignError(f"reference expression {text!r} uses {', '.join(bad)}: only t and math's functions")
+        out.append(lambda t, code=code: float(eval(code, {"__builtins__": {}}, dict(_MATH_NAMES, t=t))))
+    return out
+
+
+def _python_printer():
+    from sympy.printing.pycode import PythonCodePrinter
+
+    class _Printer(PythonCodePrinter):
+        # Every number as the double it is (repr round-trips); sympy's default prints 15 digits.
+        def _print_Float(self, expr):
+            return repr(float(expr))
+
+    return _Printer({"fully_qualified_modules": False, "standard": "python3"})
+
+
+class ExpressionReference:
+    """y_r = expr(t) and its n derivatives, taken symbolically with sympy at construction.
+
+    Parameters
+    ----------
+    n : int
+        Number of derivatives (the plant's order).
+    expr : sympy expression or str
+        y_r as a function of ``t`` only, e.g. ``"0.5*sin(t) + 0.3*sin(2.3*t)"``.
+    t : sympy.Symbol, optional
+        The time symbol of ``expr`` (default: the symbol named ``t``).
+    window : (float, float)
+        The time window sampled by :meth:`bounds` (default 0 to 100 s).
+
+    Each derivative is evaluated per step with plain :mod:`math` functions,
+    compiled from the same strings that :meth:`to_dict` writes (for the FMUs,
+    which rebuild the reference without sympy; the native FMU gets the
+    ``sympy.ccode`` form of the same expressions).  A smooth expression has no
+    breakpoints.  Where sympy is not installed (a design file's ``make()`` run
+    inside a plant or controller FMU, which never asks its reference) the
+    derivation waits for the first use, which then names sympy as missing.
+    """
+
+    n_states = 0
+
+    def __init__(self, n, expr, t=None, window=(0.0, 100.0)):
+        self.n = int(n)
+        if self.n < 0:
+            raise DesignError(f"reference order n must be >= 0, got {n!r}")
+        self.window = (float(window[0]), float(window[1]))
+        if not (math.isfinite(self.window[0]) and math.isfinite(self.window[1])
+                and self.window[1] > self.window[0]):
+            raise DesignError(f"reference window must be finite with t1 > t0, got {window!r}")
+        self._source = (expr, t)
+        self._funcs = None
+        try:
+            import sympy  # noqa: F401
+        except ImportError:
+            # Inside a plant or controller FMU (which never asks its reference) sympy need not be
+            # installed: the design file's make() still runs; any use of this object then says so.
+            return
+        self._derive()
+
+    def _derive(self):
+        try:
+            import sympy as sp
+        except ImportError:
+            raise DesignError("ExpressionReference needs sympy (pip install sympy) to take the derivatives") from None
+        expr, t = self._source
+        tsym = sp.Symbol("t") if t is None else t
+        try:
+            e = sp.sympify(expr, locals={"t": tsym}) if isinstance(expr, str) else sp.sympify(expr)
+        except (sp.SympifyError, SyntaxError, TypeError) as exc:
+            raise DesignError(f"reference expression {expr!r} does not parse: {exc}") from None
+        extra = sorted(str(s) for s in e.free_symbols if s != tsym)
+        if extra:
+            raise DesignError(f"reference expression {e} has symbols other than {tsym}: {', '.join(extra)}")
+        tt = sp.Symbol("t")
+        e = e.xreplace({tsym: tt})
+        self.expressions = [e]
+        for _ in range(self.n):
+            self.expressions.append(sp.diff(self.expressions[-1], tt))
+        printer = _python_printer()
+        self.python = [printer.doprint(d) for d in self.expressions]
+        self.c = [sp.ccode(d, standard="C99") for d in self.expressions]
+        # Per step: plain math functions (lambdify with the printer of the strings to_dict writes).
+        funcs = [sp.lambdify(tt, d, modules="math", printer=printer) for d in self.expressions]
+        for k, fn in enumerate(funcs):
+            v = float(fn(self.window[0]))
+            if not math.isfinite(v):
+                raise DesignError(f"reference derivative {k} ({self.python[k]}) is {v} at t = {self.window[0]}")
+        self._funcs = funcs
+
+    def _ready(self):
+        if self._funcs is None:
+            self._derive()
+
+    @property
+    def expression(self):
+        self._ready()
+        return self.python[0]
+
+    def initial_state(self):
+        return []
+
+    def rhs(self, t, w, tc=None):
+        return []
+
+    def output(self, t, w=(), tc=None):
+        if self._funcs is None:
+            self._derive()
+        return [float(fn(t)) for fn in self._funcs]
+
+    def breakpoints(self, t0, t1):
+        return []
+
+    def bounds(self, samples=20001, pad=0.05):
+        """A box over yR from a dense sample of ``window`` (``samples`` points), padded 5 %.
+
+        Each derivative's [min, max] grows by ``pad`` (5 %) of its largest magnitude on
+        both sides; ``pad=0`` gives the sampled extent itself.
+        """
+        t0, t1 = self.window
+        lo, hi = [math.inf] * (self.n + 1), [-math.inf] * (self.n + 1)
+        for i in range(samples):
+            v = self.output(t0 + (t1 - t0) * i / (samples - 1))
+            for k, x in enumerate(v):
+                if not math.isfinite(x):
+                    raise DesignError(f"reference derivative {k} is {x} inside the window {self.window}")
+                lo[k], hi[k] = min(lo[k], x), max(hi[k], x)
+        grow = [float(pad) * max(abs(a), abs(b)) for a, b in zip(lo, hi)]
+        return Box([a - p for a, p in zip(lo, grow)], [b + p for b, p in zip(hi, grow)])
+
+    def to_dict(self):
+        self._ready()
+        return {"kind": "expression", "n": self.n, "expression": self.python[0],
+                "derivatives": list(self.python), "c": list(self.c), "window": list(self.window)}
+
+
+def outside_reference_set(reference, box):
+    """Where a user's reference leaves the design's reference set: a list of lines, empty if inside.
+
+    The reference's extent (:meth:`ExpressionReference.bounds` with ``pad=0``, the
+    sampled values themselves) is compared with ``box`` (the design's reference
+    Box over [y_r .. y_r^(n)]), entry by entry.  Only references with that extent
+    (expression references) are checked; others give no lines.
+    """
+    if not isinstance(reference, ExpressionReference) or not isinstance(box, Box):
+        return []
+    ext = reference.bounds(pad=0.0)
+    if box.dim != ext.dim:
+        return [f"the reference has {ext.dim} entries (y_r .. y_r^({ext.dim - 1})), the design's reference set "
+                f"{box.dim}"]
+    out = []
+    for k, (a, b, lo, hi) in enumerate(zip(ext.lower, ext.upper, box.lower, box.upper)):
+        if a < lo or b > hi:
+            what = "y_r" if k == 0 else f"y_r^({k})"
+            out.append(f"{what} spans [{a:.6g}, {b:.6g}] over t in [{reference.window[0]:g}, "
+                       f"{reference.window[1]:g}] s, outside the design's reference set [{lo:.6g}, {hi:.6g}]")
+    return out
