@@ -6,6 +6,10 @@ at each communication point.  The reference model's state is advanced exactly
 (its zero-order-hold matrices, computed without numpy) over each step, split at
 the square wave's switching times when one falls inside a step; the command is
 read at the communication point itself (at a switching time: the new value).
+A user's expression reference (``kind: "expression"``,
+:class:`hgadapt.reference.ExpressionReference`) is evaluated at each
+communication point from the expression strings of its data (y_r and each
+derivative), compiled with plain :mod:`math` functions: no sympy at run time.
 
 Interface
 ---------
@@ -14,14 +18,15 @@ outputs
 parameters
     sinusoid: ``amplitude``, ``omega``, ``phase``, ``offset``;
     reference model: ``c_1`` .. ``c_n`` (s^n + c_1 s^(n-1) + ... + c_n, unit DC
-    gain), ``amplitude``, ``period`` of the square wave.
+    gain), ``amplitude``, ``period`` of the square wave; expression: none (the
+    expression is the FMU's, written in its data).
 """
 
 from __future__ import annotations
 
 import math
 
-from ..reference import ReferenceModel, Sinusoid, SquareWave
+from ..reference import ReferenceModel, Sinusoid, SquareWave, math_functions
 from .slave import HgadaptSlave, derivative_unit
 
 __all__ = ["ReferenceSlave"]
@@ -57,6 +62,11 @@ class ReferenceSlave(HgadaptSlave):
                      description="square-wave command amplitude")
             self.add("period", "real", "parameter", start=float(cmd["period"]), unit="s",
                      description="square-wave command period (> 0)")
+        elif self.kind == "expression":
+            self.n = int(ref["n"])
+            self._exprs = math_functions(ref["derivatives"])
+            if len(self._exprs) != self.n + 1:
+                raise ValueError(f"expression reference: {len(self._exprs)} expressions for n = {self.n}")
         else:
             raise ValueError(f"reference kind {self.kind!r} has no FMU adapter")
         names = ["yr"] + [f"yr_d{k}" for k in range(1, self.n + 1)]
@@ -71,6 +81,8 @@ class ReferenceSlave(HgadaptSlave):
 
     def _build(self):
         v = self.values
+        if self.kind == "expression":
+            return _Expression(self._exprs)
         if self.kind == "sinusoid":
             for name in ("amplitude", "omega", "phase", "offset"):
                 if not math.isfinite(float(v[name])):
@@ -136,3 +148,21 @@ class ReferenceSlave(HgadaptSlave):
         self.w = list(data["w"])
         self._disc = None
         self._cache = (None, None)
+
+
+class _Expression:
+    """The run-time twin of :class:`hgadapt.reference.ExpressionReference` (no sympy): y_r .. y_r^(n) of t."""
+
+    n_states = 0
+
+    def __init__(self, funcs):
+        self.funcs = funcs
+
+    def initial_state(self):
+        return []
+
+    def output(self, t, w=(), tc=None):
+        return [fn(t) for fn in self.funcs]
+
+    def breakpoints(self, t0, t1):
+        return []
