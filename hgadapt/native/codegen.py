@@ -266,13 +266,24 @@ def _reference_role(name):
 
 def generated_reference(*, guid, identifier, default_step, variables, reference, title, source, version):
     """The text of a reference FMU's hg_generated.c (the generator's kind and order; its numbers are parameters)."""
-    kinds = {"sinusoid": 0, "reference_model": 1}
+    kinds = {"sinusoid": 0, "reference_model": 1, "expression": 2}
     if reference["kind"] not in kinds:
         raise HgadaptError(f"reference kind {reference['kind']!r} has no native FMU")
-    n = int(reference["n"]) if reference["kind"] == "sinusoid" else len(reference["coefficients"])
+    n = (len(reference["coefficients"]) if reference["kind"] == "reference_model" else int(reference["n"]))
     if n > 10:
         raise HgadaptError(f"the native reference supports n <= 10, this one has n = {n}")
+    funcs, pointer = "", "NULL"
+    if reference["kind"] == "expression":
+        # The same expressions as the Python FMU's, printed by sympy.ccode when the design was made.
+        exprs = list(reference["c"])
+        if len(exprs) != n + 1:
+            raise HgadaptError(f"expression reference: {len(exprs)} C expressions for n = {n}")
+        body = "\n".join(f"    out[{k}] = {e};" for k, e in enumerate(exprs))
+        funcs = ("\n/* y_r, y_r', ..., y_r^(n) of t: " + reference["expression"].replace("*/", "* /") + " */\n"
+                 f"static void reference_outputs(double t, double *out) {{\n{body}\n}}\n")
+        pointer = "reference_outputs"
     return _header(title, source, version) + f"""
+#include <math.h>
 #include <stddef.h>
 
 #include "hg_design.h"
@@ -287,7 +298,8 @@ const hg_variable HG_VARIABLES[] = {{
 }};
 const int HG_N_VARIABLES = {len(variables)};
 
-const hg_reference_design HG_REFERENCE_DESIGN = {{ .kind = {kinds[reference["kind"]]}, .n = {n} }};
+{funcs}
+const hg_reference_design HG_REFERENCE_DESIGN = {{ .kind = {kinds[reference["kind"]]}, .n = {n}, .outputs = {pointer} }};
 """
 
 

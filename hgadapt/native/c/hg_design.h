@@ -69,10 +69,16 @@ typedef struct {
     const char *param_names[HG_MAX_PRM];
 } hg_plant_design;
 
-/* The reference generator (hgadapt.reference.Sinusoid or ReferenceModel with a SquareWave). */
+/* y_r, y_r', ..., y_r^(n) at time t (out: n + 1 values), generated from a user's expression. */
+typedef void (*hg_reference_outputs)(double t, double *out);
+
+/* The reference generator (hgadapt.reference.Sinusoid, ReferenceModel with a SquareWave, or
+ * ExpressionReference). */
 typedef struct {
-    int kind;                             /* 0: sinusoid, 1: reference model driven by a square wave */
+    int kind;                             /* 0: sinusoid, 1: reference model driven by a square wave,
+                                             2: expression in t (outputs) */
     int n;                                /* y_r and n derivatives */
+    hg_reference_outputs outputs;         /* kind 2; NULL otherwise */
 } hg_reference_design;
 
 /* What every generated file defines. */

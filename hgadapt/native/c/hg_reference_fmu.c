@@ -57,6 +57,7 @@ static const char *build(hg_instance *inst, reference_model *md) {
     static const int SIN_ROLES[] = {HG_R_AMPLITUDE, HG_R_OMEGA, HG_R_PHASE, HG_R_OFFSET};
     char b[40], list[240];
     int n = D->n;
+    if (D->kind == 2) return NULL;        /* the expression has no parameters */
     if (D->kind == 0) {
         double v[4];
         for (int i = 0; i < 4; i++) {
@@ -104,9 +105,13 @@ static double command(const reference_model *md, double t) {
     return (k % 2 == 0) ? md->amplitude : -md->amplitude;
 }
 
-/* Sinusoid.output and ReferenceModel.output */
+/* Sinusoid.output, ReferenceModel.output and ExpressionReference.output */
 static void outputs(const reference_model *md, double t, double *out) {
     int n = D->n;
+    if (D->kind == 2) {
+        D->outputs(t, out);
+        return;
+    }
     if (D->kind == 0) {
         double s = md->omega * t + md->phase;
         for (int k = 0; k <= n; k++) out[k] = md->amplitude * pow(md->omega, (double)k) * sin(s + 0.5 * HG_PI * k);
@@ -169,7 +174,7 @@ const char *hg_model_first_step(hg_instance *inst, double h) {
 int hg_model_step(hg_instance *inst) {
     reference_model *md = model_of(inst);
     md->cached = 0;
-    if (D->kind == 0) return 1;
+    if (D->kind != 1) return 1;
     double t = hg_time(inst), h = inst->core.h, t1 = t + h;
     if (!md->have_disc) {
         discrete(md, h, md->Ad, md->Bd);
