@@ -90,6 +90,13 @@ def cmd_design(args):
     if args.epsilon is not None:
         _positive(args.epsilon, "--epsilon")
     ex = load_example(args.target)
+    from .reference import outside_reference_set
+    # The saturation levels hold over the design's reference set: a reference leaving it is refused.
+    outside = outside_reference_set(ex.reference, ex.design_defaults.get("reference"))
+    if outside:
+        raise HgadaptError("the reference leaves the design's reference set (design_defaults['reference']), "
+                           "for which the saturation levels are computed:\n  " + "\n  ".join(outside)
+                           + "\n  widen the set, e.g. reference=<your reference>.bounds()")
     overrides = {}
     if args.epsilon is not None:
         overrides["epsilon"] = args.epsilon
