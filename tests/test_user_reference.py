@@ -1,0 +1,151 @@
+"""A user's reference as an expression in t (ExpressionReference): the library, `hgadapt design`'s check,
+and its reference FMU in both runtimes (pythonfmu and native C), alone and in closed loops."""
+
+import math
+import os
+import zipfile
+
+import numpy as np
+import pytest
+
+from hgadapt import Box
+from hgadapt.cli import load_example, main
+from hgadapt.cosim.closed_loop import LoopSpec, run_loop
+from hgadapt.cosim.fmu import FMUInstance
+from hgadapt.errors import DesignError
+from hgadapt.reference import ExpressionReference, math_functions, outside_reference_set
+
+from conftest import REPO
+
+TWO_TONE = os.path.join(REPO, "examples", "two_tone.py")
+
+
+def _analytic(t):
+    return [0.5 * math.sin(t) + 0.3 * math.sin(2.3 * t),
+            0.5 * math.cos(t) + 0.3 * 2.3 * math.cos(2.3 * t),
+            -0.5 * math.sin(t) - 0.3 * 2.3 ** 2 * math.sin(2.3 * t)]
+
+
+def test_expression_reference_takes_its_derivatives_symbolically():
+    import sympy as sp
+    t = sp.Symbol("tau")
+    for ref in (ExpressionReference(2, "0.5*sin(t) + 0.3*sin(2.3*t)"),
+                ExpressionReference(2, 0.5 * sp.sin(t) + 0.3 * sp.sin(2.3 * t), t=t)):
+        assert ref.n_states == 0 and ref.initial_state() == [] and ref.breakpoints(0.0, 10.0) == []
+        for tt in np.linspace(0.0, 20.0, 101):
+            np.testing.assert_allclose(ref.output(tt), _analytic(tt), rtol=1e-14, atol=1e-15)
+        d = ref.to_dict()
+        assert d["kind"] == "expression" and d["n"] == 2 and len(d["derivatives"]) == 3 and len(d["c"]) == 3
+        assert d["expression"] == d["derivatives"][0] and "sin(t)" in d["expression"]
+        # the FMU's run-time form (math functions from the strings, no sympy) gives the very same numbers
+        funcs = math_functions(d["derivatives"])
+        for tt in np.linspace(0.0, 20.0, 101):
+            assert [f(tt) for f in funcs] == ref.output(tt)
+
+
+def test_expression_reference_bounds_and_refusals():
+    ref = ExpressionReference(2, "0.5*sin(t) + 0.3*sin(2.3*t)")
+    ext, box = ref.bounds(pad=0.0), ref.bounds()
+    assert ext.dim == 3
+    # the sampled extent is close to the true maxima (<= 0.8, 1.19, 2.087) and the default pads it by 5 %
+    assert 0.79 < ext.upper[0] <= 0.8 and 1.18 < ext.upper[1] <= 1.19 + 1e-12 and 2.08 < ext.upper[2] <= 2.087
+    for k in range(3):
+        m = max(abs(ext.lower[k]), abs(ext.upper[k]))
+        assert box.upper[k] == pytest.approx(ext.upper[k] + 0.05 * m)
+        assert box.lower[k] == pytest.approx(ext.lower[k] - 0.05 * m)
+    assert outside_reference_set(ref, box) == []
+    lines = outside_reference_set(ref, Box.symmetric([1.0, 1.0, 3.0]))
+    assert len(lines) == 1 and lines[0].startswith("y_r^(1) spans [")
+    with pytest.raises(DesignError, match="symbols other than t: a"):
+        ExpressionReference(1, "a*sin(t)")
+    with pytest.raises(DesignError, match="does not parse"):
+        ExpressionReference(1, "sin(t")
+    with pytest.raises(DesignError, match="only t and math"):
+        math_functions(["__import__('os').getcwd()"])
+
+
+def test_design_refuses_a_reference_outside_its_reference_set(tmp_path, capsys):
+    assert main(["design", TWO_TONE, "--out", str(tmp_path / "d.json")]) == 0
+    text = open(TWO_TONE).read()
+    narrow = tmp_path / "narrow.py"
+    narrow.write_text(text.replace("reference=reference.bounds()", "reference=Box.symmetric([0.5, 1.5, 2.5])"))
+    capsys.readouterr()
+    assert main(["design", str(narrow), "--out", str(tmp_path / "n.json")]) == 2
+    err = capsys.readouterr().err
+    assert "the reference leaves the design's reference set" in err
+    assert "y_r spans [-0.799" in err and "outside the design's reference set [-0.5, 0.5]" in err
+    assert "y_r^(1)" not in err and "y_r^(2)" not in err
+    assert not (tmp_path / "n.json").exists()
+
+
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("two_tone")
+    for runtime in ("python", "native"):
+        assert main(["build", TWO_TONE, "--runtime", runtime, "--out", str(out)]) == 0
+    return str(out)
+
+
+def test_two_tone_builds_in_both_runtimes(fmu_dir):
+    names = sorted(os.listdir(fmu_dir))
+    for kind in ("controller", "plant", "reference"):
+        assert f"{kind}_user_two_tone.fmu" in names and f"{kind}_user_two_tone_native.fmu" in names
+    with zipfile.ZipFile(os.path.join(fmu_dir, "reference_user_two_tone_native.fmu")) as zf:
+        c = zf.read("sources/hg_generated.c").decode()
+    assert "static void reference_outputs(double t, double *out)" in c and ".kind = 2" in c
+
+
+@pytest.mark.parametrize("t0, h, steps", [(0.0, 1e-3, 20000), (3.7, 7e-3, 3000)])
+def test_two_tone_reference_fmus_equal_the_expression(fmu_dir, t0, h, steps):
+    """Both runtimes' reference FMUs give ExpressionReference.output at t = t_start + k h."""
+    ref = load_example(TWO_TONE).reference
+    names = ["yr", "yr_d1", "yr_d2"]
+    fmus = [FMUInstance(os.path.join(fmu_dir, f), f) for f in
+            ("reference_user_two_tone.fmu", "reference_user_two_tone_native.fmu")]
+    for x in fmus:
+        x.initialize(start_time=t0)
+    worst = 0.0
+    for k in range(steps + 1):
+        want = ref.output(t0 + k * h)
+        for x in fmus:
+            got = x.get(names)
+            for g, w in zip(got, want):
+                worst = max(worst, abs(g - w) / max(abs(w), 1e-300))
+                assert abs(g - w) <= 1e-12 * max(abs(w), 1e-300), (x, k, got, want)
+        for x in fmus:
+            x.fmu.doStep(t0 + k * h, h)
+    for x in fmus:
+        x.free()
+    print(f"worst relative difference {worst:.3g}")
+
+
+def test_two_tone_closed_loops_track_and_agree_in_both_runtimes(fmu_dir):
+    runs = {}
+    for runtime in ("python", "native"):
+        run, info = run_loop(LoopSpec(target=TWO_TONE, fmu_dir=fmu_dir, runtime=runtime, T=1e-3, stop=30.0))
+        assert not run.failed, run.report["failure"]
+        assert info["paths"]["reference"].endswith("_native.fmu") == (runtime == "native")
+        runs[runtime] = run.result
+    py, nat = runs["python"], runs["native"]
+    t, y, yr = py["time"], py["y"], py["yr"]
+    np.testing.assert_allclose(yr, [_analytic(v)[0] for v in t], rtol=0, atol=1e-14)
+    # it tracks the two tones (|y_r| up to 0.8), the error shrinking as the estimates adapt
+    err = np.abs(y - yr)
+    assert np.max(err[t >= 25.0]) < 0.005
+    assert np.max(err[t >= 25.0]) < 0.5 * np.max(err[(t >= 10.0) & (t < 15.0)])
+    assert py.names == nat.names
+    for f in py.names:
+        a, b = py[f], nat[f]
+        if a.dtype == bool:
+            np.testing.assert_array_equal(a, b, err_msg=f)
+        else:
+            assert np.max(np.abs(a - b)) <= 1e-9 * max(np.ptp(a), 1e-300), f
+
+
+def test_without_sympy_the_design_file_still_loads_and_use_says_why(monkeypatch):
+    """Inside a plant or controller FMU make() runs but the reference is never asked: no sympy needed."""
+    import sys
+    monkeypatch.setitem(sys.modules, "sympy", None)
+    ref = ExpressionReference(2, "0.5*sin(t)")
+    with pytest.raises(DesignError, match="needs sympy"):
+        ref.output(0.0)
