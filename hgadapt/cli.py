@@ -186,9 +186,10 @@ COSIM_SCHEMA = {"target": "string", "design_file": "string", "fmu_dir": "string"
                 "T": "number", "stop": "number", "method": "string", "delay": "integer", "noise": "number",
                 "seed": "integer", "y0": "number", "mode": "string", "record": "string",
                 "observer_start": "string", "controller": "parameters", "plant": "parameters",
-                "reference": "parameters", "plant_fmu": "table", "runtime": "string"}
+                "reference": "parameters", "plant_fmu": "table", "reference_fmu": "table", "runtime": "string"}
 PLANT_FMU_SCHEMA = {"path": "string", "y": "string", "u": "string", "y_d": "list of strings",
                     "y_depends_on_u": "boolean", "parameters": "parameters"}
+REFERENCE_FMU_SCHEMA = {"path": "string", "yr": "list of strings", "parameters": "parameters"}
 COSIM_KEYS = tuple(COSIM_SCHEMA)
 
 
@@ -268,6 +269,26 @@ def load_config(path):
                 zf.getinfo("modelDescription.xml")
         except (zipfile.BadZipFile, KeyError, OSError):
             raise HgadaptError(f"config {path}: [plant_fmu] path {given!r} is not an FMU "
+                               "(a zip archive with modelDescription.xml)") from None
+    rf = data.get("reference_fmu")
+    if rf is not None:
+        _check_table(rf, REFERENCE_FMU_SCHEMA, f"config {path}: [reference_fmu]")
+        missing = [k for k in ("path", "yr") if k not in rf]
+        if missing:
+            raise HgadaptError(f"config {path}: [reference_fmu] needs {', '.join(missing)} "
+                               "(the FMU file and its names for y_r, y_r', ..., y_r^(n))")
+        if "reference" in data:
+            raise HgadaptError(f"config {path}: give the third-party reference's parameters in "
+                               "[reference_fmu] parameters, not [reference]")
+        given = rf["path"]
+        rf["path"] = os.path.join(base, given) if not os.path.isabs(given) else given
+        if not os.path.isfile(rf["path"]):
+            raise HgadaptError(f"config {path}: [reference_fmu] path {given!r} does not exist ({rf['path']})")
+        try:
+            with zipfile.ZipFile(rf["path"]) as zf:
+                zf.getinfo("modelDescription.xml")
+        except (zipfile.BadZipFile, KeyError, OSError):
+            raise HgadaptError(f"config {path}: [reference_fmu] path {given!r} is not an FMU "
                                "(a zip archive with modelDescription.xml)") from None
     return data
 

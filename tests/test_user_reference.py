@@ -12,7 +12,7 @@ from hgadapt import Box
 from hgadapt.cli import load_example, main
 from hgadapt.cosim.closed_loop import LoopSpec, run_loop
 from hgadapt.cosim.fmu import FMUInstance
-from hgadapt.errors import DesignError
+from hgadapt.errors import DesignError, HgadaptError
 from hgadapt.reference import ExpressionReference, math_functions, outside_reference_set
 
 from conftest import REPO
@@ -149,3 +149,57 @@ def test_without_sympy_the_design_file_still_loads_and_use_says_why(monkeypatch)
     ref = ExpressionReference(2, "0.5*sin(t)")
     with pytest.raises(DesignError, match="needs sympy"):
         ref.output(0.0)
+
+
+@pytest.fixture(scope="module")
+def third_party_reference(tmp_path_factory):
+    from pythonfmu.builder import FmuBuilder
+    out = tmp_path_factory.mktemp("third_party_reference")
+    return str(FmuBuilder.build_FMU(os.path.join(REPO, "tests", "third_party", "thirdpartyreference.py"), dest=out))
+
+
+def test_a_third_party_reference_fmu_by_its_variables(fmu_dir, third_party_reference, tmp_path, capsys):
+    """[reference_fmu] in the cosim TOML: a reference FMU that is not hgadapt's, named by its variables."""
+    from hgadapt.cli import load_config
+    cfg = tmp_path / "loop.toml"
+    cfg.write_text(f'design_file = "{TWO_TONE}"\nfmu_dir = "{fmu_dir}"\nT = 1e-3\nstop = 10.0\n'
+                   f'runtime = "native"\n[reference_fmu]\npath = "{third_party_reference}"\n'
+                   'yr = ["pos", "vel", "acc"]\nparameters = {scale = 1.0}\n')
+    kw = load_config(str(cfg))
+    assert kw["reference_fmu"] == {"path": third_party_reference, "yr": ["pos", "vel", "acc"],
+                                   "parameters": {"scale": 1.0}}
+    third, info = run_loop(LoopSpec(**kw))
+    assert not third.failed, third.report["failure"]
+    assert info["paths"]["reference"] == third_party_reference
+    ours, _ = run_loop(LoopSpec(target=TWO_TONE, fmu_dir=fmu_dir, T=1e-3, stop=10.0, runtime="native"))
+    a, b = third.result, ours.result
+    assert a.names == b.names
+    # the same reference up to the rounding of its coefficients (0.69, 1.587 written out): the same loop
+    for f in ("yr", "yr_d1", "yr_d2", "y", "u", "theta_hat_1", "theta_hat_2"):
+        assert np.max(np.abs(a[f] - b[f])) <= 1e-9 * np.ptp(b[f]), f
+    # scaled by a parameter of its own
+    kw["reference_fmu"]["parameters"] = {"scale": 0.5}
+    half, _ = run_loop(LoopSpec(**kw))
+    np.testing.assert_allclose(half.result["yr"], 0.5 * a["yr"], rtol=1e-15, atol=1e-15)
+    # refusals: the wrong count of names, a name it does not have, a missing key, a [reference] beside it
+    with pytest.raises(HgadaptError, match=r"give 3 names"):
+        run_loop(LoopSpec(**dict(kw, reference_fmu={"path": third_party_reference, "yr": ["pos", "vel"]})))
+    with pytest.raises(HgadaptError, match=r"has no variable 'jerk'"):
+        run_loop(LoopSpec(**dict(kw, reference_fmu={"path": third_party_reference, "yr": ["pos", "vel", "jerk"]})))
+    with pytest.raises(HgadaptError, match="observer_start = 'consistent' needs hgadapt's own reference FMU"):
+        run_loop(LoopSpec(**dict(kw, observer_start="consistent")))
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'design_file = "{TWO_TONE}"\n[reference_fmu]\npath = "{third_party_reference}"\n')
+    with pytest.raises(HgadaptError, match=r"\[reference_fmu\] needs yr"):
+        load_config(str(bad))
+    bad.write_text(f'design_file = "{TWO_TONE}"\n[reference]\nscale = 1.0\n[reference_fmu]\n'
+                   f'path = "{third_party_reference}"\nyr = ["pos", "vel", "acc"]\n')
+    with pytest.raises(HgadaptError, match=r"not \[reference\]"):
+        load_config(str(bad))
+    bad.write_text(f'design_file = "{TWO_TONE}"\n[reference_fmu]\npath = "{third_party_reference}"\n'
+                   'yr = ["pos", "vel", "acc"]\nspeed = 2\n')
+    with pytest.raises(HgadaptError, match=r"\[reference_fmu\]: unknown keys speed"):
+        load_config(str(bad))
+    # and `hgadapt cosim CONFIG` runs it
+    capsys.readouterr()
+    assert main(["cosim", str(cfg), "--out", str(tmp_path / "out"), "--no-progress"]) == 0

@@ -96,6 +96,9 @@ class LoopSpec:
         A third-party plant: ``path``, ``y``, ``u``, optional ``y_d`` (list), ``parameters``,
         ``y_depends_on_u`` (default: what its ModelStructure says; false declares y and
         y_d independent of u at the same instant, as for any plant of relative degree >= 1).
+    reference_fmu : dict or None
+        A third-party reference: ``path``, ``yr`` (its names for y_r, y_r', ..., y_r^(n),
+        n + 1 of them), optional ``parameters`` (then ``reference`` must be empty).
     observer_start : {"zero", "consistent"}
         ``zero``: the observer starts at e_hat(0) = 0 (it peaks when e(0) != 0);
         ``consistent``: at the true initial error of our plant FMU started at rest at
@@ -125,6 +128,7 @@ class LoopSpec:
     plant: dict = field(default_factory=dict)
     reference: dict = field(default_factory=dict)
     plant_fmu: dict = None
+    reference_fmu: dict = None
     record: str = "full"
     observer_start: str = "zero"
     runtime: str = "python"
@@ -213,6 +217,9 @@ def _controller_params(spec, n):
     if spec.epsilon is not None:
         prm["epsilon"] = float(spec.epsilon)
     if spec.observer_start == "consistent":
+        if spec.reference_fmu:
+            raise HgadaptError("observer_start = 'consistent' needs hgadapt's own reference FMU "
+                               "(the initial error is computed from the design's reference); set e_hat0_* instead")
         if spec.plant_fmu:
             raise HgadaptError("observer_start = 'consistent' needs hgadapt's own plant FMU "
                                "(the initial state of a third-party plant is not known); set e_hat0_* instead")
@@ -283,12 +290,41 @@ def run_loop(spec, pool=None, timing=False, progress=None):
         yd_names = [f"y_d{k}" for k in range(1, n) if f"y_d{k}" in plant.vr]
         plant_params = {"y0": float(spec.y0)}
         plant_params.update(spec.plant)
-    ref = pool.acquire(paths["reference"], "reference")
-    fmus = {"controller": ctrl, "plant": plant, "reference": ref}
     yr_names = ["yr"] + [f"yr_d{k}" for k in range(1, n + 1)]
+    ref_names, ref_params, ref_path = list(yr_names), dict(spec.reference), paths["reference"]
+    third_ref = spec.reference_fmu
+    if third_ref:
+        ref_path, ref_names = third_ref["path"], list(third_ref.get("yr", []))
+        if len(ref_names) != n + 1:
+            for inst in (ctrl, plant):
+                inst.free()
+            raise HgadaptError(f"[reference_fmu] yr names {ref_names}: the controller takes y_r and {n} derivatives, "
+                               f"so give {n + 1} names")
+        if spec.reference:
+            for inst in (ctrl, plant):
+                inst.free()
+            raise HgadaptError("give the third-party reference's parameters in [reference_fmu] parameters, "
+                               "not in reference")
+        ref_params = dict(third_ref.get("parameters", {}))
+        try:
+            ref = pool.acquire(ref_path, "reference")
+        except Exception as exc:          # a file that is no usable FMU is bad input, not a failed run
+            for inst in (ctrl, plant):
+                inst.free()
+            raise HgadaptError(f"[reference_fmu] path {ref_path}: cannot load the FMU "
+                               f"({type(exc).__name__}: {exc})") from exc
+        unknown = [nm for nm in ref_names if nm not in ref.vr]
+        if unknown:
+            for inst in (ctrl, plant, ref):
+                inst.free()
+            raise HgadaptError(f"[reference_fmu] {os.path.basename(ref_path)} has no variable "
+                               f"{', '.join(repr(nm) for nm in unknown)}")
+    else:
+        ref = pool.acquire(ref_path, "reference")
+    fmus = {"controller": ctrl, "plant": plant, "reference": ref}
     conns = [Connection(f"plant.{y_name}", "controller.y", noise=float(spec.noise)),
              Connection("controller.u", f"plant.{u_name}", delay=int(spec.delay))]
-    conns += [Connection(f"reference.{nm}", f"controller.{nm}") for nm in yr_names]
+    conns += [Connection(f"reference.{rn}", f"controller.{nm}") for rn, nm in zip(ref_names, yr_names)]
     if spec.mode == "state":
         if len(yd_names) < n - 1:
             raise HgadaptError(f"state feedback needs y_d1 .. y_d{n - 1} from the plant; it offers {yd_names}")
@@ -296,17 +332,16 @@ def run_loop(spec, pool=None, timing=False, progress=None):
     if spec.record not in ("full", "minimal"):
         raise HgadaptError(f"record must be 'full' or 'minimal', got {spec.record!r}")
     full = spec.record == "full"
-    record = {"y": f"plant.{y_name}", "yr": "reference.yr", "u": "controller.u", "v": "controller.v"}
+    record = {"y": f"plant.{y_name}", "yr": f"reference.{ref_names[0]}", "u": "controller.u", "v": "controller.v"}
     record.update({f"theta_hat_{i + 1}": f"controller.theta_hat_{i + 1}" for i in range(p)})
     if full:
         record.update({f"e_hat_{i + 1}": f"controller.e_hat_{i + 1}" for i in range(n)})
-        record.update({nm: f"reference.{nm}" for nm in yr_names[1:]})
+        record.update({nm: f"reference.{rn}" for rn, nm in zip(ref_names[1:], yr_names[1:])})
         record.update({f"y_d{k}": f"plant.{nm}" for k, nm in enumerate(yd_names, start=1)})
         record.update({"y_measured": "controller.y"})
         for flag in ("v_saturated", "phi_saturated", "projecting", "measurement_invalid"):
             record[flag] = f"controller.{flag}"
-    params = {"controller": _controller_params(spec, n), "plant": plant_params,
-              "reference": dict(spec.reference)}
+    params = {"controller": _controller_params(spec, n), "plant": plant_params, "reference": ref_params}
     try:
         _check_names(ctrl, params["controller"], "controller parameter")
         _check_names(plant, plant_params, "plant parameter")
@@ -324,12 +359,13 @@ def run_loop(spec, pool=None, timing=False, progress=None):
                 pass
         raise
     if not own:
-        for path, inst in ((paths["controller"], ctrl), (plant_path, plant), (paths["reference"], ref)):
+        for path, inst in ((paths["controller"], ctrl), (plant_path, plant), (ref_path, ref)):
             pool.release(path, inst)
     S = float(params["controller"].get("S", ctrl.variables["S"].start))
     run.result = _with_errors(run.result, n, len(yd_names) if full else 0, S)
     run.result.meta.update({"spec": spec.to_dict(), "T": T, "epsilon": params["controller"].get("epsilon")})
-    info = {"n": n, "p": p, "T": T, "stop": stop, "note": note, "paths": dict(paths, plant=plant_path)}
+    info = {"n": n, "p": p, "T": T, "stop": stop, "note": note,
+            "paths": dict(paths, plant=plant_path, reference=ref_path)}
     return run, info
 
 
@@ -503,7 +539,7 @@ def spec_metrics(spec, result, info, transient):
 
     For a third-party plant neither is known: theta is NaN and the distances are None.
     """
-    if spec.plant_fmu or len(result) == 0:        # nothing to compare with the benchmark
+    if spec.plant_fmu or spec.reference_fmu or len(result) == 0:    # nothing to compare with the benchmark
         theta = [math.nan] * info["p"] if spec.plant_fmu else true_theta(spec.target, spec.plant)
         return loop_metrics(result, theta, info["T"], transient)
     sf = state_feedback_solution(spec.target, spec.y0, spec.plant, info["stop"])
