@@ -189,7 +189,7 @@ class ReferenceModel:
 
 
 # The names an expression string may use when evaluated without sympy (math's functions and constants).
-_MATH_NAMES = {k: getattr(math, k) for k in dir(math) if not k.startswith("_")}
+_MATH_NAMES = dict({k: getattr(math, k) for k in dir(math) if not k.startswith("_")}, abs=abs)
 
 
 def math_functions(texts):
@@ -282,8 +282,13 @@ class ExpressionReference:
         for _ in range(self.n):
             self.expressions.append(sp.diff(self.expressions[-1], tt))
         printer = _python_printer()
-        self.python = [printer.doprint(d) for d in self.expressions]
-        self.c = [sp.ccode(d, standard="C99") for d in self.expressions]
+        try:
+            self.python = [printer.doprint(d) for d in self.expressions]
+            self.c = [sp.ccode(d, standard="C99", strict=True) for d in self.expressions]
+        except Exception as exc:
+            raise DesignError(f"reference expression {e}: a derivative cannot be written with math/C99 "
+                              f"functions ({str(exc).splitlines()[0]})") from None
+        math_functions(self.python)       # what the Python FMU will compile: refused here, not at run time
         # Per step: plain math functions (lambdify with the printer of the strings to_dict writes).
         funcs = [sp.lambdify(tt, d, modules="math", printer=printer) for d in self.expressions]
         for k, fn in enumerate(funcs):

@@ -60,6 +60,8 @@ def test_expression_reference_bounds_and_refusals():
         ExpressionReference(1, "a*sin(t)")
     with pytest.raises(DesignError, match="does not parse"):
         ExpressionReference(1, "sin(t")
+    with pytest.raises(DesignError, match="cannot be written with math/C99 functions"):
+        ExpressionReference(1, "besselj(0, t)")
     with pytest.raises(DesignError, match="only t and math"):
         math_functions(["__import__('os').getcwd()"])
 
@@ -203,3 +205,34 @@ def test_a_third_party_reference_fmu_by_its_variables(fmu_dir, third_party_refer
     # and `hgadapt cosim CONFIG` runs it
     capsys.readouterr()
     assert main(["cosim", str(cfg), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+
+
+def test_constants_and_other_functions_in_both_runtimes(tmp_path):
+    """pi, sqrt(2), exp and a rational: C99 has no M_PI, so the generated C defines the constants it uses."""
+    expr = "0.4*sin(pi*t/5) + sqrt(2)*cos(t)*exp(-t/10)/10 + t**2/300"
+    src = tmp_path / "consts.py"
+    src.write_text(open(TWO_TONE).read().replace('"0.5*sin(t) + 0.3*sin(2.3*t)"', repr(expr)))
+    out = tmp_path / "fmus"
+    for runtime in ("python", "native"):
+        assert main(["build", str(src), "--kind", "reference", "--runtime", runtime, "--out", str(out)]) == 0
+    # the FMUs are named after the Example (two_tone), not the file
+    with zipfile.ZipFile(out / "reference_user_two_tone_native.fmu") as zf:
+        c = zf.read("sources/hg_generated.c").decode()
+    assert "#ifndef M_PI" in c and "#ifndef M_SQRT2" in c
+    ref = ExpressionReference(2, expr)
+    names = ["yr", "yr_d1", "yr_d2"]
+    fmus = [FMUInstance(str(out / f), f) for f in ("reference_user_two_tone.fmu", "reference_user_two_tone_native.fmu")]
+    for x in fmus:
+        x.initialize()
+    h, steps = 1e-2, 3000
+    want = np.array([ref.output(k * h) for k in range(steps + 1)])
+    got = {x: [] for x in fmus}
+    for k in range(steps + 1):
+        for x in fmus:
+            got[x].append(x.get(names))
+            x.fmu.doStep(k * h, h)
+    for x in fmus:
+        x.free()
+        g = np.array(got[x])
+        scale = np.max(np.abs(want), axis=0)     # relative to each output's size over the run
+        assert np.all(np.abs(g - want) <= 1e-12 * scale), (x, np.max(np.abs(g - want) / scale))

@@ -279,7 +279,17 @@ def generated_reference(*, guid, identifier, default_step, variables, reference,
         if len(exprs) != n + 1:
             raise HgadaptError(f"expression reference: {len(exprs)} C expressions for n = {n}")
         body = "\n".join(f"    out[{k}] = {e};" for k, e in enumerate(exprs))
-        funcs = ("\n/* y_r, y_r', ..., y_r^(n) of t: " + reference["expression"].replace("*/", "* /") + " */\n"
+        from sympy.printing.c import get_math_macros
+        # sympy.ccode writes constants as M_PI, M_SQRT2, ...: POSIX, not C99, so defined here when missing
+        macros = {}
+        for value, name in get_math_macros().items():
+            if name not in macros and re.search(rf"\b{name}\b", "\n".join(exprs)):
+                try:
+                    macros[name] = c_double(float(value))
+                except TypeError:      # sympy lists some twice, once with an unevaluated Sqrt
+                    pass
+        funcs = "".join(f"#ifndef {name}\n#define {name} {v}\n#endif\n" for name, v in sorted(macros.items()))
+        funcs += ("\n/* y_r, y_r', ..., y_r^(n) of t: " + reference["expression"].replace("*/", "* /") + " */\n"
                  f"static void reference_outputs(double t, double *out) {{\n{body}\n}}\n")
         pointer = "reference_outputs"
     return _header(title, source, version) + f"""
