@@ -101,40 +101,11 @@ def _variable_table(variables, role_of):
     return "\n".join(rows)
 
 
-def plant_functions_c(name, f0, f, xs, zs, args=("x", "z"), outs=("f0", "f")):
-    """A C function ``void name(const double *x, const double *z, double *f0, double *f)``.
-
-    The expressions are renamed to C identifiers and printed with ``sympy.ccode``
-    (C99) as they are: no simplification and no common-subexpression elimination,
-    which would change the floating-point operations (a traced function's
-    expression keeps its own operations; see :mod:`hgadapt.native.trace`).
-    """
-    import sympy as sp
-    rename = {s: sp.Symbol(f"hg_{args[0]}{i + 1}") for i, s in enumerate(xs)}
-    rename.update({s: sp.Symbol(f"hg_{args[1]}{i + 1}") for i, s in enumerate(zs)})
-    with sp.evaluate(False):
-        exprs = [sp.sympify(e, evaluate=False).xreplace(rename) for e in [f0] + list(f)]
-    subs, reduced = [], exprs
-    used = set()
-    for e in [e for _, e in subs] + reduced:
-        used |= {str(s) for s in e.free_symbols}
-    lines = [f"static void {name}(const double *{args[0]}, const double *{args[1]}, double *{outs[0]}, "
-             f"double *{outs[1]}) {{"]
-    for i, s in enumerate(xs):
-        if f"hg_{args[0]}{i + 1}" in used:
-            lines.append(f"    const double hg_{args[0]}{i + 1} = {args[0]}[{i}];")
-    for i, s in enumerate(zs):
-        if f"hg_{args[1]}{i + 1}" in used:
-            lines.append(f"    const double hg_{args[1]}{i + 1} = {args[1]}[{i}];")
-    lines.append(f"    (void){args[0]};")
-    lines.append(f"    (void){args[1]};")
-    for sym, e in subs:
-        lines.append(f"    const double {sym} = {sp.ccode(e, standard='C99')};")
-    lines.append(f"    *{outs[0]} = {sp.ccode(reduced[0], standard='C99')};")
-    for i, e in enumerate(reduced[1:]):
-        lines.append(f"    {outs[1]}[{i}] = {sp.ccode(e, standard='C99')};")
-    lines.append("}")
-    return "\n".join(lines)
+def plant_functions_c(name, f0, f, xs, zs):
+    """``static void name(const double *x, const double *z, double *f0, double *f)`` (:func:`c_function`)."""
+    return c_function(f"static void {name}(const double *x, const double *z, double *f0, double *f)",
+                      [(s, f"x[{i}]") for i, s in enumerate(xs)] + [(s, f"z[{i}]") for i, s in enumerate(zs)],
+                      [("*f0", f0)] + [(f"f[{i}]", e) for i, e in enumerate(f)])
 
 
 def c_function(signature, inputs, outputs):
