@@ -197,22 +197,8 @@ def generated_plant(*, guid, identifier, default_step, variables, plant, physica
         c_function("static void plant_initial_state(double y0, double *xi)", [(y0, "y0")],
                    [(f"xi[{i}]", e) for i, e in enumerate(init)]),
     ])
-    return _header(title, source, version) + f"""
-#include <math.h>
-#include <stddef.h>
-
-#include "hg_design.h"
-#include "hg_plant_fmu.h"
-
-const char HG_GUID[] = {c_string(guid)};
-const char HG_MODEL_IDENTIFIER[] = {c_string(identifier)};
-const double HG_DEFAULT_STEP = {c_double(default_step)};
-
-const hg_variable HG_VARIABLES[] = {{
-{_variable_table(variables, _plant_role(state_names, pnames))}
-}};
-const int HG_N_VARIABLES = {len(variables)};
-
+    return _preamble(title, source, version, "hg_plant_fmu.h", guid, identifier, default_step, variables,
+                     _plant_role(state_names, pnames)) + f"""
 {funcs}
 
 const hg_plant_design HG_PLANT_DESIGN = {{
@@ -263,24 +249,31 @@ def generated_reference(*, guid, identifier, default_step, variables, reference,
         funcs += ("\n/* y_r, y_r', ..., y_r^(n) of t: " + reference["expression"].replace("*/", "* /") + " */\n"
                  f"static void reference_outputs(double t, double *out) {{\n{body}\n}}\n")
         pointer = "reference_outputs"
+    return _preamble(title, source, version, "hg_reference_fmu.h", guid, identifier, default_step, variables,
+                     _reference_role) + f"""
+{funcs}
+const hg_reference_design HG_REFERENCE_DESIGN = {{ .kind = {kinds[reference["kind"]]}, .n = {n}, .outputs = {pointer} }};
+"""
+
+
+def _preamble(title, source, version, model_header, guid, identifier, default_step, variables, role_of):
+    """What every hg_generated.c begins with: the header comment, the includes, the GUID, the model
+    identifier, the default step and the variable table (hg_design.h)."""
     return _header(title, source, version) + f"""
 #include <math.h>
 #include <stddef.h>
 
 #include "hg_design.h"
-#include "hg_reference_fmu.h"
+#include "{model_header}"
 
 const char HG_GUID[] = {c_string(guid)};
 const char HG_MODEL_IDENTIFIER[] = {c_string(identifier)};
 const double HG_DEFAULT_STEP = {c_double(default_step)};
 
 const hg_variable HG_VARIABLES[] = {{
-{_variable_table(variables, _reference_role)}
+{_variable_table(variables, role_of)}
 }};
 const int HG_N_VARIABLES = {len(variables)};
-
-{funcs}
-const hg_reference_design HG_REFERENCE_DESIGN = {{ .kind = {kinds[reference["kind"]]}, .n = {n}, .outputs = {pointer} }};
 """
 
 
@@ -311,22 +304,8 @@ def generated_controller(*, guid, identifier, default_step, variables, design, o
     ball = omega.kind == "ball"
     gamma = ", ".join(_array(row) for row in design["Gamma"])
     g0 = design.get("g0")
-    text = _header(title, source, version) + f"""
-#include <math.h>
-#include <stddef.h>
-
-#include "hg_controller_fmu.h"
-#include "hg_design.h"
-
-const char HG_GUID[] = {c_string(guid)};
-const char HG_MODEL_IDENTIFIER[] = {c_string(identifier)};
-const double HG_DEFAULT_STEP = {c_double(default_step)};
-
-const hg_variable HG_VARIABLES[] = {{
-{_variable_table(variables, controller_role)}
-}};
-const int HG_N_VARIABLES = {len(variables)};
-
+    text = _preamble(title, source, version, "hg_controller_fmu.h", guid, identifier, default_step, variables,
+                     controller_role) + f"""
 /* f0(x, z) and f(x, z) of the input-output form, x = [y .. y^(n-1)], z = [u .. u^(m-1)] */
 {plant_functions_c("plant_functions", f0, f, xs, zs)}
 
