@@ -186,6 +186,20 @@ def _check_table(data, schema, where):
             raise HgadaptError(f"{where}: {key} = {data[key]!r} must be {_KINDS[kind]}")
 
 
+def _fmu_file(given, base, where):
+    """The path of a third-party FMU named in a config (relative to the config's folder), checked to be an FMU."""
+    import zipfile
+    full = os.path.join(base, given) if not os.path.isabs(given) else given
+    if not os.path.isfile(full):
+        raise HgadaptError(f"{where} path {given!r} does not exist ({full})")
+    try:
+        with zipfile.ZipFile(full) as zf:
+            zf.getinfo("modelDescription.xml")
+    except (zipfile.BadZipFile, KeyError, OSError):
+        raise HgadaptError(f"{where} path {given!r} is not an FMU (a zip archive with modelDescription.xml)") from None
+    return full
+
+
 def load_config(path):
     """A co-simulation CONFIG (TOML; read as data, never executed) as LoopSpec keywords.
 
@@ -195,7 +209,6 @@ def load_config(path):
     names a catalogue example only.
     """
     import tomllib
-    import zipfile
     try:
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
@@ -220,16 +233,7 @@ def load_config(path):
         if missing:
             raise HgadaptError(f"config {path}: [plant_fmu] needs {', '.join(missing)} "
                                "(the FMU file and its names for y and u)")
-        given = pf["path"]
-        pf["path"] = os.path.join(base, given) if not os.path.isabs(given) else given
-        if not os.path.isfile(pf["path"]):
-            raise HgadaptError(f"config {path}: [plant_fmu] path {given!r} does not exist ({pf['path']})")
-        try:
-            with zipfile.ZipFile(pf["path"]) as zf:
-                zf.getinfo("modelDescription.xml")
-        except (zipfile.BadZipFile, KeyError, OSError):
-            raise HgadaptError(f"config {path}: [plant_fmu] path {given!r} is not an FMU "
-                               "(a zip archive with modelDescription.xml)") from None
+        pf["path"] = _fmu_file(pf["path"], base, f"config {path}: [plant_fmu]")
     rf = data.get("reference_fmu")
     if rf is not None:
         _check_table(rf, REFERENCE_FMU_SCHEMA, f"config {path}: [reference_fmu]")
@@ -240,16 +244,7 @@ def load_config(path):
         if "reference" in data:
             raise HgadaptError(f"config {path}: give the third-party reference's parameters in "
                                "[reference_fmu] parameters, not [reference]")
-        given = rf["path"]
-        rf["path"] = os.path.join(base, given) if not os.path.isabs(given) else given
-        if not os.path.isfile(rf["path"]):
-            raise HgadaptError(f"config {path}: [reference_fmu] path {given!r} does not exist ({rf['path']})")
-        try:
-            with zipfile.ZipFile(rf["path"]) as zf:
-                zf.getinfo("modelDescription.xml")
-        except (zipfile.BadZipFile, KeyError, OSError):
-            raise HgadaptError(f"config {path}: [reference_fmu] path {given!r} is not an FMU "
-                               "(a zip archive with modelDescription.xml)") from None
+        rf["path"] = _fmu_file(rf["path"], base, f"config {path}: [reference_fmu]")
     return data
 
 

@@ -35,8 +35,8 @@ from ..targets import (KINDS, RUNTIMES, carried_code_id, code_id, current_code_i
                        native_generation_tool, resolve)
 
 __all__ = ["build", "build_target", "Prepared", "fmu_file_name", "resolve_runtime", "RUNTIMES", "NATIVE_KINDS",
-           "render_script", "SCRIPT_TEMPLATE", "KINDS", "default_step", "code_id", "current_code_id",
-           "carried_code_id", "native_generation_tool"]
+           "render_script", "SCRIPT_TEMPLATE", "validation_problems", "KINDS", "default_step", "code_id",
+           "current_code_id", "carried_code_id", "native_generation_tool"]
 
 _BASES = {"controller": "ControllerSlave", "plant": "PlantSlave", "reference": "ReferenceSlave"}
 _WHAT = {"controller": "Controller", "plant": "Plant", "reference": "Reference"}
@@ -194,6 +194,15 @@ def resolve_runtime(runtime):
     return runtime, None
 
 
+def validation_problems(path):
+    """``fmpy.validate_fmu``'s list of problems of the FMU at ``path``, or None when fmpy is not installed."""
+    try:
+        from fmpy.validation import validate_fmu
+    except ImportError:
+        return None
+    return validate_fmu(str(path))
+
+
 def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True, runtime="python",
                  platforms=("linux64",)):
     """Build the FMUs of one target.
@@ -271,16 +280,8 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
                 path = FmuBuilder.build_FMU(script, dest=dest, project_files=project)
             except Exception as exc:
                 raise HgadaptError(f"building {dest} failed: {type(exc).__name__}: {exc}") from exc
-        problems = None
-        if validate:
-            try:
-                from fmpy.validation import validate_fmu
-            except ImportError:
-                problems = None
-            else:
-                problems = validate_fmu(str(path))
         results.append({"path": str(path), "kind": kind, "model_identifier": prep.class_name(kind),
-                        "problems": problems, "runtime": "python"})
+                        "problems": validation_problems(path) if validate else None, "runtime": "python"})
     return results
 
 

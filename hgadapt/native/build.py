@@ -266,14 +266,8 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
         finally:
             if partial.exists():
                 partial.unlink()
-    problems = None
-    if validate:
-        try:
-            from fmpy.validation import validate_fmu
-        except ImportError:
-            problems = None
-        else:
-            problems = validate_fmu(str(dest))
-    return {"path": str(dest), "kind": kind, "model_identifier": identifier, "problems": problems,
+    from ..fmu.build import validation_problems
+    return {"path": str(dest), "kind": kind, "model_identifier": identifier,
+            "problems": validation_problems(dest) if validate else None,
             "runtime": "native", "platforms": list(platforms), "compiler": cc.name, "guid": guid,
             "binaries": binaries}
