@@ -91,6 +91,7 @@ def bare_calls(spec):
 
     import hgadapt.cosim.closed_loop as cl
     from hgadapt.cosim.closed_loop import run_loop
+    from hgadapt.cosim.provision import FMUPool
     made = {}
 
     class Keep(cl.Master):
@@ -100,7 +101,7 @@ def bare_calls(spec):
 
     saved, cl.Master = cl.Master, Keep
     try:
-        run_loop(spec, cl.FMUPool())          # the plan of that loop, on FMU instances nobody else uses
+        run_loop(spec, FMUPool())          # the plan of that loop, on FMU instances nobody else uses
     finally:
         cl.Master = saved
     m = made["m"]
@@ -144,7 +145,9 @@ def main(argv=None):
     from cheap_c_fmu import cheap_loop_fmus
 
     import hgadapt.cosim.master as current
-    from hgadapt.cosim.closed_loop import FMUPool, LoopSpec, ensure_fmus, run_loop
+    from hgadapt.cosim.closed_loop import run_loop
+    from hgadapt.cosim.loop_spec import LoopSpec
+    from hgadapt.cosim.provision import FMUPool, ensure_fmus
     from hgadapt.cosim.sweep import SweepSpec, parse_axis, sweep
 
     tmp = tempfile.mkdtemp(prefix="hgadapt_bench_cosim_")

@@ -46,7 +46,9 @@ def slope(run, short=3.0, long=12.0, repeats=3):
 
 
 def loop_cost(fmu_dir, runtime):
-    from hgadapt.cosim.closed_loop import FMUPool, LoopSpec, run_loop
+    from hgadapt.cosim.closed_loop import run_loop
+    from hgadapt.cosim.loop_spec import LoopSpec
+    from hgadapt.cosim.provision import FMUPool
     pool = FMUPool()
 
     def run(stop):

@@ -2,18 +2,20 @@
 
 A result file is written to a temporary file in the same folder, then renamed
 over the target (``os.replace``), so a reader (or a crash) sees the old file or
-the new one, never half of one.
+the new one, never half of one.  JSON is strict (RFC 8259): a value that is not
+a finite number (NaN, inf) is written as ``null``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 
 from .errors import HgadaptError
 
-__all__ = ["atomic_path", "write_json", "out_dir", "out_file"]
+__all__ = ["atomic_path", "write_json", "write_text", "strict_json", "out_dir", "out_file"]
 
 
 @contextlib.contextmanager
@@ -30,11 +32,35 @@ def atomic_path(path):
             os.remove(tmp)
 
 
-def write_json(path, data, **kw):
-    """``json.dump`` to ``path``, atomically."""
+def strict_json(v):
+    """A copy of ``v`` in which every non-finite float (NaN, inf, numpy's too) is None."""
+    if isinstance(v, float) or type(v).__name__ in ("float64", "float32"):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: strict_json(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [strict_json(x) for x in v]
+    return v
+
+
+def _default(v):
+    """Numbers numpy hands out, as plain JSON; anything else as its text."""
+    if hasattr(v, "tolist"):
+        return strict_json(v.tolist())
+    return str(v)
+
+
+def write_json(path, data, default=_default):
+    """Strict JSON (non-finite numbers as ``null``) to ``path``, atomically, indented, newline-terminated."""
+    text = json.dumps(strict_json(data), indent=2, default=default, allow_nan=False)
+    write_text(path, text + "\n")
+
+
+def write_text(path, text):
+    """``text`` to the file ``path``, atomically."""
     with atomic_path(path) as tmp:
-        with open(tmp, "w") as fh:
-            json.dump(data, fh, indent=2, **kw)
+        with open(tmp, "w", newline="") as fh:
+            fh.write(text)
 
 
 def out_dir(path, option="--out"):

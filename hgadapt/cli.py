@@ -50,13 +50,8 @@ def cmd_design(args):
     if args.epsilon is not None:
         _positive(args.epsilon, "--epsilon")
     ex = load_example(args.target)
-    from .reference import outside_reference_set
-    # The saturation levels hold over the design's reference set: a reference leaving it is refused.
-    outside = outside_reference_set(ex.reference, ex.design_defaults.get("reference"))
-    if outside:
-        raise HgadaptError("the reference leaves the design's reference set (design_defaults['reference']), "
-                           "for which the saturation levels are computed:\n  " + "\n  ".join(outside)
-                           + "\n  widen the set, e.g. reference=<your reference>.bounds()")
+    from .reference import require_reference_set
+    require_reference_set(ex)
     overrides = {}
     if args.epsilon is not None:
         overrides["epsilon"] = args.epsilon
@@ -87,8 +82,7 @@ def cmd_design(args):
     if rep["comparison"]:
         print(f"  literature: {rep['comparison']}")
     out = args.out or f"design_{ex.name}.json"
-    with atomic_path(out) as tmp:
-        d.to_json(tmp)
+    d.to_json(out)
     print(f"wrote {out}")
     return 0
 
@@ -250,7 +244,7 @@ def load_config(path):
 
 def _check_cosim(kw, origin):
     """Refuse bad values before anything runs; ``origin[key]`` is how the user named it (--T or T in FILE)."""
-    from .cosim.closed_loop import check_times
+    from .cosim.loop_spec import check_times
     from .observer import METHODS
     name = lambda key: origin.get(key, key)  # noqa: E731
     if kw.get("fmu_dir"):
@@ -305,7 +299,9 @@ class _Progress:
 def cmd_cosim(args):
     import time
 
-    from .cosim.closed_loop import LoopSpec, run_loop, spec_metrics
+    from .cosim.closed_loop import run_loop
+    from .cosim.loop_spec import LoopSpec
+    from .cosim.metrics import spec_metrics
     origin = {}
     if args.target.endswith(".toml"):
         kw = load_config(args.target)
@@ -346,13 +342,12 @@ def cmd_cosim(args):
     # A failed run never replaces a good one: its files carry the suffix _failed.
     tag = "_failed" if run.failed else ""
     csv_name, summary_name = f"cosim{tag}.csv", f"summary{tag}.json"
-    with atomic_path(os.path.join(out, csv_name)) as tmp:
-        res.to_csv(tmp)
+    res.to_csv(os.path.join(out, csv_name))
     metrics = spec_metrics(spec, res, info, min(5.0, info["stop"] / 3))
     summary = {"status": status, "spec": spec.to_dict(), "T": info["T"], "stop": info["stop"], "note": info["note"],
                "wall_s": wall, "us_per_step": wall / max(run.report["steps"], 1) * 1e6, "metrics": metrics,
                "report": run.report, "fmus": info["paths"]}
-    write_json(os.path.join(out, summary_name), summary, default=str)
+    write_json(os.path.join(out, summary_name), summary)
     pngs = "PNGs"
     try:
         if len(res):
@@ -418,7 +413,7 @@ def cmd_sweep(args):
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
     out_dir(args.fmus, "--fmus")
-    from .cosim.closed_loop import check_times
+    from .cosim.loop_spec import check_times
     from .cosim.sweep import plan_runs
     notes = []
     for T in sorted({r["T"] for r in plan_runs(spec)}):

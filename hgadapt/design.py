@@ -165,8 +165,8 @@ class Design(PlantSizes):
     def to_json(self, path=None):
         text = json.dumps(self.report(), indent=2)
         if path is not None:
-            with open(path, "w") as fh:
-                fh.write(text + "\n")
+            from ._files import write_text
+            write_text(path, text + "\n")
         return text
 
 

@@ -24,7 +24,7 @@ from .errors import DesignError
 from .sets import Box
 
 __all__ = ["Sinusoid", "ReferenceModel", "SquareWave", "ExpressionReference", "math_functions",
-           "outside_reference_set"]
+           "outside_reference_set", "require_reference_set"]
 
 
 class Sinusoid:
@@ -364,3 +364,22 @@ def outside_reference_set(reference, box):
             out.append(f"{what} spans [{a:.6g}, {b:.6g}] over t in [{reference.window[0]:g}, "
                        f"{reference.window[1]:g}] s, outside the design's reference set [{lo:.6g}, {hi:.6g}]")
     return out
+
+
+def require_reference_set(example):
+    """Refuse an example whose reference leaves its design's reference set.
+
+    The saturation levels hold over the design's reference set
+    (``design_defaults['reference']``); a reference outside it would let the
+    saturation act inside the domain of interest.
+
+    Raises
+    ------
+    DesignError
+        Naming each derivative that leaves the set, its span and the set's.
+    """
+    outside = outside_reference_set(example.reference, example.design_defaults.get("reference"))
+    if outside:
+        raise DesignError("the reference leaves the design's reference set (design_defaults['reference']), "
+                          "for which the saturation levels are computed:\n  " + "\n  ".join(outside)
+                          + "\n  widen the set, e.g. reference=<your reference>.bounds()")

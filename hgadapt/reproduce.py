@@ -24,12 +24,12 @@ and the results so that tests can inspect them.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
 import numpy as np
 
+from ._files import atomic_path, write_json
 from .examples import get_example
 from .simulate import consistent_q0, simulate
 
@@ -191,7 +191,8 @@ def _figures(results, out):
         axes[-1, 0].set_xlabel("time (s)")
         fig.suptitle(title)
         fig.tight_layout()
-        fig.savefig(os.path.join(out, name), dpi=110)
+        with atomic_path(os.path.join(out, name)) as tmp:
+            fig.savefig(tmp, dpi=110)
         plt.close(fig)
 
 
@@ -213,6 +214,5 @@ def reproduce(out="results", figures=True):
     if figures:
         _figures(results, out)
     metrics["seconds"]["total"] = time.perf_counter() - t0
-    with open(os.path.join(out, "metrics.json"), "w") as fh:
-        json.dump(metrics, fh, indent=2)
+    write_json(os.path.join(out, "metrics.json"), metrics)
     return metrics, results

@@ -8,7 +8,6 @@ results can be compared with the same tools.
 from __future__ import annotations
 
 import csv
-import json
 
 import numpy as np
 
@@ -75,16 +74,18 @@ class Result:
         return float(np.interp(t, self.time, self.data[name].astype(float)))
 
     def to_csv(self, path):
-        """Write a CSV with a header row of field names (booleans as 0/1)."""
-        with open(path, "w", newline="") as fh:
+        """Write a CSV with a header row of field names (booleans as 0/1), atomically."""
+        from ._files import atomic_path
+        with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.names)
             for row in self.data:
                 w.writerow([repr(float(v)) if not isinstance(v, (bool, np.bool_)) else int(v) for v in row])
 
     def to_json_meta(self, path):
-        with open(path, "w") as fh:
-            json.dump(self.meta, fh, indent=2, default=str)
+        """Write the metadata as strict JSON, atomically (see :func:`hgadapt._files.write_json`)."""
+        from ._files import write_json
+        write_json(path, self.meta)
 
     def plot(self, signals=None, path=None, t_range=None, title=None):
         """Plot signals against time, one axis per signal (or per group).
@@ -123,6 +124,8 @@ class Result:
             fig.suptitle(title)
         fig.tight_layout()
         if path is not None:
-            fig.savefig(path, dpi=110)
+            from ._files import atomic_path
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, dpi=110)
             plt.close(fig)
         return fig

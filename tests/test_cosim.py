@@ -6,7 +6,9 @@ import os
 import numpy as np
 import pytest
 
-from hgadapt.cosim.closed_loop import LoopSpec, loop_metrics, run_loop
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
+from hgadapt.cosim.metrics import loop_metrics
 from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.cosim.master import AlgebraicLoopError, Connection, Master
 from hgadapt.physical import rk4_step

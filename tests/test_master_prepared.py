@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import hgadapt.cosim.closed_loop as closed_loop
-from hgadapt.cosim.closed_loop import LoopSpec, run_loop
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
 from hgadapt.cosim.fmu import FMUInstance, PreparedCall, message_count
 from hgadapt.cosim.master import Connection, Master
 from hgadapt.errors import HgadaptError

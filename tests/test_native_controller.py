@@ -672,9 +672,10 @@ def test_closed_loop_native_equals_python(loop_dir, key, monkeypatch):
     the reference have one too, so NATIVE_KINDS is narrowed to the controller here:
     the loops differ only in the controller, the thing under test.
     """
-    import hgadapt.cosim.closed_loop as closed_loop
-    from hgadapt.cosim.closed_loop import LoopSpec, run_loop
-    monkeypatch.setattr(closed_loop, "NATIVE_KINDS", ("controller",))     # where ensure_fmus reads it
+    import hgadapt.cosim.provision as provision
+    from hgadapt.cosim.closed_loop import run_loop
+    from hgadapt.cosim.loop_spec import LoopSpec
+    monkeypatch.setattr(provision, "NATIVE_KINDS", ("controller",))     # where ensure_fmus reads it
     runs = {}
     for runtime in ("python", "native"):
         t0 = time.perf_counter()

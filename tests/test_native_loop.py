@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
 
-from hgadapt.cosim.closed_loop import LoopSpec, run_loop
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
 from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.cosim.sweep import SweepSpec, sweep
 

@@ -10,7 +10,8 @@ import pytest
 
 from hgadapt import Box
 from hgadapt.cli import load_example, main
-from hgadapt.cosim.closed_loop import LoopSpec, run_loop
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
 from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.errors import DesignError, HgadaptError
 from hgadapt.reference import ExpressionReference, math_functions, outside_reference_set
@@ -78,6 +79,18 @@ def test_design_refuses_a_reference_outside_its_reference_set(tmp_path, capsys):
     assert "y_r spans [-0.799" in err and "outside the design's reference set [-0.5, 0.5]" in err
     assert "y_r^(1)" not in err and "y_r^(2)" not in err
     assert not (tmp_path / "n.json").exists()
+
+
+def test_build_refuses_a_reference_outside_its_reference_set_and_writes_no_fmu(tmp_path, capsys):
+    narrow = tmp_path / "narrow.py"
+    narrow.write_text(open(TWO_TONE).read().replace("reference=reference.bounds()",
+                                                    "reference=Box.symmetric([0.5, 1.5, 2.5])"))
+    out = tmp_path / "fmus"
+    for runtime in ("python", "native"):
+        assert main(["build", str(narrow), "--runtime", runtime, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "the reference leaves the design's reference set" in err and "y_r spans [-0.799" in err
+    assert not out.exists() or os.listdir(out) == []
 
 
 @pytest.fixture(scope="module")

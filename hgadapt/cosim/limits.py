@@ -18,7 +18,7 @@ Order of work (:func:`limits`):
      around r* (forward Euler: r* x 0.65, 0.75, .., 1.35, so r* lies half a step
      from a grid point; the others: r* x 1.35, 2, 3); the observer starts at
      e_hat(0) = 0, runs of ``stop_limit`` (at least 3000 samples).  A run is *stable* when it did not fail, did not
-     diverge (:func:`~hgadapt.cosim.closed_loop.loop_metrics`), its rms tracking
+     diverge (:func:`~hgadapt.cosim.metrics.loop_metrics`), its rms tracking
      error is within 10x the best of its row and the largest |e_hat_n| after the
      transient within 100x the row's smallest (an observer that blows up while the
      saturation holds the plant is caught by the last).  The observed limit is the largest
@@ -99,6 +99,7 @@ import os
 import time
 
 from .. import limits as L
+from .._files import atomic_path, write_json, write_text
 from ..errors import HgadaptError
 
 __all__ = ["LimitsSpec", "limits", "measure", "run_job", "format_report", "plot_report", "FE_FACTORS",
@@ -141,7 +142,7 @@ class LimitsSpec:
     workers : int
     seed : int
     runtime : {"python", "native"}
-        Which FMUs the ``fmu`` backend runs (see :class:`~hgadapt.cosim.closed_loop.LoopSpec`).
+        Which FMUs the ``fmu`` backend runs (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
     """
 
     def __init__(self, target="example3", T=(1e-3,), methods=("forward_euler", "backward_euler", "bilinear", "zoh"),
@@ -200,7 +201,7 @@ _DESIGNS = {}
 
 def _example(target):
     if isinstance(target, str):
-        from .closed_loop import example_of
+        from ..targets import example_of
         return example_of(target)
     return target
 
@@ -224,7 +225,7 @@ def run_job(job):
     """
     import numpy as np
 
-    from .closed_loop import loop_metrics
+    from .metrics import loop_metrics
     t0 = time.perf_counter()
     out = dict(job)
     out.update({"failed": False, "error": "", "diverged": True, "rms_e": None, "est_rms": None, "peaks": None,
@@ -234,7 +235,9 @@ def run_job(job):
         n = ex.plant.n
         if job["backend"] == "fmu":
             global _POOL
-            from .closed_loop import FMUPool, LoopSpec, run_loop
+            from .closed_loop import run_loop
+            from .loop_spec import LoopSpec
+            from .provision import FMUPool
             if _POOL is None:
                 _POOL = FMUPool()
             spec = LoopSpec(target=job["target"], fmu_dir=job["fmu_dir"], epsilon=job["epsilon"], T=job["T"],
@@ -473,7 +476,7 @@ def limits(spec, out=None, parts=("limit", "peaking", "noise"), echo=None):
     t0 = time.perf_counter()
     ex = _example(spec.target)
     if spec.backend == "fmu":
-        from .closed_loop import ensure_fmus
+        from .provision import ensure_fmus
         ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)
     d = _design(spec.target, spec.design) if spec.backend == "inprocess" else None
     alpha = list(d.alpha) if d is not None else list(ex.design_defaults.get("alpha") or _alpha(ex))
@@ -497,32 +500,13 @@ def limits(spec, out=None, parts=("limit", "peaking", "noise"), echo=None):
                         "wall_s": round(time.perf_counter() - t0, 3)}
     if out:
         os.makedirs(out, exist_ok=True)
-        with open(os.path.join(out, "limits.json"), "w") as fh:
-            json.dump(_finite(report), fh, indent=2, default=_json_default, allow_nan=False)
-        with open(os.path.join(out, "limits.txt"), "w") as fh:
-            fh.write(format_report(report) + "\n")
+        write_json(os.path.join(out, "limits.json"), report)
+        write_text(os.path.join(out, "limits.txt"), format_report(report) + "\n")
         try:
             plot_report(report, os.path.join(out, "limits.png"))
         except ImportError:
             pass
     return report
-
-
-def _finite(v):
-    """A copy with every non-finite float replaced by None (strict JSON)."""
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite(x) for x in v]
-    return v
-
-
-def _json_default(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return str(v)
 
 
 def _f(v, spec=".4g"):
@@ -660,6 +644,7 @@ def plot_report(rep, path):
     fig.suptitle(f"hgadapt limits {rep['target']}: " + ("all predictions agree" if rep.get("agree") else
                                                         "some predictions DISAGREE"), fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
     return path

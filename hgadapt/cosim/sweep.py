@@ -1,6 +1,6 @@
 """Sweeps of the closed-loop co-simulation over epsilon x T (and more): where the sampled implementation works.
 
-Each run is one :class:`~hgadapt.cosim.closed_loop.LoopSpec` through the FMUs.
+Each run is one :class:`~hgadapt.cosim.loop_spec.LoopSpec` through the FMUs.
 Axes: epsilon; the sampling period T, or alpha = T / epsilon (Dabroom and
 Khalil's policy T = alpha epsilon); observer discretization; measurement noise
 (seeded); computation delay; initial output y0; plant parameters.
@@ -12,7 +12,7 @@ Outputs in the sweep folder:
     did and resumes without redoing it): ``run_id``, the axis values (``epsilon``,
     ``T``, ``alpha``, ``method``, ``noise``, ``delay``, ``y0``, ``param_<name>``),
     ``status`` (ok or failed), ``error``, the metrics of
-    :func:`~hgadapt.cosim.closed_loop.loop_metrics` and ``wall_s``.
+    :func:`~hgadapt.cosim.metrics.loop_metrics` and ``wall_s``.
     The file is hgadapt's alone: a folder holds one sweep, described by ``sweep.json``.
 ``sweep.json``
     The specification of the sweep and the CSV header.  Running a sweep into a folder
@@ -109,7 +109,7 @@ __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summariz
 #: The default pass metric: rms_e less the rms_e of the state-feedback benchmark over the same window
 #: (see the module docstring for when to use rms_e or sf_distance_y instead).
 DEFAULT_METRIC = "rms_e_excess"
-#: Metrics the sweep adds to those of :func:`~hgadapt.cosim.closed_loop.loop_metrics` (see :func:`benchmark_metrics`).
+#: Metrics the sweep adds to those of :func:`~hgadapt.cosim.metrics.loop_metrics` (see :func:`benchmark_metrics`).
 EXTRA_METRICS = ("rms_e_sf", "rms_e_excess", "sf_rms_distance_y")
 
 
@@ -159,12 +159,12 @@ class SweepSpec:
     seed : int
     fmu_dir : str
     observer_start : {"zero", "consistent"}
-        See :class:`~hgadapt.cosim.closed_loop.LoopSpec`.
+        See :class:`~hgadapt.cosim.loop_spec.LoopSpec`.
     max_saturated : float
         The criterion also needs ``saturated_fraction`` (v saturated after the
         transient) <= this (default 0.01).
     runtime : {"python", "native"}
-        Which FMUs the runs use (see :class:`~hgadapt.cosim.closed_loop.LoopSpec`).
+        Which FMUs the runs use (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
     """
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
@@ -226,7 +226,7 @@ CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay"
 
 
 def _metric_keys():
-    from .closed_loop import METRIC_KEYS
+    from .metrics import METRIC_KEYS
     return list(METRIC_KEYS) + list(EXTRA_METRICS)
 
 
@@ -290,7 +290,10 @@ _POOL = None
 def run_one(run, common):
     """Run one grid point in this process; returns its CSV row (never raises)."""
     global _POOL
-    from .closed_loop import FMUPool, LoopSpec, run_loop, spec_metrics
+    from .closed_loop import run_loop
+    from .loop_spec import LoopSpec
+    from .metrics import spec_metrics
+    from .provision import FMUPool
     t_start = time.perf_counter()
     row = _row_head(run)
     try:
@@ -302,7 +305,7 @@ def run_one(run, common):
                         observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime", "python"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
-        from .closed_loop import state_feedback_solution
+        from .metrics import state_feedback_solution
         row.update(benchmark_metrics(res.result, state_feedback_solution(spec.target, spec.y0, spec.plant,
                                                                          info["stop"]), common["transient"]))
         row["status"] = "failed" if res.failed else "ok"
@@ -454,7 +457,7 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
         same call resumes.
     """
     from .._files import write_json
-    from .closed_loop import ensure_fmus
+    from .provision import ensure_fmus
     os.makedirs(out, exist_ok=True)
     runs = plan_runs(spec)
     fields = CSV_FIELDS(sorted(spec.params))
@@ -610,7 +613,7 @@ def _group_key(row, names):
 def summarize(rows, spec):
     """Windows of epsilon and largest T that meet the tolerance (see the module docstring for the keys)."""
     from ..observer import forward_euler_limit
-    from .closed_loop import example_of
+    from ..targets import example_of
     ex = example_of(spec.target)
     alpha_star = forward_euler_limit(ex.design_defaults.get("alpha") or [float(math.comb(ex.plant.n, i))
                                                                         for i in range(1, ex.plant.n + 1)])
@@ -785,7 +788,7 @@ def _shown(metric):
 def predicted_vs_measured(rows, spec):
     """``predicted`` and ``measured`` for summary.json (keys in the module docstring)."""
     from .. import limits as L
-    from .closed_loop import example_of
+    from ..targets import example_of
     ex = example_of(spec.target)
     n = ex.plant.n
     alpha = ex.design_defaults.get("alpha") or [float(math.comb(n, i)) for i in range(1, n + 1)]
@@ -839,7 +842,7 @@ def error_vs_epsilon(rows, spec, out, summary=None):
     import numpy as np
 
     from .. import limits as L
-    from .closed_loop import example_of
+    from ..targets import example_of
     n = example_of(spec.target).plant.n
     metric = _shown(spec.metric)
     col, panels = _panels(rows, spec)

@@ -122,7 +122,10 @@ class Prepared:
         from ..design_data import DesignData
         from ..observer import forward_euler_limit
 
+        from ..reference import require_reference_set
+
         ex, name, source, user_file = resolve(target)
+        require_reference_set(ex)       # the FMU's saturation levels hold over that set only
         self.example, self.source, self.user_file = ex, source, user_file
         self.name = name
         design = ex.design(**(design_overrides or {}))

@@ -262,7 +262,7 @@ def test_cosim_shows_progress_on_a_terminal_only(fmu_dir, tmp_path, capsys, monk
 
 
 def test_state_feedback_benchmark_is_bounded_in_time(monkeypatch):
-    import hgadapt.cosim.closed_loop as cl
+    import hgadapt.cosim.metrics as cl
     t0 = time.monotonic()
     assert cl.state_feedback_solution("example3", 1e308, {}, 10.0, time_limit=1.0) is None   # hung before
     assert time.monotonic() - t0 < 15
@@ -371,7 +371,7 @@ def test_summary_counts_failed_and_diverged_runs_separately():
 def test_saturated_limit_cycle_is_diverged_and_saturation_fails_the_criterion():
     import numpy as np
 
-    from hgadapt.cosim.closed_loop import loop_metrics
+    from hgadapt.cosim.metrics import loop_metrics
     from hgadapt.result import Result
     t = np.arange(0, 10, 1e-2)
     cols = {"time": t, "y": 0.5 * np.sin(t), "yr": np.zeros_like(t), "e": 0.5 * np.sin(t), "u": np.ones_like(t),

@@ -80,7 +80,8 @@ def test_rule8_plain_simulate_fmu_at_its_default_output_interval_is_refused_not_
 
 
 def test_rule8_the_sweeps_loop_allows_the_unstable_observer(ex3):
-    from hgadapt.cosim.closed_loop import LoopSpec, _controller_params
+    from hgadapt.cosim.closed_loop import _controller_params
+    from hgadapt.cosim.loop_spec import LoopSpec
     assert _controller_params(LoopSpec(target="example3"), 3)["allow_unstable_observer"] is True
 
 
