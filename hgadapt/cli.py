@@ -518,7 +518,7 @@ def cmd_limits(args):
     from .cosim.limits import LimitsSpec, format_report, limits
     from .cosim.sweep import parse_axis
     noise = None if args.noise in (None, "auto") else parse_axis(args.noise, name="noise")
-    spec = LimitsSpec(args.target, T=parse_axis(args.T, name="T"), methods=parse_axis(args.method, str, "method"),
+    spec = LimitsSpec(args.target, T=parse_axis(args.T, name="T") if args.T else None, methods=parse_axis(args.method, str, "method"),
                       noise=noise, ratio=args.ratio,
                       noise_eps=parse_axis(args.epsilon, name="epsilon") if args.epsilon else None,
                       workers=args.workers, fmu_dir=args.fmus, seed=args.seed, runtime=_runtime(args.runtime))
@@ -614,13 +614,15 @@ def build_parser():
     lm = sub.add_parser("limits", help="a design's epsilon limits: predicted, then measured by a small sweep "
                         "(needs hgadapt[cosim])")
     lm.add_argument("target", nargs="?", default="example3", help="design (default example3)")
-    lm.add_argument("--T", default="1e-3", help="sampling periods of the limit rows, AXIS (default 1e-3)")
+    lm.add_argument("--T", help="sampling periods of the limit rows, AXIS (default 0.1 eps_d, eps_d the "
+                    "design's epsilon: 1e-3 for Example 3)")
     lm.add_argument("--noise", default="auto", help="noise levels, AXIS, or auto (default: placed from the "
                     "prediction so that eps* falls inside the epsilon grid)")
     lm.add_argument("--method", default="forward_euler,backward_euler,bilinear,zoh",
                     help="observer discretizations whose limit is measured (default all four)")
     lm.add_argument("--ratio", type=float, help="T / epsilon of the noise sweep (default r*/2)")
-    lm.add_argument("--epsilon", help="epsilon grid of the noise sweep, AXIS (default 0.005:0.2:8)")
+    lm.add_argument("--epsilon", help="epsilon grid of the noise sweep, AXIS (default 0.5 eps_d:20 eps_d:8, "
+                    "0.005:0.2:8 for Example 3)")
     lm.add_argument("--seed", type=int, default=0, help="noise seed")
     lm.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
     lm.add_argument("--fmus", default="build", help="FMU folder (default build/)")

@@ -190,7 +190,11 @@ def _matrix(name, value, size, diag_from_scalar=True):
     return arr
 
 
-def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=0.01,
+DEFAULT_EPSILON = 0.01
+"""The observer's epsilon when neither the caller nor the example gives one."""
+
+
+def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=DEFAULT_EPSILON,
            E0, c4=None, c3=None, Z=None, reference, S=None, S_i=None,
            margin=DEFAULT_MARGIN, adapt=None, theta_hat0=None, search=True,
            cover_points=4096, comparison=None):

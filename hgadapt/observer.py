@@ -91,11 +91,40 @@ def forward_euler_limit(alpha):
 
     For lambda = -a + j b (a > 0), |1 + r lambda|^2 < 1 iff r < 2 a / |lambda|^2.
     Example 2 (s^2 + s + 1): 1.  Example 3 (s^3 + 2 s^2 + 4 s + 3): 1/3.
+    Binomial alpha ((s + 1)^n): 2 for every n.
+
+    A root of multiplicity k is computed only to about u^(1/k) (u the unit
+    roundoff: 1.2e-4 for the quadruple root of (s + 1)^4), but the mean of its k
+    computed copies is accurate to about u; so eigenvalues that lie within that
+    distance of each other are replaced by their mean before the formula.
     """
     import numpy as np
     A, _ = companion(alpha)
-    lam = np.linalg.eigvals(A)
+    lam = _merge_clusters(np.linalg.eigvals(A))
     return float(np.min(-2.0 * lam.real / np.abs(lam) ** 2))
+
+
+def _merge_clusters(lam):
+    """Eigenvalues with each cluster of k within 4 u^(1/k) |lambda| of its mean replaced by that mean."""
+    import numpy as np
+    lam = np.asarray(lam, dtype=complex)
+    u = np.finfo(float).eps
+    out, left = [], list(lam)
+    while left:
+        z = left.pop(0)
+        group = [z]
+        for k in range(len(left) + 1, 0, -1):       # the largest cluster around z that fits its own radius
+            near = sorted(left, key=lambda w: abs(w - z))[:k - 1]
+            cand = [z] + near
+            mean = np.mean(cand)
+            if all(abs(w - mean) <= 4.0 * u ** (1.0 / len(cand)) * max(abs(mean), 1.0) for w in cand):
+                group = cand
+                break
+        for w in group[1:]:
+            left.remove(w)
+        mean = np.mean(group)
+        out += [mean] * len(group)
+    return np.array(out)
 
 
 class ObserverDiscretization:

@@ -97,6 +97,31 @@ def measured(request):
     return request.param, CL.limits(spec)
 
 
+def test_default_grids_scale_with_the_designs_epsilon():
+    """Example 3 (eps_d = 0.01) keeps the grids the page quotes; Example 1 (eps_d = 0.001) gets them ten times
+    smaller, so its limit rows are not at a T ten times its own FMUs' step."""
+    s3 = CL.LimitsSpec("example3", backend="inprocess")
+    assert s3.T == [1e-3] and s3.noise_eps[0] == 0.005 and s3.noise_eps[-1] == 0.2
+    assert s3.peaking_eps[0] == 0.005 and s3.peaking_eps[-1] == 0.05
+    s1 = CL.LimitsSpec("example1", backend="inprocess")
+    assert s1.T == [1e-4] and s1.noise_eps[0] == 0.0005 and s1.noise_eps[-1] == 0.02
+    assert CL.LimitsSpec("example3", backend="inprocess", design={"epsilon": 0.02}).T == [2e-3]
+    assert CL.LimitsSpec("example1", T=[5e-4], backend="inprocess").T == [5e-4]
+
+
+def test_example1_forward_euler_limit_is_measured_where_predicted():
+    """Example 1 (n = 4, r* = 2): its limit row at T = 0.1 eps_d, the observer started at the true error,
+    is stable below r* and unstable above it (with the observer started at zero the peaking kick, which
+    its saturation levels of order 1e9 let through to u, failed every run of the row)."""
+    spec = CL.LimitsSpec("example1", backend="inprocess", methods=["forward_euler"])
+    rep = CL.limits(spec, parts=("limit",))
+    row = rep["measured"]["limit"]["forward_euler"]["rows"]["0.0001"]
+    assert rep["predicted"]["forward_euler_r_star"] == pytest.approx(2.0, rel=1e-9)
+    stable = dict(zip(row["ratios"], row["stable"]))
+    assert all(v for r, v in stable.items() if r < 1.8) and not any(v for r, v in stable.items() if r > 2.0)
+    assert [v for v in rep["verdicts"] if v["prediction"].startswith("forward_euler")][0]["agree"]
+
+
 def test_noise_optimal_epsilon_scales_like_noise_to_the_one_over_n(measured):
     name, rep = measured
     n = rep["n"]

@@ -64,3 +64,27 @@ def test_discrete_steps_approach_continuous_observer():
     q = [0.3, -0.2, 0.1]
     dq = observer_rhs(ALPHA, 0.01, q, 0.5)
     assert ob.step(q, 0.0, 0.5) == pytest.approx([a + 1e-4 * b for a, b in zip(q, dq)])
+
+
+@pytest.mark.parametrize("n", range(1, 9))
+def test_forward_euler_limit_of_binomial_alpha_is_two_to_machine_precision(n):
+    """(s + 1)^n has one root of multiplicity n, which eigvals finds only to about u^(1/n) (r* was
+    1.9997 for n = 4); the limit |1 - r| < 1 is r* = 2 exactly, and discrete poles 1 - r at r* +- 1e-9
+    sit inside and outside the unit circle."""
+    import numpy as np
+
+    from hgadapt.observer import binomial_alpha, companion, forward_euler_limit
+    r = forward_euler_limit(binomial_alpha(n))
+    assert r == pytest.approx(2.0, rel=1e-13)
+    A, _ = companion(binomial_alpha(n))
+    assert max(abs(np.poly(A)[1:] - np.poly([-1.0] * n)[1:])) < 1e-12
+
+
+@pytest.mark.parametrize("roots", [[-1.0, -1.01], [-1.0, -1.001, -1.002], [-0.999, -1.001], [-1 + 2j, -1 - 2j, -3.0]])
+def test_forward_euler_limit_of_close_but_distinct_roots_is_not_merged(roots):
+    import numpy as np
+
+    from hgadapt.observer import forward_euler_limit
+    lam = np.array(roots, dtype=complex)
+    exact = float(np.min(-2.0 * lam.real / np.abs(lam) ** 2))
+    assert forward_euler_limit(np.real(np.poly(lam))[1:]) == pytest.approx(exact, rel=1e-8)

@@ -16,8 +16,10 @@ Order of work (:func:`limits`):
 
    - *limit*: for each T of ``T`` and each method, eps = T / r over a grid of r
      around r* (forward Euler: r* x 0.65, 0.75, .., 1.35, so r* lies half a step
-     from a grid point; the others: r* x 1.35, 2, 3); the observer starts at
-     e_hat(0) = 0, runs of ``stop_limit`` (at least 3000 samples).  A run is *stable* when it did not fail, did not
+     from a grid point; the others: r* x 1.35, 2, 3); the observer starts at the
+     true initial error (so no peaking kick, which would measure the design's
+     saturation levels instead of the discretization), runs of ``stop_limit`` (at
+     least 3000 samples).  A run is *stable* when it did not fail, did not
      diverge (:func:`~hgadapt.cosim.metrics.loop_metrics`), its rms tracking
      error is within 10x the best of its row and the largest |e_hat_n| after the
      transient within 100x the row's smallest (an observer that blows up while the
@@ -120,7 +122,8 @@ class LimitsSpec:
         A catalogue name or design file (``fmu`` backend), or also an
         :class:`~hgadapt.examples.Example` (``inprocess`` backend only).
     T : list of float
-        Sampling periods of the limit rows [1e-3].
+        Sampling periods of the limit rows [0.1 eps_d, eps_d the design's epsilon:
+        1e-3 for Examples 2 and 3, 1e-4 for Example 1].
     methods : list of str
         Observer discretizations whose limit is measured [all four].
     noise : list of float or None
@@ -130,7 +133,8 @@ class LimitsSpec:
     noise_method : str
         Discretization of the peaking and noise runs [forward_euler].
     noise_eps, peaking_eps : list of float
-        Epsilon grids [8 log-spaced in 0.005 .. 0.2; 5 in 0.005 .. 0.05].
+        Epsilon grids [8 log-spaced in 0.5 .. 20 eps_d; 5 in 0.5 .. 5 eps_d: for
+        eps_d = 0.01, 0.005 .. 0.2 and 0.005 .. 0.05].
     peaking_y0 : float or None
         Initial output of the peaking runs [0.5].
     stop_limit, stop_noise, transient : float
@@ -145,7 +149,7 @@ class LimitsSpec:
         Which FMUs the ``fmu`` backend runs (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
     """
 
-    def __init__(self, target="example3", T=(1e-3,), methods=("forward_euler", "backward_euler", "bilinear", "zoh"),
+    def __init__(self, target="example3", T=None, methods=("forward_euler", "backward_euler", "bilinear", "zoh"),
                  noise=None, ratio=None, noise_method="forward_euler", noise_eps=None, peaking_eps=None,
                  peaking_y0=None, stop_limit=3.0, stop_noise=4.0, transient=1.0, design=None, backend="fmu",
                  fmu_dir="build", workers=2, seed=0, runtime="python"):
@@ -160,16 +164,17 @@ class LimitsSpec:
         if bad:
             raise HgadaptError(f"unknown observer method {bad[0]!r}: choose from {', '.join(METHODS)}")
         self.target, self.backend, self.fmu_dir = target, backend, fmu_dir
-        self.T = [float(v) for v in T]
+        self.design = dict(design or {})
+        eps_d = self.design_epsilon() if T is None or noise_eps is None or peaking_eps is None else None
+        self.T = [float(v) for v in T] if T is not None else [float(f"{0.1 * eps_d:.6g}")]
         self.methods = list(methods)
         self.noise = None if noise is None else [float(v) for v in noise]
         self.ratio = None if ratio is None else float(ratio)
         self.noise_method = noise_method
-        self.noise_eps = [float(v) for v in (noise_eps or _geom(0.005, 0.2, 8))]
-        self.peaking_eps = [float(v) for v in (peaking_eps or _geom(0.005, 0.05, 5))]
+        self.noise_eps = [float(v) for v in (noise_eps or _geom(0.5 * eps_d, 20 * eps_d, 8))]
+        self.peaking_eps = [float(v) for v in (peaking_eps or _geom(0.5 * eps_d, 5 * eps_d, 5))]
         self.peaking_y0 = peaking_y0
         self.stop_limit, self.stop_noise, self.transient = float(stop_limit), float(stop_noise), float(transient)
-        self.design = dict(design or {})
         self.workers, self.seed = int(workers), int(seed)
         self.runtime = runtime
         for name, vals in (("T", self.T), ("noise_eps", self.noise_eps), ("peaking_eps", self.peaking_eps)):
@@ -181,6 +186,12 @@ class LimitsSpec:
             raise HgadaptError(f"ratio must be > 0, got {self.ratio}")
         if not 0 <= self.transient < min(self.stop_noise, self.stop_limit):
             raise HgadaptError(f"transient {self.transient} must lie in [0, the run length)")
+
+    def design_epsilon(self):
+        """eps_d, the epsilon the default grids scale with: the design override's, else the example's."""
+        from ..design import DEFAULT_EPSILON
+        given = self.design.get("epsilon") or _example(self.target).design_defaults.get("epsilon")
+        return float(given or DEFAULT_EPSILON)
 
     def to_dict(self):
         d = {k: getattr(self, k) for k in ("T", "methods", "noise", "ratio", "noise_method", "noise_eps",
@@ -319,7 +330,7 @@ def _limit_jobs(spec, r_star):
                 # At least 3000 samples, so that a growth of 1 % per sample shows.
                 stop = max(spec.stop_limit, 3000 * T)
                 jobs.append(dict(_base(spec), kind="limit", method=method, T=T, epsilon=T / r, ratio=r, noise=0.0,
-                                 y0=0.0, start="zero", stop=stop, transient=min(spec.transient, 0.4 * stop)))
+                                 y0=0.0, start="consistent", stop=stop, transient=min(spec.transient, 0.4 * stop)))
     return jobs
 
 
