@@ -145,6 +145,9 @@ PLANT_FMU_SCHEMA = {"path": "string", "y": "string", "u": "string", "y_d": "list
                     "y_depends_on_u": "boolean", "parameters": "parameters"}
 REFERENCE_FMU_SCHEMA = {"path": "string", "yr": "list of strings", "parameters": "parameters"}
 COSIM_KEYS = tuple(COSIM_SCHEMA)
+# A sweep's CONFIG says which loop is swept; the axes are the command's options.
+SWEEP_SCHEMA = {k: COSIM_SCHEMA[k] for k in ("target", "design_file", "fmu_dir", "runtime", "plant_fmu",
+                                             "reference_fmu")}
 
 
 _KINDS = {"string": "a string", "number": "a number", "integer": "an integer", "boolean": "true or false",
@@ -194,13 +197,14 @@ def _fmu_file(given, base, where):
     return full
 
 
-def load_config(path):
+def load_config(path, schema=None):
     """A co-simulation CONFIG (TOML; read as data, never executed) as LoopSpec keywords.
 
     Every table is checked: unknown keys and values of the wrong type are refused
     (HgadaptError naming the file, the table and the key).  A design file is Python
     code and runs, so it is named explicitly with ``design_file = "x.py"``; ``target``
-    names a catalogue example only.
+    names a catalogue example only.  ``schema``: the keys allowed at the top level
+    (default :data:`COSIM_SCHEMA`; a sweep's is :data:`SWEEP_SCHEMA`).
     """
     import tomllib
     try:
@@ -210,7 +214,7 @@ def load_config(path):
         raise HgadaptError(f"cannot read config {path}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise HgadaptError(f"config {path} is not valid TOML: {exc}") from None
-    _check_table(data, COSIM_SCHEMA, f"config {path}")
+    _check_table(data, schema or COSIM_SCHEMA, f"config {path}")
     base = os.path.dirname(os.path.abspath(path))
     if "target" in data and "design_file" in data:
         raise HgadaptError(f"config {path}: give target (a catalogue example) or design_file, not both")
@@ -403,13 +407,16 @@ def cmd_sweep(args):
         params[name] = parse_axis(values, name=f"param {name}")
     alpha = parse_axis(args.alpha, name="alpha") if args.alpha is not None else None
     T = None if alpha is not None else parse_axis(args.T or "2e-4:1e-2:5", name="T")
-    spec = SweepSpec(args.target, epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
+    kw = load_config(args.target, SWEEP_SCHEMA) if args.target.endswith(".toml") else {"target": args.target}
+    args.fmus = args.fmus or kw.get("fmu_dir") or "build"
+    spec = SweepSpec(kw.get("target", "example3"), epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
                      method=parse_axis(args.method, str, "method"), noise=parse_axis(args.noise, name="noise"),
                      delay=parse_axis(args.delay, int, "delay"), y0=parse_axis(args.y0, name="y0"),
                      params=params, stop=args.stop, transient=args.transient, metric=args.metric,
                      tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
                      observer_start=args.observer_start, max_saturated=args.max_saturated,
-                     runtime=_runtime(args.runtime))
+                     runtime=_runtime(args.runtime or kw.get("runtime")), plant_fmu=kw.get("plant_fmu"),
+                     reference_fmu=kw.get("reference_fmu"))
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
     out_dir(args.fmus, "--fmus")
@@ -580,7 +587,9 @@ def build_parser():
     c.add_argument("--no-progress", action="store_true", help="no progress bar (shown on a terminal for long runs)")
     c.set_defaults(func=cmd_cosim)
     w = sub.add_parser("sweep", help="sweep the co-simulation over epsilon x T (needs hgadapt[cosim])")
-    w.add_argument("target", nargs="?", default="example3", help="design (default example3)")
+    w.add_argument("target", nargs="?", default="example3",
+                   help="example1 | example2 | example3 | path/to/plant.py | CONFIG.toml (which loop: target or "
+                        "design_file, plant_fmu, reference_fmu, fmu_dir, runtime) (default example3)")
     w.add_argument("--epsilon", default="0.005:0.2:5", help="AXIS: a,b,c or START:STOP:N log-spaced")
     w.add_argument("--T", help="sampling periods, AXIS (default 2e-4:1e-2:5)")
     w.add_argument("--alpha", help="T / epsilon instead of T, AXIS (T = alpha epsilon)")
@@ -593,9 +602,10 @@ def build_parser():
                    help="observer start: e_hat(0) = 0 (default) or the true initial error")
     w.add_argument("--stop", type=_number, default=10.0, help="run length in s (default 10)")
     w.add_argument("--transient", type=_number, default=4.0, help="tracking measured after this time (default 4 s)")
-    w.add_argument("--metric", default="rms_e_excess",
+    w.add_argument("--metric",
                    help="metric the windows test (default rms_e_excess: rms_e less the state-feedback "
-                        "benchmark's, so the adaptation floor cancels; rms_e, sf_distance_y, sf_rms_distance_y)")
+                        "benchmark's, so the adaptation floor cancels; rms_e, the default with a third-party "
+                        "plant or reference; sf_distance_y, sf_rms_distance_y)")
     w.add_argument("--tolerance", type=_number, default=0.005, help="tolerance on the metric (default 0.005)")
     w.add_argument("--max-saturated", dest="max_saturated", type=_number, default=0.01,
                    help="a run meets the criterion only if v is saturated at most this fraction of the time "
@@ -605,7 +615,7 @@ def build_parser():
     w.add_argument("--scheduler", help="dask.distributed scheduler address, tcp://host:port")
     w.add_argument("--scheduler-timeout", dest="scheduler_timeout", type=_number, default=10.0,
                    help="seconds to wait for the scheduler (default 10)")
-    w.add_argument("--fmus", default="build", help="FMU folder (default build/)")
+    w.add_argument("--fmus", help="FMU folder (default the config's fmu_dir, else build/)")
     w.add_argument("--runtime", choices=("native", "python"),
                    help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
     w.add_argument("--out", default="sweep", help="output folder (default sweep/)")

@@ -112,6 +112,9 @@ DEFAULT_METRIC = "rms_e_excess"
 #: Metrics the sweep adds to those of :func:`~hgadapt.cosim.metrics.loop_metrics` (see :func:`benchmark_metrics`).
 EXTRA_METRICS = ("rms_e_sf", "rms_e_excess", "sf_rms_distance_y")
 
+#: The metrics that compare with the state-feedback benchmark (None without one).
+BENCHMARK_METRICS = ("rms_e_sf", "rms_e_excess", "sf_rms_distance_y", "sf_distance_y", "sf_distance_theta")
+
 
 def parse_axis(text, kind=float, name="axis"):
     """A sweep axis: ``"a,b,c"`` (a list) or ``"START:STOP:N"`` (N log-spaced values, ends included).
@@ -150,12 +153,14 @@ class SweepSpec:
         Give one: the sampling periods, or the ratios T / epsilon.
     method, noise, delay, y0 : lists
     params : dict
-        Plant parameter name -> list of values.
+        Plant parameter name -> list of values (of the third-party plant's parameters
+        with ``plant_fmu``).
     stop, transient : float
         Run length and the start of the window where tracking is measured.
     metric, tolerance : str, float
         What the summary's windows test (runs that did not diverge and have
-        metric <= tolerance).
+        metric <= tolerance).  Default metric: :data:`DEFAULT_METRIC`, or ``rms_e``
+        with a third-party plant or reference (no state-feedback benchmark there).
     seed : int
     fmu_dir : str
     observer_start : {"zero", "consistent"}
@@ -165,14 +170,33 @@ class SweepSpec:
         transient) <= this (default 0.01).
     runtime : {"python", "native"}
         Which FMUs the runs use (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
+    plant_fmu, reference_fmu : dict or None
+        A third-party plant or reference (as in :class:`~hgadapt.cosim.loop_spec.LoopSpec`);
+        the controller is the target's.  Its initial state is its own, so ``y0`` stays
+        [0.0] (set the FMU's parameter instead, e.g. as a ``params`` axis), and the
+        observer starts at zero.
     """
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
-                 metric=DEFAULT_METRIC, tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero", max_saturated=0.01,
-                 runtime="python"):
+                 metric=None, tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero", max_saturated=0.01,
+                 runtime="python", plant_fmu=None, reference_fmu=None):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
+        self.plant_fmu = None if plant_fmu is None else dict(plant_fmu)
+        self.reference_fmu = None if reference_fmu is None else dict(reference_fmu)
+        third = self.plant_fmu is not None or self.reference_fmu is not None
+        if metric is None:
+            metric = "rms_e" if third else DEFAULT_METRIC
+        elif third and metric in BENCHMARK_METRICS:
+            raise HgadaptError(f"--metric {metric}: it compares with the state-feedback benchmark, which a "
+                               "third-party plant or reference does not have; use --metric rms_e (or max_e)")
+        if self.plant_fmu is not None and [float(v) for v in y0] != [0.0]:
+            raise HgadaptError(f"--y0 {list(y0)}: a third-party plant starts from its own initial state; "
+                               "sweep its parameter instead (--param NAME=AXIS)")
+        if third and observer_start != "zero":
+            raise HgadaptError("--observer-start consistent needs hgadapt's own plant and reference FMUs "
+                               "(the initial error of a third-party one is not known)")
         self.target, self.fmu_dir = target, fmu_dir
         self.epsilon = [float(v) for v in epsilon]
         self.T = None if T is None else [float(v) for v in T]
@@ -219,7 +243,8 @@ class SweepSpec:
     def to_dict(self):
         return {k: getattr(self, k) for k in ("target", "epsilon", "T", "alpha", "method", "noise", "delay",
                                               "y0", "params", "stop", "transient", "metric", "tolerance",
-                                              "seed", "observer_start", "max_saturated", "runtime")}
+                                              "seed", "observer_start", "max_saturated", "runtime",
+                                              "plant_fmu", "reference_fmu")}
 
 
 CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay", "y0"]
@@ -279,8 +304,10 @@ def plan_runs(spec):
         T = s if spec.T is not None else float(f"{s * eps:.9g}")
         run = {"epsilon": eps, "T": T, "alpha": T / eps, "method": method, "noise": noise, "delay": delay,
                "y0": y0, "params": dict(zip(names, pv))}
-        key = json.dumps([spec.target, spec.stop, spec.transient, spec.seed, spec.observer_start, run],
-                         sort_keys=True)
+        what = [spec.target, spec.stop, spec.transient, spec.seed, spec.observer_start, run]
+        if spec.plant_fmu or spec.reference_fmu:           # (absent otherwise: the ids of earlier sweeps stay)
+            what.append([spec.plant_fmu, spec.reference_fmu])
+        key = json.dumps(what, sort_keys=True)
         run["run_id"] = hashlib.sha1(key.encode()).hexdigest()[:12]
         runs.append(run)
     return runs
@@ -299,15 +326,22 @@ def run_one(run, common):
     try:
         if _POOL is None:
             _POOL = FMUPool()
+        plant, plant_fmu = dict(run["params"]), common.get("plant_fmu")
+        if plant_fmu:                 # the parameter axes are the third-party plant's
+            plant_fmu = dict(plant_fmu, parameters={**plant_fmu.get("parameters", {}), **plant})
+            plant = {}
         spec = LoopSpec(target=common["target"], fmu_dir=common["fmu_dir"], epsilon=run["epsilon"], T=run["T"],
                         stop=common["stop"], method=run["method"], delay=run["delay"], noise=run["noise"],
-                        seed=common["seed"], y0=run["y0"], plant=dict(run["params"]), record="minimal",
-                        observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime", "python"))
+                        seed=common["seed"], y0=run["y0"], plant=plant, record="minimal",
+                        observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime", "python"),
+                        plant_fmu=plant_fmu, reference_fmu=common.get("reference_fmu"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
-        from .metrics import state_feedback_solution
-        row.update(benchmark_metrics(res.result, state_feedback_solution(spec.target, spec.y0, spec.plant,
-                                                                         info["stop"]), common["transient"]))
+        sf = None
+        if not (spec.plant_fmu or spec.reference_fmu):          # no benchmark for a third-party plant or reference
+            from .metrics import state_feedback_solution
+            sf = state_feedback_solution(spec.target, spec.y0, spec.plant, info["stop"])
+        row.update(benchmark_metrics(res.result, sf, common["transient"]))
         row["status"] = "failed" if res.failed else "ok"
         f = res.report["failure"]
         row["error"] = "" if f is None else _failure_text(f)
@@ -364,7 +398,7 @@ def _read_done(path):
 
 # What defines the runs of a sweep (a folder resumes only when these match); the rest only judges them.
 _RUN_KEYS = ("target", "epsilon", "T", "alpha", "method", "noise", "delay", "y0", "params", "stop", "transient",
-             "seed", "observer_start")
+             "seed", "observer_start", "plant_fmu", "reference_fmu")
 _SPEC_FORMAT = "hgadapt sweep 1"
 
 
@@ -412,15 +446,16 @@ def _prepare_folder(spec, out, fields):
 
 
 def _check_params(spec, paths):
-    """Refuse, before running, a --param the plant FMU does not have."""
+    """Refuse, before running, a --param the plant FMU (ours or the third-party one) does not have."""
     if not spec.params:
         return
     from fmpy import read_model_description
-    md = read_model_description(paths["plant"])
+    md = read_model_description(spec.plant_fmu["path"] if spec.plant_fmu else paths["plant"])
     known = {v.name for v in md.modelVariables if v.causality == "parameter"}
     bad = sorted(set(spec.params) - known)
     if bad:
-        raise HgadaptError(f"--param {bad[0]}: {os.path.basename(paths['plant'])} has no parameter {bad[0]!r}; "
+        plant = spec.plant_fmu["path"] if spec.plant_fmu else paths["plant"]
+        raise HgadaptError(f"--param {bad[0]}: {os.path.basename(plant)} has no parameter {bad[0]!r}; "
                            f"its parameters: {', '.join(sorted(known))}")
 
 
@@ -468,7 +503,7 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     todo = [r for r in runs if r["run_id"] not in done]
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
-              "runtime": spec.runtime}
+              "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu}
     new_file = not os.path.isfile(csv_path)
     bar = None
     if progress:
@@ -491,6 +526,8 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
             bar.close()
     rows = [_parse(r) for r in _read_done(csv_path).values()]
     summary = summarize(rows, spec)
+    summary["fmus"] = dict(paths, **({"plant": spec.plant_fmu["path"]} if spec.plant_fmu else {}),
+                           **({"reference": spec.reference_fmu["path"]} if spec.reference_fmu else {}))
     summary.update(predicted_vs_measured(rows, spec))
     write_json(os.path.join(out, "summary.json"), summary)
     try:
