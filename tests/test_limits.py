@@ -243,7 +243,7 @@ def test_default_sweep_criterion_is_not_failed_by_the_adaptation_floor(built, tm
     assert summary["predicted"]["forward_euler_r_star"] == pytest.approx(1 / 3)
     (m,) = summary["measured"]
     assert m["limit_consistent"] is None and m["largest_stable_ratio"] == pytest.approx(0.05)
-    assert_picture(out / "error_vs_eps_rms_e_forward_euler_0_0p0.png")
+    assert_picture(out / "error_vs_eps_rms_e_forward_euler_delay_0_y0_0.png")
 
 
 def test_without_noise_there_is_no_eps_star_verdict():

@@ -61,7 +61,7 @@ def test_sweep_writes_rows_resumes_and_summarizes(fmu_dir, tmp_path):
     assert g["largest_T_by_eps"] == {"0.01": 0.001, "0.05": 0.01}
     assert abs(summary["forward_euler_alpha_star"] - 1 / 3) < 1e-12
     for metric in ("rms_e", "max_e", "peak_u", "sf_distance_y"):
-        assert_picture(os.path.join(out, f"heatmap_{metric}_forward_euler_0p0_0_0p0.png"))
+        assert_picture(os.path.join(out, f"heatmap_{metric}_forward_euler_noise_0_delay_0_y0_0.png"))
     # Interrupted: lose one row, run again: only that run is redone, the others are kept as they were.
     kept = _rows(out)
     with open(os.path.join(out, "runs.csv"), "w", newline="") as fh:

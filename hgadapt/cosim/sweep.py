@@ -29,14 +29,20 @@ Outputs in the sweep folder:
     and ``largest_alpha_by_eps``) and, across noise levels, ``smallest_eps_by_noise``
     (the lower limit on epsilon that noise imposes).  The criterion: not diverged,
     metric <= tolerance, and ``saturated_fraction`` <= ``max_saturated``.
-``heatmap_<metric>_<group>.png``
-    The metric over (epsilon, T), diverged runs marked, and the forward-Euler
-    stability limit T = alpha* epsilon of the observer's error dynamics drawn on top.
-``error_vs_eps_<metric>_<group>.png``
-    For each group of the axes other than noise, one panel per T (or alpha): the
-    metric against epsilon (log-log), one curve per noise level, the bound
-    c0 + c1 eps + c2 noise / eps^(n-1) fitted over the panel, and eps* (the
-    measured minimiser per noise level) marked (:func:`error_vs_epsilon`).
+    ``figures``: the file names of the figures written (empty without matplotlib).
+``heatmap_<metric>_<group>.png``, ``pass_fail_<group>.png``, ``error_vs_eps_<metric>_<group>.png``
+    The figures, drawn by :mod:`hgadapt.cosim.sweep_figures` (which describes them);
+    ``<group>`` names the other axes' values in words
+    (``forward_euler_noise_0p001_delay_0_y0_0``).  The metric maps (rms_e, max_e,
+    peak_u, sf_distance_y, sf_rms_distance_y) over (epsilon, T) or (epsilon, alpha),
+    with cell values, the metric's unit on the colour bar, the outline of the cells
+    that meet the criterion (the epsilon window of each row) and the forward-Euler
+    stability limit T = alpha* epsilon of the observer's error dynamics; the pass/fail
+    map of each group (pass, fail by tolerance, fail by saturation, diverged, failed
+    run) with the same outline and line; and for each group of the axes other than
+    noise, one panel per T (or alpha): the metric against epsilon (log-log), one curve
+    per noise level, the bound c0 + c1 eps + c2 noise / eps^(n-1) fitted over the
+    panel, and eps* (the measured minimiser per noise level) marked.
 
 Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_measured`):
 
@@ -104,7 +110,7 @@ from ..errors import HgadaptError
 
 __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS",
            "DEFAULT_METRIC", "EXTRA_METRICS", "benchmark_metrics", "sf_rms_distance", "predicted_vs_measured",
-           "error_vs_epsilon", "done_count"]
+           "done_count"]
 
 #: The default pass metric: rms_e less the rms_e of the state-feedback benchmark over the same window
 #: (see the module docstring for when to use rms_e or sf_distance_y instead).
@@ -491,10 +497,12 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     summary.update(predicted_vs_measured(rows, spec))
     write_json(os.path.join(out, "summary.json"), summary)
     try:
-        heatmaps(rows, spec, out, summary["forward_euler_alpha_star"])
-        error_vs_epsilon(rows, spec, out, summary)
-    except ImportError:
-        pass
+        from .sweep_figures import write_figures
+        figures = write_figures(rows, spec, out, summary)
+    except ImportError:                 # no matplotlib: the rows and the summary are the result
+        figures = []
+    summary["figures"] = [os.path.basename(f) for f in figures]
+    write_json(os.path.join(out, "summary.json"), summary)
     return rows
 
 
@@ -610,7 +618,7 @@ def _group_key(row, names):
 def summarize(rows, spec):
     """Windows of epsilon and largest T that meet the tolerance (see the module docstring for the keys)."""
     from ..observer import forward_euler_limit
-    from .closed_loop import example_of
+    from ..targets import example_of
     ex = example_of(spec.target)
     alpha_star = forward_euler_limit(ex.design_defaults.get("alpha") or [float(math.comb(ex.plant.n, i))
                                                                         for i in range(1, ex.plant.n + 1)])
@@ -662,83 +670,6 @@ def summarize(rows, spec):
             "smallest_eps_by_noise": dict(sorted(smallest.items()))}
 
 
-def heatmaps(rows, spec, out, alpha_star, metrics=("rms_e", "max_e", "peak_u", "sf_distance_y", "sf_rms_distance_y")):
-    """One PNG per metric and group: the metric over (epsilon, T), log colour scale, diverged marked."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    from matplotlib.colors import LogNorm
-
-    names = sorted(spec.params)
-    groups = {}
-    for r in rows:
-        groups.setdefault(_group_key(r, names), []).append(r)
-    paths = []
-    for gi, (key, rs) in enumerate(sorted(groups.items(), key=lambda kv: str(kv[0]))):
-        label = ", ".join(f"{k}={v}" for k, v in key)
-        tag = "_".join(str(v) for _, v in key).replace(".", "p").replace("-", "m")
-        eps = sorted({_num(r["epsilon"]) for r in rs})
-        use_alpha = spec.T is None
-        ycol = "alpha" if use_alpha else "T"
-        ys = sorted({round(_num(r[ycol]), 12) for r in rs})
-        cells = [(ys.index(round(_num(r[ycol]), 12)), eps.index(_num(r["epsilon"])), r) for r in rs]
-        D = np.zeros((len(ys), len(eps)), dtype=bool)
-        for i, j, r in cells:
-            D[i, j] = _diverged(r)
-        for metric in metrics:
-            Z = np.full((len(ys), len(eps)), np.nan)
-            for i, j, r in cells:
-                Z[i, j] = _num(r.get(metric))
-            fig, ax = plt.subplots(figsize=(6.4, 4.8))
-            ex = np.array(eps)
-            ey = np.array(ys)
-            xe = _edges(ex)
-            ye = _edges(ey)
-            shown = np.where(D | ~(Z > 0), np.nan, Z)          # diverged cells: grey, marked x
-            finite = shown[np.isfinite(shown)]
-            norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if finite.size and finite.min() < finite.max() else None
-            cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.8")
-            mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(shown), norm=norm, cmap=cmap, shading="flat")
-            fig.colorbar(mesh, ax=ax, label=metric)
-            for i, j, r in cells:
-                if D[i, j]:
-                    ax.plot(ex[j], ey[i], "rx", ms=8, mew=2)
-                elif _ok(r, spec.metric, spec.tolerance, spec.max_saturated):
-                    ax.plot(ex[j], ey[i], "o", ms=4, mfc="w", mec="k")
-            xx = np.geomspace(xe[0], xe[-1], 50)
-            if use_alpha:
-                ax.axhline(alpha_star, color="w", ls="--", lw=2, label=f"forward-Euler limit alpha* = {alpha_star:.3g}")
-            else:
-                ax.plot(xx, alpha_star * xx, "w--", lw=2, label=f"forward-Euler limit T = {alpha_star:.3g} eps")
-            ax.set_xscale("log")
-            ax.set_yscale("log")
-            ax.set_xlim(xe[0], xe[-1])
-            ax.set_ylim(ye[0], ye[-1])
-            ax.set_xlabel("epsilon")
-            ax.set_ylabel("alpha = T / epsilon" if use_alpha else "T (s)")
-            ax.set_title(f"{metric} ({label})\nx: diverged; o: {spec.metric} <= {spec.tolerance:g}", fontsize=9)
-            ax.legend(loc="lower right", fontsize=8)
-            fig.tight_layout()
-            path = os.path.join(out, f"heatmap_{metric}_{tag or gi}.png")
-            from .._files import atomic_path
-            with atomic_path(path) as tmp:
-                fig.savefig(tmp, dpi=110)
-            plt.close(fig)
-            paths.append(path)
-    return paths
-
-
-def _edges(v):
-    import numpy as np
-    v = np.asarray(v, dtype=float)
-    if v.size == 1:
-        return np.array([v[0] / 1.5, v[0] * 1.5])
-    lv = np.log(v)
-    mid = 0.5 * (lv[1:] + lv[:-1])
-    return np.exp(np.concatenate([[lv[0] - (mid[0] - lv[0])], mid, [lv[-1] + (lv[-1] - mid[-1])]]))
-
-
 # ------------------------------------------------------- predicted beside measured
 def _noise_free_key(row, names):
     return tuple((k, row.get(k)) for k in ["method", "delay", "y0"] + [f"param_{n}" for n in names])
@@ -785,7 +716,7 @@ def _shown(metric):
 def predicted_vs_measured(rows, spec):
     """``predicted`` and ``measured`` for summary.json (keys in the module docstring)."""
     from .. import limits as L
-    from .closed_loop import example_of
+    from ..targets import example_of
     ex = example_of(spec.target)
     n = ex.plant.n
     alpha = ex.design_defaults.get("alpha") or [float(math.comb(n, i)) for i in range(1, n + 1)]
@@ -828,65 +759,3 @@ def predicted_vs_measured(rows, spec):
                          "fit": fit, "eps_star_by_noise": stars, "eps_star_interior": inside,
                          "eps_star_slope": slope})
     return {"predicted": predicted, "measured": measured, "measured_limit": measured_limit}
-
-
-def error_vs_epsilon(rows, spec, out, summary=None):
-    """One PNG per group of the axes other than noise: the metric against epsilon per noise level (log-log),
-    one panel per T (or alpha), with the fitted bound and eps* marked.  Returns the paths."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from .. import limits as L
-    from .closed_loop import example_of
-    n = example_of(spec.target).plant.n
-    metric = _shown(spec.metric)
-    col, panels = _panels(rows, spec)
-    groups = {}
-    for (key, s), rs in panels.items():
-        groups.setdefault(key, []).append((s, rs))
-    paths = []
-    for gi, (key, items) in enumerate(sorted(groups.items(), key=lambda kv: str(kv[0]))):
-        items.sort()
-        k = len(items)
-        cols = min(k, 3)
-        nrows = (k + cols - 1) // cols
-        fig, axs = plt.subplots(nrows, cols, figsize=(max(7.0, 4.2 * cols), 3.6 * nrows + 0.6), squeeze=False)
-        for ax in axs.ravel()[k:]:
-            ax.axis("off")
-        for ax, (s, rs) in zip(axs.ravel(), items):
-            eps, levels, val, fit, stars, inside, slope = _panel_measure(rs, metric, n)
-            ee = np.geomspace(eps[0], eps[-1], 100) if eps else []
-            positive = False
-            for nz in levels:
-                ys = np.array([np.nan if val.get((nz, e)) is None else val[(nz, e)] for e in eps], dtype=float)
-                positive = positive or bool(np.any(np.isfinite(ys) & (ys > 0)))
-                line, = ax.plot(eps, ys, "o-", ms=4, lw=1, label=f"noise {nz:g}")
-                if fit:
-                    ax.plot(ee, L.bound(ee, nz, n, fit["c1"], fit["c2"], fit["c0"]), ":", color=line.get_color())
-                st = stars.get(f"{nz:.6g}")
-                if st:
-                    ax.axvline(st, color=line.get_color(), ls="--", lw=0.8)
-            if positive:                  # a log axis needs a positive value (all runs may have failed)
-                ax.set_xscale("log")
-                ax.set_yscale("log")
-            else:
-                ax.text(0.5, 0.5, f"no positive {metric} to show", ha="center", va="center", transform=ax.transAxes)
-            ax.set_xlabel("epsilon")
-            ax.set_ylabel(metric)
-            t = f"{col} = {s:g}"
-            if slope is not None:
-                t += f"; eps* slope {slope:.2f} (1/n = {1 / n:.2f})"
-            ax.set_title(t, fontsize=8)
-            ax.legend(fontsize=7)
-        label = ", ".join(f"{a}={b}" for a, b in key)
-        fig.suptitle(f"{metric} against epsilon ({label})\ndotted: fitted c0 + c1 eps + c2 noise/eps^(n-1); "
-                     "dashed: eps* per noise level", fontsize=9)
-        fig.tight_layout()
-        tag = "_".join(str(v) for _, v in key).replace(".", "p").replace("-", "m")
-        path = os.path.join(out, f"error_vs_eps_{metric}_{tag or gi}.png")
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        paths.append(path)
-    return paths
