@@ -80,4 +80,5 @@ def assert_picture(path, min_size=100):
     img = mpimg.imread(str(path))
     assert img.ndim == 3 and min(img.shape[:2]) >= min_size, (path, img.shape)
     rgb = img[..., :3]
-    assert float(np.std(rgb)) > 0.01 and len(np.unique(rgb.reshape(-1, 3), axis=0)) > 8, path
+    packed = np.round(rgb.reshape(-1, 3) * 255).astype(np.uint32) @ np.array([1 << 16, 1 << 8, 1], dtype=np.uint32)
+    assert float(np.std(rgb)) > 0.01 and len(np.unique(packed)) > 8, path     # distinct colours (1-D: fast)
