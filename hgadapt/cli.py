@@ -479,11 +479,23 @@ def cmd_sweep(args):
         for nz, eps in summary["smallest_eps_by_noise"].items():
             print(f"  noise {nz}: smallest epsilon meeting the tolerance {eps}")
     _print_predictions(summary)
+    _print_figures(summary.get("figures", []), args.out)
     if c["runs"] and c["failed"] == c["runs"]:
         first = next((r.get("error") for r in rows if r.get("error")), "")
         print(f"hgadapt: every run failed; the first said: {first}", file=sys.stderr)
         return 1
     return 0
+
+
+def _print_figures(names, out):
+    """The figures a sweep wrote (summary.json ``figures``): the pass/fail maps first, the metric maps, the rest."""
+    if not names:
+        print("no figures (no rows, or matplotlib is not installed: pip install 'hgadapt[plots]')")
+        return
+    order = sorted(names, key=lambda n: (not n.startswith("pass_fail_"), not n.startswith("heatmap_"), n))
+    print(f"figures ({len(names)}) in {os.path.abspath(out)}:")
+    for name in order:
+        print(f"  {name}")
 
 
 def _print_predictions(summary):

@@ -60,8 +60,12 @@ def test_sweep_writes_rows_resumes_and_summarizes(fmu_dir, tmp_path):
     assert g["eps_window_by_T"]["0.001"]["eps_ok"] == [0.01, 0.05]
     assert g["largest_T_by_eps"] == {"0.01": 0.001, "0.05": 0.01}
     assert abs(summary["forward_euler_alpha_star"] - 1 / 3) < 1e-12
+    group = "forward_euler_noise_0_delay_0_y0_0"
     for metric in ("rms_e", "max_e", "peak_u", "sf_distance_y"):
-        assert_picture(os.path.join(out, f"heatmap_{metric}_forward_euler_noise_0_delay_0_y0_0.png"))
+        assert_picture(os.path.join(out, f"heatmap_{metric}_{group}.png"))
+    assert_picture(os.path.join(out, f"pass_fail_{group}.png"))
+    assert set(summary["figures"]) == {n for n in os.listdir(out) if n.endswith(".png")}
+    assert f"pass_fail_{group}.png" in summary["figures"] and len(summary["figures"]) == 7   # 5 maps, 1, 1
     # Interrupted: lose one row, run again: only that run is redone, the others are kept as they were.
     kept = _rows(out)
     with open(os.path.join(out, "runs.csv"), "w", newline="") as fh:
@@ -112,6 +116,10 @@ def test_sweep_command(fmu_dir, tmp_path, capsys):
     assert code == 0
     text = capsys.readouterr().out
     assert "2 runs" in text and "epsilon window" in text and "largest T" in text
+    listed = text.split("figures (")[1].splitlines()[1:]
+    assert listed[0].strip() == "pass_fail_forward_euler_noise_0_delay_0_y0_0.png"
+    assert sorted(x.strip() for x in listed if x.startswith("  ") and x.strip().endswith(".png")) == \
+        sorted(json.load(open(os.path.join(out, "summary.json")))["figures"])
     rows = _rows(out)
     assert sorted(float(r["T"]) for r in rows) == [0.001, 0.0025]
     assert main(["sweep", "--T", "1e-3", "--alpha", "0.1", "--out", out]) == 2
