@@ -199,14 +199,16 @@ def log_ticks(lo, hi, at_least=3):
     """Colour-bar ticks for a log scale over [lo, hi]: at least ``at_least`` of them, all labelled.
 
     Decades first; when the range holds fewer than ``at_least`` of them, 1, 2, 5 times a
-    power of ten, then every integer multiple (the minor ticks, labelled); for a range
-    too narrow even for that, ``at_least`` ticks geometrically spaced from lo to hi.
+    power of ten, then every integer multiple (the minor ticks, labelled), then values of
+    two significant digits in steps of 5, 2, 1 in the second digit; for a range too narrow
+    even for that, ``at_least`` ticks geometrically spaced from lo to hi.
     """
     if not (lo > 0 and hi >= lo):
         return []
     k0, k1 = math.floor(math.log10(lo)) - 1, math.ceil(math.log10(hi)) + 1
-    for subs in ((1,), (1, 2, 5), tuple(range(1, 10))):
-        ticks = [m * 10.0 ** k for k in range(k0, k1 + 1) for m in subs]
+    subs = [(1,), (1, 2, 5), tuple(range(1, 10))] + [tuple(j / 10 for j in range(10, 100, step)) for step in (5, 2, 1)]
+    for sub in subs:
+        ticks = sorted({float(f"{m * 10.0 ** k:.12g}") for k in range(k0, k1 + 1) for m in sub})
         ticks = [t for t in ticks if lo * (1 - 1e-9) <= t <= hi * (1 + 1e-9)]
         if len(ticks) >= at_least:
             return ticks
@@ -298,7 +300,7 @@ def _text_colour(rgba):
     return "black" if 0.2126 * r + 0.7152 * g + 0.0722 * b > 0.45 else "white"
 
 
-def _frame(fig, grid, spec, alpha_star):
+def _frame(fig, grid, spec, alpha_star, key=()):
     """The cell axes and the legend axes below them; the outline and the forward-Euler line drawn.
 
     Returns (ax, legend_ax, handles).
@@ -330,6 +332,9 @@ def _frame(fig, grid, spec, alpha_star):
         fe, = ax.plot(xx, alpha_star * xx, color="white", ls="--", lw=1.8, zorder=5, path_effects=halo_k)
         fe_text = f"forward-Euler limit T = {alpha_star:.3g} epsilon"
     fe.set_gid("forward_euler_limit")
+    method = dict(key).get("method")
+    if method is not None and method != "forward_euler":
+        fe_text += f" (for comparison: not {method}'s)"
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlim(xe[0], xe[-1])
@@ -408,7 +413,7 @@ def metric_map(rows, spec, metric, alpha_star, key=(), unit=None):
         unit = metric_units(spec.target).get(metric, "1")
     grid = _Grid(rows, spec)
     fig = Figure(figsize=_figsize(grid), layout="constrained")
-    ax, lax, handles = _frame(fig, grid, spec, alpha_star)
+    ax, lax, handles = _frame(fig, grid, spec, alpha_star, key)
     Z = grid.values(metric)
     shown = np.where(grid.diverged | ~(Z > 0), np.nan, Z)
     finite = shown[np.isfinite(shown)]
@@ -440,7 +445,7 @@ def metric_map(rows, spec, metric, alpha_star, key=(), unit=None):
         if grid.annotate() and math.isfinite(v):
             colour = _text_colour(cmap(norm(v)) if norm is not None and v > 0 else cmap.get_bad())
             ax.text(x, y, format_value(float(v), digits), ha="center", va="center", fontsize=7 if digits == 2 else 8,
-                    color=colour, zorder=3, gid="cell_value")
+                    color=colour, zorder=6, gid="cell_value")
     if n_div:
         handles.append(Line2D([], [], ls="", marker="x", color="#B00020", ms=8, mew=2, label="diverged"))
     _legend(lax, handles, ncol=min(len(handles), 3))
@@ -462,7 +467,7 @@ def pass_fail_map(rows, spec, alpha_star, key=()):
 
     grid = _Grid(rows, spec)
     fig = Figure(figsize=_figsize(grid), layout="constrained")
-    ax, lax, handles = _frame(fig, grid, spec, alpha_star)
+    ax, lax, handles = _frame(fig, grid, spec, alpha_star, key)
     names = list(CATEGORIES)
     codes = np.full(grid.shape, np.nan)
     for (i, j), r in grid.cells.items():
@@ -476,7 +481,7 @@ def pass_fail_map(rows, spec, alpha_star, key=()):
         for (i, j), r in sorted(grid.cells.items()):
             c = names[int(codes[i, j])]
             x, y = float(np.sqrt(grid.xe[j] * grid.xe[j + 1])), float(np.sqrt(grid.ye[i] * grid.ye[i + 1]))
-            ax.text(x, y, CATEGORIES[c][1], ha="center", va="center", fontsize=8, zorder=3, gid="cell_category",
+            ax.text(x, y, CATEGORIES[c][1], ha="center", va="center", fontsize=8, zorder=6, gid="cell_category",
                     color=_text_colour(cmap(norm(names.index(c)))))
     present = {names[int(c)] for c in codes[np.isfinite(codes)]}
     cats = [Patch(facecolor=CATEGORIES[c][0], edgecolor="none",
