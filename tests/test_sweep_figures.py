@@ -122,7 +122,8 @@ def labelled_ticks(fig):
             if t.get_text() and lo * (1 - 1e-9) <= t.get_position()[1] <= hi * (1 + 1e-9)]
 
 
-@pytest.mark.parametrize("lo, hi", [(2.1e-3, 3.4e-3), (1.2e-3, 9.5e-3), (4.0e-3, 4.05e-3), (1e-4, 0.3)])
+@pytest.mark.parametrize("lo, hi", [(2.1e-3, 3.4e-3), (1.2e-3, 9.5e-3), (3.68e-3, 3.81e-3), (4.0e-3, 4.0001e-3),
+                                    (1e-4, 0.3)])
 def test_a_log_colour_bar_has_at_least_three_labelled_ticks(lo, hi):
     values = np.geomspace(lo, hi, 9)
     rows = [row(EPS[k % 3], TS[k // 3], rms_e=float(values[k])) for k in range(9)]
@@ -249,5 +250,6 @@ def test_format_value_and_log_ticks():
     assert F.format_value(math.nan) == "" and F.format_value(0.012345, 2) == "0.012"
     assert F.log_ticks(1e-4, 1.0) == pytest.approx([1e-4, 1e-3, 1e-2, 0.1, 1.0])
     assert F.log_ticks(1.2e-3, 9.5e-3) == pytest.approx([2e-3, 3e-3, 4e-3, 5e-3, 6e-3, 7e-3, 8e-3, 9e-3])
-    t = F.log_ticks(4.0e-3, 4.05e-3)
-    assert len(t) == 3 and t[0] == pytest.approx(4e-3) and t[-1] == pytest.approx(4.05e-3)
+    assert F.log_ticks(3.68e-3, 3.81e-3) == pytest.approx([3.7e-3, 3.75e-3, 3.8e-3])      # a third digit
+    t = F.log_ticks(4.0e-3, 4.0001e-3)                   # too narrow for round values: lo, middle, hi
+    assert len(t) == 3 and t[0] == pytest.approx(4e-3) and t[-1] == pytest.approx(4.0001e-3)

@@ -200,18 +200,30 @@ def log_ticks(lo, hi, at_least=3):
 
     Decades first; when the range holds fewer than ``at_least`` of them, 1, 2, 5 times a
     power of ten, then every integer multiple (the minor ticks, labelled), then values of
-    two significant digits in steps of 5, 2, 1 in the second digit; for a range too narrow
-    even for that, ``at_least`` ticks geometrically spaced from lo to hi.
+    2, 3 or 4 significant digits in steps of 5, 2, 1 in the last digit (so a range under
+    a decade still reads); for a range too narrow even for that, ``at_least`` ticks
+    geometrically spaced from lo to hi.
     """
     if not (lo > 0 and hi >= lo):
         return []
-    k0, k1 = math.floor(math.log10(lo)) - 1, math.ceil(math.log10(hi)) + 1
-    subs = [(1,), (1, 2, 5), tuple(range(1, 10))] + [tuple(j / 10 for j in range(10, 100, step)) for step in (5, 2, 1)]
-    for sub in subs:
-        ticks = sorted({float(f"{m * 10.0 ** k:.12g}") for k in range(k0, k1 + 1) for m in sub})
-        ticks = [t for t in ticks if lo * (1 - 1e-9) <= t <= hi * (1 + 1e-9)]
+    inside = lambda t: lo * (1 - 1e-9) <= t <= hi * (1 + 1e-9)  # noqa: E731
+    k0, k1 = math.floor(math.log10(lo)), math.floor(math.log10(hi))
+    for subs in ((1,), (1, 2, 5), tuple(range(1, 10))):
+        ticks = sorted({float(f"{m * 10.0 ** k:.12g}") for k in range(k0 - 1, k1 + 2) for m in subs})
+        ticks = [t for t in ticks if inside(t)]
         if len(ticks) >= at_least:
             return ticks
+    for digits in (2, 3, 4):
+        for step in (5, 2, 1):
+            ticks = set()
+            for k in range(k0, k1 + 1):                 # within each decade, a step in the last digit
+                unit = step * 10.0 ** (k - digits + 1)
+                a, b = max(lo, 10.0 ** k), min(hi, 10.0 ** (k + 1))
+                ticks |= {float(f"{n * unit:.12g}") for n in range(math.ceil(a / unit - 1e-9),
+                                                                     math.floor(b / unit + 1e-9) + 1)}
+            ticks = sorted(t for t in ticks if inside(t))
+            if len(ticks) >= at_least:
+                return ticks
     if hi == lo:
         return [lo]
     return [lo * (hi / lo) ** (i / (at_least - 1)) for i in range(at_least)]
@@ -431,7 +443,11 @@ def metric_map(rows, spec, metric, alpha_star, key=(), unit=None):
         ticks = log_ticks(norm.vmin, norm.vmax)
         cbar.ax.yaxis.set_major_locator(FixedLocator(ticks))
         cbar.ax.yaxis.set_minor_locator(NullLocator())
-        cbar.ax.set_yticks(ticks, [format_value(t, 3) for t in ticks])
+        for digits in range(3, 9):           # as many digits as the labels need to differ
+            labels = [format_value(t, digits) for t in ticks]
+            if len(set(labels)) == len(labels):
+                break
+        cbar.ax.set_yticks(ticks, labels)
     cbar.ax.tick_params(labelsize=8)
     digits = 3 if grid.shape[1] <= 6 else 2
     n_div = 0
