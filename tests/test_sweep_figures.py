@@ -97,6 +97,12 @@ def test_with_alpha_the_forward_euler_limit_is_the_line_alpha_star():
     (fe,) = by_gid(fig, "forward_euler_limit")
     assert np.allclose(fe.get_data()[1], ALPHA_STAR)
     assert the_ax(fig).get_ylabel() == "alpha = T / epsilon"
+    labels = [t.get_text() for t in the_ax(fig, "legend").get_legend().get_texts()]
+    assert "forward-Euler limit alpha* = 0.333" in labels
+    below = [row(e, a * e) for e in EPS for a in (0.05, 0.1)]
+    fig = F.metric_map(below, spec(T=None, alpha=[0.05, 0.1]), "rms_e", ALPHA_STAR, unit="1")
+    labels = [t.get_text() for t in the_ax(fig, "legend").get_legend().get_texts()]
+    assert "forward-Euler limit alpha* = 0.333 (outside the grid)" in labels
 
 
 def test_units_come_from_the_plant():

@@ -344,6 +344,9 @@ def _frame(fig, grid, spec, alpha_star, key=()):
         fe, = ax.plot(xx, alpha_star * xx, color="white", ls="--", lw=1.8, zorder=5, path_effects=halo_k)
         fe_text = f"forward-Euler limit T = {alpha_star:.3g} epsilon"
     fe.set_gid("forward_euler_limit")
+    low, high = (alpha_star, alpha_star) if grid.use_alpha else (alpha_star * xe[0], alpha_star * xe[-1])
+    if high < ye[0] or low > ye[-1]:
+        fe_text += " (outside the grid)"
     method = dict(key).get("method")
     if method is not None and method != "forward_euler":
         fe_text += f" (for comparison: not {method}'s)"
@@ -353,13 +356,15 @@ def _frame(fig, grid, spec, alpha_star, key=()):
     ax.set_ylim(ye[0], ye[-1])
     ax.set_xlabel("epsilon (s)")
     ax.set_ylabel("alpha = T / epsilon" if grid.use_alpha else "T (s)")
-    if grid.annotate():                      # the grid values as ticks: the window reads off directly
+    # The grid values as ticks (where they fit): the window reads off directly.
+    if len(grid.eps) <= MAX_ANNOTATED[0]:
         ax.set_xticks(grid.eps, [f"{v:.3g}" for v in grid.eps], minor=False)
-        ax.set_yticks(grid.ys, [f"{v:.3g}" for v in grid.ys], minor=False)
         ax.set_xticks([], minor=True)
-        ax.set_yticks([], minor=True)
         if len(grid.eps) > 6:
             ax.tick_params(axis="x", labelrotation=45)
+    if len(grid.ys) <= MAX_ANNOTATED[1]:
+        ax.set_yticks(grid.ys, [f"{v:.3g}" for v in grid.ys], minor=False)
+        ax.set_yticks([], minor=True)
     ax.tick_params(labelsize=8)
     handles = [Line2D([], [], color="black", lw=2.2, path_effects=halo_w, label="outline of the cells that pass"),
                Line2D([], [], color="white", ls="--", lw=1.8, path_effects=halo_k, label=fe_text)]
