@@ -1,6 +1,22 @@
 """The docs run as a newcomer pastes them: every ``python`` block of README.md and of each docs page,
 in order, in one interpreter per file, from a folder laid out like the repository root with the
-FMUs built; and the shell blocks marked ``<!-- test: run -->`` (cheap commands)."""
+FMUs built; and the shell blocks marked ``<!-- test: run -->`` (cheap commands).
+
+Every number the docs quote as measured names its source (issue 11), in an HTML comment in its
+paragraph or table: ``<!-- source: tests/test_x.py::test_name -->`` (the test asserts it),
+``<!-- source: benchmarks/bench_x.py -->`` (the script prints it) or ``<!-- source: output: NAME -->``
+(the quoted output block NAME of the same page); several are separated by ``;``.  Checked here: every
+cited test file and test function and every cited benchmark exists, and every cited output exists.
+
+A quoted output is checked against the command itself: a shell block marked
+``<!-- test: run, output: NAME -->`` runs, and the block marked ``<!-- output: NAME -->`` must be in
+its standard output: the quote is cut at lines ``...`` into pieces, each piece must appear there as
+consecutive lines (trailing spaces aside), the pieces in order.  Leave timings out of such a quote
+(replace them by ``...``): they cannot be compared.
+
+A timing is quoted with the load average it was measured at, so a paragraph (or table) that says
+"load average" must cite its source (a benchmark, or a quoted output).
+"""
 
 import os
 import re
@@ -14,18 +30,71 @@ from conftest import REPO
 PAGES = ["README.md"] + sorted(os.path.join("docs", f) for f in os.listdir(os.path.join(REPO, "docs"))
                                if f.endswith(".md"))
 FENCE = re.compile(r"^```(\w*)\n(.*?)^```", re.S | re.M)
+RUN = re.compile(r"<!-- test: run(?:, output: ([\w-]+))? -->\s*$")
+OUTPUT = re.compile(r"<!-- output: ([\w-]+) -->\s*$")
+SOURCE = re.compile(r"<!-- source: (.*?) -->")
 
 
-def blocks(page, lang):
-    text = open(os.path.join(REPO, page), encoding="utf-8").read()
+def read(page):
+    return open(os.path.join(REPO, page), encoding="utf-8").read()
+
+
+def blocks(page, lang, with_output=False):
+    """The page's ``lang`` blocks (bash: only the marked ones), in order; with ``with_output``,
+    (block, name of the output it must print or None) pairs."""
+    text = read(page)
     out = []
     for mt in FENCE.finditer(text):
         if mt.group(1) != lang:
             continue
-        if lang == "bash" and not text[:mt.start()].rstrip().endswith("<!-- test: run -->"):
-            continue
-        out.append(mt.group(2))
+        name = None
+        if lang == "bash":
+            mark = RUN.search(text[:mt.start()].rstrip().rsplit("\n", 1)[-1])
+            if not mark:
+                continue
+            name = mark.group(1)
+        out.append((mt.group(2), name) if with_output else mt.group(2))
     return out
+
+
+def outputs(page):
+    """name -> the text of the page's block marked ``<!-- output: name -->``."""
+    text = read(page)
+    found = {}
+    for mt in FENCE.finditer(text):
+        mark = OUTPUT.search(text[:mt.start()].rstrip().rsplit("\n", 1)[-1])
+        if mark:
+            assert mark.group(1) not in found, f"{page}: two outputs named {mark.group(1)}"
+            found[mark.group(1)] = mt.group(2)
+    return found
+
+
+def quoted_in(quote, printed):
+    """None if every piece of ``quote`` (cut at lines ``...``) is consecutive lines of ``printed``, the
+    pieces in order; else the first piece that is not."""
+    lines = [ln.rstrip() for ln in printed.splitlines()]
+    pieces, piece = [], []
+    for ln in quote.rstrip("\n").splitlines():
+        if ln.strip() == "...":
+            pieces.append(piece)
+            piece = []
+        else:
+            piece.append(ln.rstrip())
+    pieces.append(piece)
+    at = 0
+    for piece in (p for p in pieces if p):
+        for i in range(at, len(lines) - len(piece) + 1):
+            if lines[i:i + len(piece)] == piece:
+                at = i + len(piece)
+                break
+        else:
+            return "\n".join(piece)
+    return None
+
+
+def paragraphs(page):
+    """The page's paragraphs and tables (text between blank lines, code blocks left out)."""
+    return [p for p in re.split(r"\n\s*\n", FENCE.sub("", read(page))) if p.strip()]
 
 
 @pytest.fixture(scope="module")
@@ -55,10 +124,64 @@ def test_python_blocks_run_in_order(page, root):
 
 @pytest.mark.parametrize("page", [p for p in PAGES if blocks(p, "bash")])
 def test_marked_shell_blocks_run(page, root):
-    for block in blocks(page, "bash"):
+    quotes = outputs(page)
+    for block, name in blocks(page, "bash", with_output=True):
         out = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=root, capture_output=True, text=True,
                              env=_env(), timeout=600)
         assert out.returncode == 0, f"{page}: {block}\n{out.stderr[-3000:]}"
+        if name is not None:
+            assert name in quotes, f"{page}: no block marked <!-- output: {name} -->"
+            missing = quoted_in(quotes[name], out.stdout)
+            assert missing is None, (f"{page}: the output {name} quotes\n{missing}\nwhich the command did not "
+                                     f"print; it printed\n{out.stdout[-6000:]}")
+
+
+def test_every_quoted_output_has_its_command():
+    for page in PAGES:
+        made = {name for _, name in blocks(page, "bash", with_output=True) if name}
+        for name in outputs(page):
+            assert name in made, f"{page}: the output {name} has no <!-- test: run, output: {name} --> block"
+
+
+def test_quote_check_cuts_at_ellipses():
+    printed = "a\nb 1.0  \nc\nd\ne\n"
+    assert quoted_in("b 1.0\nc\n...\ne\n", printed) is None
+    assert quoted_in("a\nc\n", printed) == "a\nc"            # not consecutive
+    assert quoted_in("d\n...\nb 1.0\n", printed) == "b 1.0"   # not in order
+    assert quoted_in("b 1.1\n", printed) == "b 1.1"
+
+
+def _check_source(page, ref):
+    ref = ref.strip()
+    if ref.startswith("output:"):
+        name = ref.split(":", 1)[1].strip()
+        assert name in outputs(page), f"{page} cites the output {name}, which the page does not quote"
+        return
+    path, _, func = ref.partition("::")
+    full = os.path.join(REPO, path)
+    assert os.path.isfile(full), f"{page} cites {path}, which does not exist"
+    if path.startswith("tests/"):
+        assert path.endswith(".py") and os.path.basename(path).startswith("test_") and func, \
+            f"{page} cites {ref}: cite a test function, tests/test_x.py::test_name"
+        assert re.search(rf"^def {re.escape(func)}\(", open(full, encoding="utf-8").read(), re.M), \
+            f"{page} cites {ref}: {path} has no test {func}"
+    else:
+        assert path.startswith("benchmarks/") and path.endswith(".py") and not func, \
+            f"{page} cites {ref}: a source is a test, a benchmark script or an output of the page"
+
+
+def test_every_cited_source_exists():
+    for page in PAGES:
+        for refs in SOURCE.findall(read(page)):
+            for ref in refs.split(";"):
+                _check_source(page, ref)
+
+
+def test_a_timing_cites_its_source():
+    for page in PAGES:
+        for para in paragraphs(page):
+            if "load average" in para:
+                assert SOURCE.search(para), f"{page}: a timing without its source:\n{para[:400]}"
 
 
 def test_every_page_is_linked_from_the_readme_and_every_link_resolves():
