@@ -205,3 +205,17 @@ def test_sweeps_consistent_start_recovers_state_feedback(built):
         claim(S, text, distance(eps, "consistent"))
     claim(S, "0.044", distance(0.04, "zero"))
     claim(S, "0.043", distance(0.005, "zero"))
+
+
+# --- cosim.md: Example 1 from the consistent observer start, through the FMUs ---
+
+def test_cosim_example1_consistent_start(built):
+    from hgadapt.cosim.closed_loop import LoopSpec, run_loop
+    C = "docs/cosim.md"
+    fmu_dir = os.path.dirname(built["example1"]["controller"]["path"])
+    run, _ = run_loop(LoopSpec(target="example1", fmu_dir=fmu_dir, observer_start="consistent"))
+    r = run.result
+    t = r["time"]
+    assert t[-1] == pytest.approx(30.0)                             # what `hgadapt cosim example1` runs
+    bound(C, "0.012", np.max(np.abs(r["e"][t >= 5.0])))
+    bound(C, "0.045", np.max(np.abs(r["u"])))
