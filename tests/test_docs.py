@@ -10,8 +10,9 @@ cited test file and test function and every cited benchmark exists, and every ci
 
 A quoted output is checked against the command itself: a shell block marked
 ``<!-- test: run, output: NAME -->`` runs, and the block marked ``<!-- output: NAME -->`` must be in
-its standard output: the quote is cut at lines ``...`` into pieces, each piece must appear there as
-consecutive lines (trailing spaces aside), the pieces in order.  Leave timings out of such a quote
+its standard output (paths under the folder it runs in shown relative to it): the quote is cut at
+lines ``...`` into pieces, each piece must appear there as consecutive lines (trailing spaces aside),
+the pieces in order.  Leave timings out of such a quote
 (replace them by ``...``): they cannot be compared.
 
 A timing is quoted with the load average it was measured at, so a paragraph (or table) that says
@@ -131,9 +132,12 @@ def test_marked_shell_blocks_run(page, root):
         assert out.returncode == 0, f"{page}: {block}\n{out.stderr[-3000:]}"
         if name is not None:
             assert name in quotes, f"{page}: no block marked <!-- output: {name} -->"
-            missing = quoted_in(quotes[name], out.stdout)
+            printed = out.stdout
+            for folder in {str(root), os.path.realpath(root)}:      # paths under the folder, as the docs show them
+                printed = printed.replace(folder + os.sep, "")
+            missing = quoted_in(quotes[name], printed)
             assert missing is None, (f"{page}: the output {name} quotes\n{missing}\nwhich the command did not "
-                                     f"print; it printed\n{out.stdout[-6000:]}")
+                                     f"print; it printed\n{printed[:6000]}")
 
 
 def test_every_quoted_output_has_its_command():
