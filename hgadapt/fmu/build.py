@@ -280,8 +280,12 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
                 path = FmuBuilder.build_FMU(script, dest=dest, project_files=project)
             except Exception as exc:
                 raise HgadaptError(f"building {dest} failed: {type(exc).__name__}: {exc}") from exc
+        # The status shim (hgadapt/native/pyshim.py): refused calls answer fmi2Error, a wrong GUID is refused.
+        from ..native.pyshim import shim_fmu
+        shim = shim_fmu(path)
         results.append({"path": str(path), "kind": kind, "model_identifier": prep.class_name(kind),
-                        "problems": validation_problems(path) if validate else None, "runtime": "python"})
+                        "problems": validation_problems(path) if validate else None, "runtime": "python",
+                        "shim": shim, "note": shim["note"]})
     return results
 
 

@@ -1,0 +1,178 @@
+"""The status shim of the pythonfmu FMUs: ``hgadapt/native/c/hg_pyshim.c`` in front of pythonfmu's binary.
+
+pythonfmu 0.7.0's binary answers a call the Python slave refused (logged with status
+Error) with ``fmi2OK``, never checks the GUID, and forwards messages only while the
+host's debug logging is on.  :func:`shim_fmu` rewrites a built pythonfmu FMU so that
+``binaries/<platform>/<identifier>.<ext>`` is the shim, compiled for that FMU (its GUID
+and model identifier compiled in), and pythonfmu's binary lies beside it as
+``<identifier>_pythonfmu.<ext>``; the shim answers as the native FMUs do (see the C file).
+
+Per platform pythonfmu ships (linux64 and win64):
+
+- linux64 is compiled with the compiler :func:`hgadapt.native.compiler.find_compiler`
+  finds (``cc`` or zig); win64 (and darwin64, had pythonfmu a binary for it) only with
+  zig, and its exports are checked with lief;
+- a platform that cannot be shimmed while another can (win64 without zig) is **dropped**
+  from the FMU: the FMU then answers the same way on every platform it has a binary for,
+  and the build's note says which platform was dropped and how to keep it;
+- with no C compiler at all the FMU is left as pythonfmu built it (every platform
+  unshimmed) and the note says so: the Python runtime is the one for machines without a
+  C compiler, so this does not refuse to build.
+
+The FMU is rewritten into a temporary file beside it and renamed into place;
+``modelDescription.xml`` and every other entry are copied unchanged.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+import zipfile
+from pathlib import Path
+
+from ..errors import HgadaptError
+from .compiler import FLAGS, PLATFORMS, _zig, find_compiler
+
+__all__ = ["shim_fmu", "compile_shim", "unshimmed_copy", "SHIM_SOURCE", "REAL_SUFFIX"]
+
+SHIM_SOURCE = Path(__file__).parent / "c" / "hg_pyshim.c"
+REAL_SUFFIX = "_pythonfmu"          # pythonfmu's binary: <identifier>_pythonfmu.<ext>
+_GUID = re.compile(r"^[A-Za-z0-9{}\-_.:]{1,128}$")
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,200}$")
+
+
+def _read_description(zf):
+    text = zf.read("modelDescription.xml").decode("utf-8")
+    guid = re.search(r'\sguid="([^"]*)"', text)
+    ident = re.search(r'<CoSimulation[^>]*\smodelIdentifier="([^"]*)"', text)
+    if not guid or not ident:
+        raise HgadaptError("modelDescription.xml has no guid or no CoSimulation modelIdentifier")
+    return guid.group(1), ident.group(1)
+
+
+def shim_sources():
+    """What compiling the shim needs besides its C file: the FMI 2.0 headers' folder."""
+    from .build import fmi_headers_dir
+    return fmi_headers_dir()
+
+
+def _compiler_for(platform, default):
+    """The compiler for ``platform`` (None: none can build it here)."""
+    if platform == "linux64":
+        return default
+    if default is not None and default.zig:
+        return default
+    return _zig()
+
+
+def compile_shim(guid, identifier, platform, output, compiler):
+    """Compile the shim of one FMU for ``platform`` into ``output`` (checked with lief off linux64)."""
+    from .build import check_exports
+    if not _GUID.match(guid):
+        raise HgadaptError(f"the GUID {guid!r} has characters the shim does not compile in")
+    if not _IDENT.match(identifier):
+        raise HgadaptError(f"the model identifier {identifier!r} is not a C identifier")
+    extra = [f'-DHG_PYSHIM_GUID="{guid}"', f'-DHG_PYSHIM_IDENTIFIER="{identifier}"']
+    if platform == "linux64":
+        extra.append("-ldl")          # dlopen and dladdr live in libdl before glibc 2.34
+    compiler.compile([SHIM_SOURCE], [shim_sources()], output, platform=platform, extra=extra)
+    if platform != "linux64" or compiler.zig:
+        missing = check_exports(output, platform)
+        if missing:
+            raise HgadaptError(f"the {platform} shim of {identifier} does not export {', '.join(missing)}")
+    return output
+
+
+def shim_fmu(path, compiler=None):
+    """Put the status shim in front of pythonfmu's binaries in the FMU at ``path`` (rewritten in place).
+
+    Returns
+    -------
+    dict
+        ``shimmed`` (platforms now shimmed), ``dropped`` (platforms removed because they
+        could not be shimmed while another was), ``compiler`` (its name, or None) and
+        ``note`` (one line for the build's output when something was not shimmed, else None).
+
+    Raises
+    ------
+    HgadaptError
+        When the FMU is not a pythonfmu FMU, or a compiler is there and fails.
+    """
+    path = Path(path)
+    with zipfile.ZipFile(path) as zf:
+        guid, ident = _read_description(zf)
+        names = zf.namelist()
+    present = {}
+    for plat, (_, suffix) in PLATFORMS.items():
+        entry = f"binaries/{plat}/{ident}{suffix}"
+        if entry in names:
+            present[plat] = entry
+    if not present:
+        raise HgadaptError(f"{path} has no binaries/<platform>/{ident}.* to shim")
+    if any(n.endswith(REAL_SUFFIX + PLATFORMS[p][1]) for p in present for n in names):
+        raise HgadaptError(f"{path} is shimmed already")
+    try:
+        default = compiler or find_compiler()
+    except HgadaptError:
+        default = None
+    if default is None:
+        return {"shimmed": [], "dropped": [], "compiler": None,
+                "note": (f"{path.name}: no C compiler, so the FMU is pythonfmu's alone: a refused call returns "
+                         "fmi2OK with its Error logged and a wrong GUID is not refused (pip install "
+                         "\"hgadapt[native]\" for the status shim)")}
+    chosen = {plat: _compiler_for(plat, default) for plat in present}
+    shimmed = [p for p in present if chosen[p] is not None]
+    dropped = [p for p in present if chosen[p] is None]
+    partial = path.with_name(path.name + ".part")
+    with tempfile.TemporaryDirectory(prefix="hgadapt_pyshim_") as tmp:
+        built = {}
+        for plat in shimmed:
+            out = Path(tmp) / plat / (ident + PLATFORMS[plat][1])
+            out.parent.mkdir(parents=True)
+            built[plat] = compile_shim(guid, ident, plat, out, chosen[plat])
+        try:
+            with zipfile.ZipFile(path) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+                for info in src.infolist():
+                    plat = next((p for p, e in present.items() if e == info.filename), None)
+                    if plat in dropped:
+                        continue
+                    data = src.read(info.filename)
+                    if plat is None:
+                        dst.writestr(info, data)
+                        continue
+                    real = zipfile.ZipInfo(f"binaries/{plat}/{ident}{REAL_SUFFIX}{PLATFORMS[plat][1]}",
+                                           info.date_time)
+                    real.compress_type, real.external_attr = info.compress_type, info.external_attr
+                    dst.writestr(real, data)
+                    shim = zipfile.ZipInfo(info.filename, info.date_time)
+                    shim.compress_type, shim.external_attr = zipfile.ZIP_DEFLATED, info.external_attr
+                    dst.writestr(shim, built[plat].read_bytes())
+            os.replace(partial, path)
+        finally:
+            if partial.exists():
+                partial.unlink()
+    note = None
+    if dropped:
+        note = (f"{path.name}: {', '.join(dropped)} dropped (its shim needs the zig compiler: pip install "
+                f"\"hgadapt[native]\"); the FMU has {', '.join(shimmed)} only")
+    return {"shimmed": shimmed, "dropped": dropped, "compiler": default.name, "note": note}
+
+
+def unshimmed_copy(path, dest):
+    """A copy of the shimmed FMU at ``path`` with pythonfmu's binaries back in place (for comparisons)."""
+    path, dest = Path(path), Path(dest)
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as dst:
+        _, ident = _read_description(src)
+        for info in src.infolist():
+            name = info.filename
+            if any(name == f"binaries/{p}/{ident}{s}" for p, (_, s) in PLATFORMS.items()):
+                continue
+            for p, (_, s) in PLATFORMS.items():
+                if name == f"binaries/{p}/{ident}{REAL_SUFFIX}{s}":
+                    name = f"binaries/{p}/{ident}{s}"
+            info2 = zipfile.ZipInfo(name, info.date_time)
+            info2.compress_type, info2.external_attr = info.compress_type, info.external_attr
+            dst.writestr(info2, src.read(info.filename))
+    return dest
+
