@@ -113,6 +113,8 @@ def cmd_build(args):
     results = build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
                     design_overrides=overrides, runtime=_runtime(args.runtime), platforms=platforms)
     bad = 0
+    for note in dict.fromkeys(r["note"] for r in results if r.get("note")):     # each once, in order
+        print(f"hgadapt: note: {note}", file=sys.stderr)
     for r in results:
         probs = r["problems"]
         if probs is None:

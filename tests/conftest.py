@@ -13,7 +13,7 @@ DATA = os.path.join(os.path.dirname(__file__), "data")
 INTEGRATION = {"test_fmu_built.py", "test_fmu_slaves.py", "test_master_prepared.py", "test_cosim.py",
                "test_sweep.py", "test_cli.py", "test_limits.py", "test_native_fmu.py", "test_native_loop.py",
                "test_native_controller.py", "test_docs.py", "test_cli_contract.py", "test_fmu_contract.py",
-               "test_user_reference.py"}
+               "test_user_reference.py", "test_python_fmu_status.py"}
 
 
 def pytest_collection_modifyitems(config, items):

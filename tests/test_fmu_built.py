@@ -252,7 +252,9 @@ def test_bad_steps_and_parameters_through_fmpy(built):
         c.fmu.doStep(0.7, 1e-3)
     assert "does not continue the last one" in c.messages[-1][1]
     c.fmu.reset()
-    c.initialize(parameters={"epsilon": -1.0})
+    with pytest.raises(FMICallException) as err:       # the status shim: fmi2Error, as the native FMUs
+        c.initialize(parameters={"epsilon": -1.0})
+    assert err.value.status == 3
     assert any("epsilon = -1.0 is refused" in m for _, m in c.messages)
     with pytest.raises(FMICallException):
         c.fmu.doStep(0.0, 1e-3)

@@ -118,9 +118,9 @@ def shim_fmu(path, compiler=None):
         default = None
     if default is None:
         return {"shimmed": [], "dropped": [], "compiler": None,
-                "note": (f"{path.name}: no C compiler, so the FMU is pythonfmu's alone: a refused call returns "
-                         "fmi2OK with its Error logged and a wrong GUID is not refused (pip install "
-                         "\"hgadapt[native]\" for the status shim)")}
+                "note": ("no C compiler: the Python FMUs have no status shim, so a refused call returns fmi2OK "
+                         "with its Error logged and a wrong GUID is not refused (pip install \"hgadapt[native]\" "
+                         "or a system cc for the shim)")}
     chosen = {plat: _compiler_for(plat, default) for plat in present}
     shimmed = [p for p in present if chosen[p] is not None]
     dropped = [p for p in present if chosen[p] is None]
@@ -154,8 +154,8 @@ def shim_fmu(path, compiler=None):
                 partial.unlink()
     note = None
     if dropped:
-        note = (f"{path.name}: {', '.join(dropped)} dropped (its shim needs the zig compiler: pip install "
-                f"\"hgadapt[native]\"); the FMU has {', '.join(shimmed)} only")
+        note = (f"the Python FMUs have no {', '.join(dropped)} binary: its status shim needs the zig compiler "
+                f"(pip install \"hgadapt[native]\"); they run on {', '.join(shimmed)} only")
     return {"shimmed": shimmed, "dropped": dropped, "compiler": default.name, "note": note}
 
 
