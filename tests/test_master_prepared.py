@@ -63,7 +63,7 @@ def test_prepared_boolean_and_integer_gets_and_refusals_as_statuses(fmu_dir):
     assert flags.function == "fmi2GetBoolean" and count.function == "fmi2GetInteger"
     y = c.prepare_set(["y"])
     y.values[0] = math.nan                                          # a measurement the controller refuses
-    assert y() == 0 and c.do_step(0.0, 1e-3) == 0
+    assert y() == 0 and c.do_step(0.0, 1e-3) == 1                  # fmi2Warning: the sample was refused
     assert flags() == 0 and count() == 0
     assert list(flags.values) == [int(b) for b in c.get(["measurement_invalid", "v_saturated"])]
     assert flags.values[0] == 1 and count.values[0] == 1 == c.get(["invalid_samples"])[0]

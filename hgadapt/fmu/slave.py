@@ -9,8 +9,10 @@ What pythonfmu leaves to the model, and this class supplies once:
   returns False) and leaves the instance as it was, so the master may retry or
   terminate cleanly.  pythonfmu 0.7.0 cannot return ``fmi2Error`` from Python
   (a callback that returns is ``fmi2OK``, one that raises is ``fmi2Fatal``), so
-  every other refused call returns ``fmi2OK`` with its Error logged, and changes
-  nothing: a set call with one refused value sets none of its values.
+  every other refused call logs its Error and changes nothing (a set call with one
+  refused value sets none of its values); the status shim the build puts in front
+  of pythonfmu's binary (``hgadapt/native/c/hg_pyshim.c``) turns that logged Error
+  into ``fmi2Error`` for the host.
 - **Calling-sequence and step checks.**  Steps before ``fmi2ExitInitializationMode``,
   a step size that is not finite and > 0, a step size other than the first one
   (the FMUs declare ``canHandleVariableCommunicationStepSize="false"``) and a
@@ -22,8 +24,9 @@ What pythonfmu leaves to the model, and this class supplies once:
   instance refuses to step (every ``fmi2DoStep`` returns ``fmi2Discard`` with the
   reason) until ``fmi2Reset``.
 - **Errors are never silent.**  pythonfmu passes log messages to the host only when
-  it instantiated the FMU with ``loggingOn`` (or called ``fmi2SetDebugLogging``);
-  error messages therefore also go to the process's standard error, unless the
+  it instantiated the FMU with ``loggingOn`` (the status shim always instantiates it
+  so, and passes errors on whatever the host asked); error messages also go to the
+  process's standard error (for an FMU built without the shim), unless the
   environment variable ``HGADAPT_FMU_STDERR`` is ``0`` (hgadapt's own master sets it
   in its processes: it receives every message through the logger).  Setting a fixed parameter after initialization
   is refused and logged; the value is not changed.

@@ -15,9 +15,10 @@ Per platform pythonfmu ships (linux64 and win64):
 - a platform that cannot be shimmed while another can (win64 without zig) is **dropped**
   from the FMU: the FMU then answers the same way on every platform it has a binary for,
   and the build's note says which platform was dropped and how to keep it;
-- with no C compiler at all the FMU is left as pythonfmu built it (every platform
-  unshimmed) and the note says so: the Python runtime is the one for machines without a
-  C compiler, so this does not refuse to build.
+- with no C compiler at all (or no fmpy, whose copy of the FMI 2.0 headers the shim is
+  compiled with) the FMU is left as pythonfmu built it (every platform unshimmed) and the
+  note says so: the Python runtime is the one for machines without a C compiler, so this
+  does not refuse to build.
 
 The FMU is rewritten into a temporary file beside it and renamed into place;
 ``modelDescription.xml`` and every other entry are copied unchanged.
@@ -112,15 +113,20 @@ def shim_fmu(path, compiler=None):
         raise HgadaptError(f"{path} has no binaries/<platform>/{ident}.* to shim")
     if any(n.endswith(REAL_SUFFIX + PLATFORMS[p][1]) for p in present for n in names):
         raise HgadaptError(f"{path} is shimmed already")
+    missing = None
     try:
         default = compiler or find_compiler()
     except HgadaptError:
-        default = None
-    if default is None:
+        missing = "no C compiler"
+    try:
+        shim_sources()                 # the FMI 2.0 headers come with fmpy, which [fmu] alone lacks
+    except HgadaptError:
+        missing = missing or "no FMI 2.0 headers (fmpy)"
+    if missing:
         return {"shimmed": [], "dropped": [], "compiler": None,
-                "note": ("no C compiler: the Python FMUs have no status shim, so a refused call returns fmi2OK "
+                "note": (f"{missing}: the Python FMUs have no status shim, so a refused call returns fmi2OK "
                          "with its Error logged and a wrong GUID is not refused (pip install \"hgadapt[native]\" "
-                         "or a system cc for the shim)")}
+                         "for the shim)")}
     chosen = {plat: _compiler_for(plat, default) for plat in present}
     shimmed = [p for p in present if chosen[p] is not None]
     dropped = [p for p in present if chosen[p] is None]

@@ -16,7 +16,8 @@
  *     -r           after the run, fmi2Reset and run again (both runs printed)
  *     -k           keep the library loaded at exit (no dlclose), as many tools do
  *     -L LIBPYTHON dlopen LIBPYTHON with RTLD_GLOBAL first, instead of LD_PRELOAD
- *     -l           instantiate with loggingOn = true (pythonfmu delivers log messages only then)
+ *     -l           instantiate with loggingOn = true (without it only Discard, Error and Fatal
+ *                  messages reach the logger, through hgadapt's status shim)
  *     -q           quiet: print only the last row of each run
  *     -t           print the time per step (set inputs + doStep + get outputs) to stderr
  *

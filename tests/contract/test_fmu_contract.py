@@ -9,6 +9,7 @@ import json
 import math
 
 import pytest
+from fmpy.fmi1 import FMICallException
 
 from fmu_inprocess import Driver
 
@@ -217,7 +218,7 @@ def test_rule6_garbage_state_bytes_decode_to_a_state_that_is_refused(prepared, t
 
 
 def test_rule6_built_fmu_survives_garbage_state_bytes_and_a_foreign_state(built):
-    """Through fmpy: garbage bytes were fmi2Fatal; now the FMU refuses them, logs why and runs on unchanged."""
+    """Through fmpy: garbage bytes were fmi2Fatal; now the FMU refuses them (fmi2Error), logs why and runs on unchanged."""
     from hgadapt.cosim.fmu import FMUInstance
     c = FMUInstance(built["example3"]["controller"]["path"], "c6")
     p = FMUInstance(built["example3"]["plant"]["path"], "p6")
@@ -238,11 +239,15 @@ def test_rule6_built_fmu_survives_garbage_state_bytes_and_a_foreign_state(built)
     tail = run(20, 40)
     c.fmu.setFMUstate(good)
     bad = c.fmu.deSerializeFMUstate(b"\x00\xffgarbage")          # fmi2Fatal before
-    c.fmu.setFMUstate(bad)
+    with pytest.raises(FMICallException) as err:                 # fmi2Error, through the status shim
+        c.fmu.setFMUstate(bad)
+    assert err.value.status == ERROR
     assert c.messages[-1] == (ERROR, "fmi2SetFMUstate refused: the serialized state could not be decoded "
                                      "(UnicodeDecodeError: 'utf-8' codec can't decode byte 0xff in position 1: "
                                      "invalid start byte); the FMU is unchanged")
-    c.fmu.setFMUstate(p.fmu.getFMUstate())                      # a plant's state: was half merged
+    with pytest.raises(FMICallException) as err:
+        c.fmu.setFMUstate(p.fmu.getFMUstate())                  # a plant's state: was half merged
+    assert err.value.status == ERROR
     assert "the state belongs to another FMU (kind 'plant'" in c.messages[-1][1]
     assert run(20, 40) == tail                                  # unchanged by either
     c.free()
