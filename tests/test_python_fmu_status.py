@@ -315,6 +315,22 @@ def test_in_a_c_host_with_logging_off_the_refusal_reaches_the_logger(fmus, c_hos
     assert "fmi2ExitInitializationMode returned status 3" in out.stderr
 
 
+def test_a_null_instance_is_error_and_the_common_functions_answer_directly(fmus, tmp_path):
+    import ctypes
+    rec = fmus["controller"]
+    with zipfile.ZipFile(rec["path"]) as zf:
+        zf.extractall(tmp_path)
+    lib = ctypes.CDLL(str(tmp_path / "binaries" / "linux64" / f"{rec['model_identifier']}.so"))
+    for name in ("fmi2GetTypesPlatform", "fmi2GetVersion"):
+        getattr(lib, name).restype = ctypes.c_char_p
+    assert lib.fmi2GetTypesPlatform() == b"default" and lib.fmi2GetVersion() == b"2.0"
+    vr, value = (ctypes.c_uint * 1)(0), (ctypes.c_double * 1)()
+    assert lib.fmi2DoStep(None, ctypes.c_double(0.0), ctypes.c_double(H), 1) == ERROR
+    assert lib.fmi2GetReal(None, vr, ctypes.c_size_t(1), value) == ERROR
+    assert lib.fmi2Reset(None) == ERROR
+    lib.fmi2FreeInstance(None)                                      # nothing to free, no crash
+
+
 # ------------------------------------------------------------ the same numbers
 
 
