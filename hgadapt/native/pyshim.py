@@ -30,6 +30,7 @@ import os
 import re
 import tempfile
 import zipfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..errors import HgadaptError
@@ -132,11 +133,13 @@ def shim_fmu(path, compiler=None):
     dropped = [p for p in present if chosen[p] is None]
     partial = path.with_name(path.name + ".part")
     with tempfile.TemporaryDirectory(prefix="hgadapt_pyshim_") as tmp:
-        built = {}
-        for plat in shimmed:
-            out = Path(tmp) / plat / (ident + PLATFORMS[plat][1])
+        outs = {plat: Path(tmp) / plat / (ident + PLATFORMS[plat][1]) for plat in shimmed}
+        for out in outs.values():
             out.parent.mkdir(parents=True)
-            built[plat] = compile_shim(guid, ident, plat, out, chosen[plat])
+        # The compilers run side by side (zig's win64 build is the slow one).
+        with ThreadPoolExecutor(max_workers=len(shimmed)) as pool:
+            jobs = {plat: pool.submit(compile_shim, guid, ident, plat, outs[plat], chosen[plat]) for plat in shimmed}
+            built = {plat: job.result() for plat, job in jobs.items()}
         try:
             with zipfile.ZipFile(path) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
                 for info in src.infolist():
