@@ -130,6 +130,11 @@ def test_the_cross_compiled_shims_export_every_fmi2_function(fmus, tmp_path):
     ident = rec["model_identifier"]
     assert check_exports(tmp_path / "binaries" / "win64" / f"{ident}.dll", "win64") == []
     assert check_exports(tmp_path / "binaries" / "linux64" / f"{ident}.so", "linux64") == []
+    # pythonfmu ships no darwin64 binary, so no build makes that shim; it compiles and exports all the same
+    from hgadapt.native.compiler import _zig
+    from hgadapt.native.pyshim import compile_shim
+    mac = compile_shim("{0-1}", ident, "darwin64", tmp_path / f"{ident}.dylib", _zig())
+    assert check_exports(mac, "darwin64") == []
 
 
 def _raw_copy(fmus, tmp_path, name="raw.fmu"):

@@ -34,7 +34,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..errors import HgadaptError
-from .compiler import FLAGS, PLATFORMS, _zig, find_compiler
+from .compiler import PLATFORMS, _zig, find_compiler
 
 __all__ = ["shim_fmu", "compile_shim", "unshimmed_copy", "SHIM_SOURCE", "REAL_SUFFIX"]
 
