@@ -160,7 +160,12 @@ def main(argv=None):
     masters = [("after", current.Master)]
     old = load_master(args.before) if args.before else None
     if old is not None:
-        masters.insert(0, (f"before ({args.before})", old.Master))
+        class Before(old.Master):
+            """The old master under today's run_loop, which passes a progress callback it did not take."""
+
+            def run(self, *a, progress=None, **k):
+                return super().run(*a, **k)
+        masters.insert(0, (f"before ({args.before})", Before))
     elif args.before:
         print(f"(git cannot show revision {args.before}: no before figures)")
 
@@ -176,6 +181,11 @@ def main(argv=None):
         print(f"  record={record:7s} " + "   ".join(f"{label}: {v:5.2f}" for label, v in figures.items())
               + f"   (the {n_calls} FMI calls alone, bare loop: {calls:.2f}; "
               f"the master's Python after: {figures['after'] - calls:.2f})")
+
+    from fmpy import read_model_description
+    for f in sorted(os.listdir(cheap)):          # what ran is what this section names: the cheap copies
+        ident = read_model_description(os.path.join(cheap, f)).coSimulation.modelIdentifier
+        assert ident.startswith("Cheap"), f"{f} was replaced by {ident}: the cheap figures above are not the master's"
 
     print("\nthe same loop through the pythonfmu FMUs, us/step (CPU):")
     run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=1.0), pool)       # warm up

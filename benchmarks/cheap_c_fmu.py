@@ -127,7 +127,9 @@ def _headers():
 def cheap_copy(src, dst, prefix="Cheap"):
     """Write ``dst``: an FMU with ``src``'s modelDescription.xml and a trivial C implementation.
 
-    Resources named ``*.json`` are copied too (hgadapt's staleness check reads them).
+    Resources named ``*.json`` and the code id ``resources/hgadapt/_fmu_id.txt`` are copied
+    too (hgadapt's staleness check reads the id: without it the copy would count as stale
+    and be rebuilt as the real FMU).
     Returns ``dst``.
     """
     from fmpy import read_model_description
@@ -168,7 +170,8 @@ def cheap_copy(src, dst, prefix="Cheap"):
                         os.path.join(work, "fmu.c")], check=True)
         with zipfile.ZipFile(src) as zf:
             xml = zf.read("modelDescription.xml").decode("utf-8")
-            resources = {n: zf.read(n) for n in zf.namelist() if n.startswith("resources/") and n.endswith(".json")}
+            resources = {n: zf.read(n) for n in zf.namelist()
+                         if n.startswith("resources/") and (n.endswith(".json") or n.endswith("/_fmu_id.txt"))}
         xml = re.sub(r'modelIdentifier="[^"]*"', f'modelIdentifier="{new_ident}"', xml)
         xml = xml.replace("needsExecutionTool=\"true\"", "needsExecutionTool=\"false\"")
         with zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as zf:

@@ -189,7 +189,9 @@ def test_fmus_default_step(built):
 # --- sweeps.md: Theorem 2's recovery through the FMUs from the consistent observer start ---
 
 def test_sweeps_consistent_start_recovers_state_feedback(built):
-    from hgadapt.cosim.closed_loop import LoopSpec, loop_metrics, run_loop
+    from hgadapt.cosim.closed_loop import run_loop
+    from hgadapt.cosim.loop_spec import LoopSpec
+    from hgadapt.cosim.metrics import loop_metrics
     from hgadapt.examples import get_example
     from hgadapt.simulate import simulate
     S = "docs/sweeps.md"
@@ -210,7 +212,8 @@ def test_sweeps_consistent_start_recovers_state_feedback(built):
 # --- cosim.md: Example 1 from the consistent observer start, through the FMUs ---
 
 def test_cosim_example1_consistent_start(built):
-    from hgadapt.cosim.closed_loop import LoopSpec, run_loop
+    from hgadapt.cosim.closed_loop import run_loop
+    from hgadapt.cosim.loop_spec import LoopSpec
     C = "docs/cosim.md"
     fmu_dir = os.path.dirname(built["example1"]["controller"]["path"])
     run, _ = run_loop(LoopSpec(target="example1", fmu_dir=fmu_dir, observer_start="consistent"))
