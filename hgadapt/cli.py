@@ -218,6 +218,9 @@ def load_config(path, schema=None):
         raise HgadaptError(f"config {path} is not valid TOML: {exc}") from None
     _check_table(data, schema or COSIM_SCHEMA, f"config {path}")
     base = os.path.dirname(os.path.abspath(path))
+    from .targets import RUNTIMES
+    if "runtime" in data and data["runtime"] not in RUNTIMES:
+        raise HgadaptError(f"config {path}: runtime = {data['runtime']!r}: choose one of {', '.join(RUNTIMES)}")
     if "target" in data and "design_file" in data:
         raise HgadaptError(f"config {path}: give target (a catalogue example) or design_file, not both")
     if "target" in data and is_design_file(data["target"]):
@@ -410,6 +413,7 @@ def cmd_sweep(args):
     alpha = parse_axis(args.alpha, name="alpha") if args.alpha is not None else None
     T = None if alpha is not None else parse_axis(args.T or "2e-4:1e-2:5", name="T")
     kw = load_config(args.target, SWEEP_SCHEMA) if args.target.endswith(".toml") else {"target": args.target}
+    fmus_name = "--fmus" if args.fmus or "fmu_dir" not in kw else f"config {args.target}: fmu_dir ="
     args.fmus = args.fmus or kw.get("fmu_dir") or "build"
     spec = SweepSpec(kw.get("target", "example3"), epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
                      method=parse_axis(args.method, str, "method"), noise=parse_axis(args.noise, name="noise"),
@@ -421,7 +425,7 @@ def cmd_sweep(args):
                      reference_fmu=kw.get("reference_fmu"))
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
-    out_dir(args.fmus, "--fmus")
+    out_dir(args.fmus, fmus_name)
     from .cosim.loop_spec import check_times
     from .cosim.sweep import plan_runs
     notes = []
@@ -481,7 +485,7 @@ def cmd_sweep(args):
             print(f"    epsilon = {eps:>10}: largest T {'none' if T is None else f'{T:.4g}'}{extra}")
     if len(summary["smallest_eps_by_noise"]) > 1:
         for nz, eps in summary["smallest_eps_by_noise"].items():
-            print(f"  noise {nz}: smallest epsilon meeting the tolerance {eps}")
+            print(f"  noise {nz}: smallest epsilon that meets the criterion: {'none' if eps is None else eps}")
     _print_predictions(summary)
     _print_figures(summary.get("figures", []), args.out)
     if c["runs"] and c["failed"] == c["runs"]:
@@ -549,9 +553,16 @@ def cmd_limits(args):
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a usage error on one line (the rule of every bad input), not the usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser():
     from . import __version__
-    p = argparse.ArgumentParser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer",
+    p = _Parser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer",
                                 epilog="Exit status: 0 success, 1 a run failed (partial results written), "
                                        "2 bad input, 130 interrupted.")
     p.add_argument("--version", action="version", version=f"hgadapt {__version__}")

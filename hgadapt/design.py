@@ -163,7 +163,8 @@ class Design(PlantSizes):
         }
 
     def to_json(self, path=None):
-        text = json.dumps(self.report(), indent=2)
+        from ._files import strict_json
+        text = json.dumps(strict_json(self.report()), indent=2, allow_nan=False)
         if path is not None:
             from ._files import write_text
             write_text(path, text + "\n")

@@ -105,7 +105,7 @@ def forward_euler_limit(alpha):
 
 
 def _merge_clusters(lam):
-    """Eigenvalues with each cluster of k within 4 u^(1/k) |lambda| of its mean replaced by that mean."""
+    """Eigenvalues with each cluster of k within 4 u^(1/k) max(|mean|, 1) of its mean replaced by that mean."""
     import numpy as np
     lam = np.asarray(lam, dtype=complex)
     u = np.finfo(float).eps

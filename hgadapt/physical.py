@@ -11,7 +11,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
-__all__ = ["PhysicalPlant", "rk4_step"]
+__all__ = ["PhysicalPlant", "rk4_step", "derivative_unit"]
+
+
+def derivative_unit(unit, k):
+    """The unit of the k-th time derivative of a signal in ``unit`` ("1" for dimensionless).
+
+    As the FMUs' model descriptions write it: ``rad``, ``rad/s``, ``rad/s2``; ``1/s`` for
+    the derivative of a dimensionless signal.
+    """
+    if k == 0:
+        return unit
+    power = "" if k == 1 else str(k)
+    return f"{unit}/s{power}" if unit != "1" else f"1/s{power}"
 
 
 @dataclass(frozen=True)

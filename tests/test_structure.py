@@ -48,9 +48,8 @@ def _imports(path, source=None, module=None):
             else:
                 target = node.module
             out.append((target, node.lineno))
-            # "from . import x" imports the submodule x
-            if not node.module:
-                out += [(f"{target}.{a.name}", node.lineno) for a in node.names]
+            # "from . import x" and "from hgadapt import cli" may import a submodule
+            out += [(f"{target}.{a.name}", node.lineno) for a in node.names]
     return out
 
 
@@ -103,5 +102,6 @@ def test_the_layering_check_sees_an_upward_import_also_inside_a_function():
               "def f():\n"
               "    from ..cosim.sweep import sweep\n"
               "    from .. import cli\n")
-    assert _upward("hgadapt.fmu.made_up", source) == ["hgadapt.cosim.sweep", "hgadapt.cli"]
+    assert _upward("hgadapt.fmu.made_up", source) == ["hgadapt.cosim.sweep", "hgadapt.cosim.sweep.sweep", "hgadapt.cli"]
     assert _upward("hgadapt.cosim.made_up", "from ..fmu.build import build_target\n") == []
+    assert _upward("hgadapt.fmu.made_up", "from hgadapt import cli\n") == ["hgadapt.cli"]

@@ -171,8 +171,9 @@ class LimitsSpec:
         self.noise = None if noise is None else [float(v) for v in noise]
         self.ratio = None if ratio is None else float(ratio)
         self.noise_method = noise_method
-        self.noise_eps = [float(v) for v in (noise_eps or _geom(0.5 * eps_d, 20 * eps_d, 8))]
-        self.peaking_eps = [float(v) for v in (peaking_eps or _geom(0.5 * eps_d, 5 * eps_d, 5))]
+        self.noise_eps = [float(v) for v in (noise_eps if noise_eps is not None else _geom(0.5 * eps_d, 20 * eps_d, 8))]
+        self.peaking_eps = [float(v) for v in (peaking_eps if peaking_eps is not None
+                                               else _geom(0.5 * eps_d, 5 * eps_d, 5))]
         self.peaking_y0 = peaking_y0
         self.stop_limit, self.stop_noise, self.transient = float(stop_limit), float(stop_noise), float(transient)
         self.workers, self.seed = int(workers), int(seed)

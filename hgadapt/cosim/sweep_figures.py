@@ -35,6 +35,7 @@ import math
 import os
 import re
 
+from ..physical import derivative_unit
 from ..targets import example_of
 from .sweep import _diverged, _group_key, _num, _ok, _panel_measure, _panels, _shown
 
@@ -75,14 +76,6 @@ _DESCRIPTIONS = {
 }
 
 
-def _derivative_unit(unit, k):
-    """The unit of the k-th time derivative of a signal in ``unit`` (as the FMUs' model descriptions write it)."""
-    if k == 0:
-        return unit
-    power = "" if k == 1 else str(k)
-    return f"{unit}/s{power}" if unit != "1" else f"1/s{power}"
-
-
 def metric_units(target):
     """The unit of each sweep metric for a target, from its physical plant's output and input units.
 
@@ -103,7 +96,7 @@ def metric_units(target):
     ph = getattr(ex, "physical", None)
     yu = getattr(ph, "output_unit", "1") or "1"
     uu = getattr(ph, "input_unit", "1") or "1"
-    vu = _derivative_unit(uu, int(getattr(ex.plant, "m", 0)))
+    vu = derivative_unit(uu, int(getattr(ex.plant, "m", 0)))
     return {"rms_e": yu, "max_e": yu, "peak_u": uu, "peak_v": vu, "saturated_time": "s", "saturated_fraction": "1",
             "theta_error_final": "1", "sf_distance_y": yu, "sf_distance_theta": "1", "rms_e_sf": yu,
             "rms_e_excess": yu, "sf_rms_distance_y": yu}
@@ -530,13 +523,16 @@ def _save(fig, path, dpi=110):
 def heatmaps(rows, spec, out, alpha_star, metrics=HEATMAP_METRICS):
     """Save one :func:`metric_map` per metric and group into ``out``; returns the paths.
 
-    Files ``heatmap_<metric>_<group>.png`` (see the module docstring).
+    Files ``heatmap_<metric>_<group>.png`` (see the module docstring); none for a metric
+    that no run of the group has a finite value of.
     """
     units = metric_units(spec.target)
     paths = []
     for key, rs in _groups(rows, spec):
         tag = group_tag(key)
         for metric in metrics:
+            if not any(math.isfinite(_num(r.get(metric))) for r in rs):
+                continue        # nothing to draw (the benchmark metrics of a third-party plant)
             fig = metric_map(rs, spec, metric, alpha_star, key=key, unit=units.get(metric, "1"))
             paths.append(_save(fig, os.path.join(out, f"heatmap_{metric}_{tag}.png")))
     return paths

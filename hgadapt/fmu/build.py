@@ -25,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import re
 import shutil
 import tempfile
@@ -251,7 +252,9 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
     if runtime not in RUNTIMES:
         raise HgadaptError(f"unknown runtime {runtime!r}: choose from {', '.join(RUNTIMES)}")
     if runtime == "native":
+        from ..native.build import check_platforms
         from ..native.compiler import find_compiler
+        check_platforms(platforms)
         compiler = find_compiler(need_cross=any(p != "linux64" for p in platforms))
     elif tuple(platforms) != ("linux64",):
         raise HgadaptError("--platforms is for --runtime native (the Python FMUs carry pythonfmu's binaries)")
@@ -280,12 +283,22 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
             project = [pkg_copy] + prep.stage(kind, tmp / "data")
             dest = out / f"{module}.fmu"
             try:
-                path = FmuBuilder.build_FMU(script, dest=dest, project_files=project)
+                built = Path(FmuBuilder.build_FMU(script, dest=tmp / "fmu" / dest.name, project_files=project))
             except Exception as exc:
                 raise HgadaptError(f"building {dest} failed: {type(exc).__name__}: {exc}") from exc
-        # The status shim (hgadapt/native/pyshim.py): refused calls answer fmi2Error, a wrong GUID is refused.
-        from ..native.pyshim import shim_fmu
-        shim = shim_fmu(path)
+            # The status shim (hgadapt/native/pyshim.py): refused calls answer fmi2Error, a wrong GUID
+            # is refused.  Shimmed before it reaches --out: a failed shim leaves no FMU there that
+            # would pass for a finished one.
+            from ..native.pyshim import shim_fmu
+            shim = shim_fmu(built)
+            path = out / built.name
+            part = out / f".{built.name}.{os.getpid()}.part"
+            try:
+                shutil.copyfile(built, part)
+                os.replace(part, path)
+            finally:
+                if part.exists():
+                    part.unlink()
         results.append({"path": str(path), "kind": kind, "model_identifier": prep.class_name(kind),
                         "problems": validation_problems(path) if validate else None, "runtime": "python",
                         "shim": shim, "note": shim["note"]})

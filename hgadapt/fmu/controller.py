@@ -69,7 +69,8 @@ from ..design_data import DesignData
 from ..errors import DesignError
 from ..observer import METHODS
 from ..sampled import SampledController
-from .slave import HgadaptSlave, derivative_unit
+from ..physical import derivative_unit
+from .slave import HgadaptSlave
 from .source import load_example
 
 __all__ = ["ControllerSlave"]

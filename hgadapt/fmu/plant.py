@@ -31,7 +31,8 @@ from __future__ import annotations
 import math
 
 from ..physical import rk4_step
-from .slave import HgadaptSlave, derivative_unit
+from ..physical import derivative_unit
+from .slave import HgadaptSlave
 from .source import load_example
 
 __all__ = ["PlantSlave"]

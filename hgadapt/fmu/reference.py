@@ -27,7 +27,8 @@ from __future__ import annotations
 import math
 
 from ..reference import ReferenceModel, Sinusoid, SquareWave, math_functions
-from .slave import HgadaptSlave, derivative_unit
+from ..physical import derivative_unit
+from .slave import HgadaptSlave
 
 __all__ = ["ReferenceSlave"]
 

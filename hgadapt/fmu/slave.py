@@ -63,7 +63,7 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 
 from .source import read_data
 
-__all__ = ["HgadaptSlave", "derivative_unit"]
+__all__ = ["HgadaptSlave"]
 
 _KINDS = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
@@ -96,14 +96,6 @@ def _read_guid(resources):
         return None
     found = re.search(r'\sguid="([^"]*)"', head)
     return found.group(1) if found else None
-
-
-def derivative_unit(unit, k):
-    """The unit of the k-th time derivative of a signal in ``unit`` ("1" for dimensionless)."""
-    if k == 0:
-        return unit
-    power = "" if k == 1 else str(k)
-    return f"{unit}/s{power}" if unit != "1" else f"1/s{power}"
 
 
 class HgadaptSlave(Fmi2Slave):

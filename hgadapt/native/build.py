@@ -202,6 +202,13 @@ def stage_sources(prep, kind, folder, work=None):
     return guid
 
 
+def check_platforms(platforms):
+    """Refuse a platform name hgadapt cannot build for (before looking for a compiler)."""
+    bad = [p for p in platforms if p not in PLATFORMS]
+    if bad:
+        raise HgadaptError(f"unknown platform {bad[0]!r}: choose from {', '.join(PLATFORMS)}")
+
+
 def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validate=True):
     """Build one native FMU of a prepared target into ``out``; returns the build record.
 
@@ -228,9 +235,7 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
     """
     if kind not in GENERIC_SOURCES:
         raise HgadaptError(f"no native {kind} FMU: choose from {', '.join(GENERIC_SOURCES)}")
-    bad = [p for p in platforms if p not in PLATFORMS]
-    if bad:
-        raise HgadaptError(f"unknown platform {bad[0]!r}: choose from {', '.join(PLATFORMS)}")
+    check_platforms(platforms)
     cc = compiler or find_compiler(need_cross=any(p != "linux64" for p in platforms))
     identifier = native_identifier(prep, kind)
     out = Path(out)

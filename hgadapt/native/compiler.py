@@ -9,6 +9,7 @@ the native FMU computes what the Python controller computes, operation by operat
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import os
 import shutil
@@ -67,9 +68,12 @@ class Compiler:
             cmd += ["-lm"]
         env = dict(os.environ)
         if self.zig:
-            # zig keeps a cache; a fresh machine may have no writable home.
-            env.setdefault("ZIG_GLOBAL_CACHE_DIR", os.path.join(_cache_root(), "zig"))
-            env.setdefault("ZIG_LOCAL_CACHE_DIR", os.path.join(_cache_root(), "zig-local"))
+            # zig keeps a cache; a fresh machine may have no writable home.  One cache per zig
+            # installation: two (say, two virtual environments) sharing one keep rebuilding the
+            # Windows C runtime in it, minutes per compile (measured), each for the other.
+            own = hashlib.sha256(os.path.realpath(cmd[0]).encode()).hexdigest()[:12]
+            env.setdefault("ZIG_GLOBAL_CACHE_DIR", os.path.join(_cache_root(), "zig", own))
+            env.setdefault("ZIG_LOCAL_CACHE_DIR", os.path.join(_cache_root(), "zig-local", own))
         try:
             res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
         except OSError as exc:

@@ -131,6 +131,8 @@ def shim_fmu(path, compiler=None):
     chosen = {plat: _compiler_for(plat, default) for plat in present}
     shimmed = [p for p in present if chosen[p] is not None]
     dropped = [p for p in present if chosen[p] is None]
+    if not shimmed:                    # dropping every binary would leave no FMU at all
+        raise HgadaptError(f"{path}: no compiler here builds for its platforms ({', '.join(present)})")
     partial = path.with_name(path.name + ".part")
     with tempfile.TemporaryDirectory(prefix="hgadapt_pyshim_") as tmp:
         outs = {plat: Path(tmp) / plat / (ident + PLATFORMS[plat][1]) for plat in shimmed}

@@ -17,7 +17,8 @@
  *   named some with fmi2SetDebugLogging, which the shim answers itself);
  * - every other call is passed on; fmi2OK or fmi2Warning with an Error logged during
  *   the call becomes fmi2Error (fmi2DoStep: fmi2Discard, the status of a refused step),
- *   fmi2OK with a Warning logged becomes fmi2Warning; fmi2Fatal is passed on, and the
+ *   fmi2OK with a Discard logged fmi2Discard for fmi2DoStep (fmi2Warning elsewhere), with
+ *   a Warning logged fmi2Warning; fmi2Fatal, returned or logged, is passed on, and the
  *   instance then answers every call with fmi2Error without calling pythonfmu again.
  *
  * Not thread-safe where pythonfmu is not: one instance is not to be called from two
@@ -241,12 +242,13 @@ static hg_shim *begin(fmi2Component c, const char *fn) {
 
 /* After a call: pythonfmu's status, made to say what was logged. */
 static fmi2Status finish(hg_shim *s, fmi2Status status, fmi2Status refused) {
-    if (status == fmi2Fatal) {
+    if (status == fmi2Fatal || s->worst == fmi2Fatal) {     /* returned or logged: the instance is gone */
         s->dead = 1;
         return fmi2Fatal;
     }
     if (status == fmi2OK || status == fmi2Warning) {
         if (s->worst >= fmi2Error) return refused;
+        if (s->worst == fmi2Discard) return refused == fmi2Discard ? fmi2Discard : fmi2Warning;
         if (s->worst >= fmi2Warning) return fmi2Warning;
     }
     return status;
