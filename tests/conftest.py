@@ -73,6 +73,20 @@ def built(tmp_path_factory):
     return table
 
 
+@pytest.fixture(scope="session")
+def fmu_dir(built):
+    """The folder of :func:`built`'s FMUs (also where a test's loop builds the native ones on first use)."""
+    return os.path.dirname(built["example3"]["controller"]["path"])
+
+
+@pytest.fixture(scope="session")
+def third_party(tmp_path_factory):
+    """A co-simulation plant FMU that is not hgadapt's (tests/third_party/thirdpartyplant.py), built once."""
+    from pythonfmu.builder import FmuBuilder
+    out = tmp_path_factory.mktemp("third_party")
+    return str(FmuBuilder.build_FMU(os.path.join(REPO, "tests", "third_party", "thirdpartyplant.py"), dest=out))
+
+
 def assert_picture(path, min_size=100):
     """``path`` is a PNG that decodes to an image of at least ``min_size`` pixels a side with something drawn
     (not one flat colour): more than that a file was written."""

@@ -15,19 +15,6 @@ from hgadapt.physical import rk4_step
 from hgadapt.sampled import SampledController, simulate_sampled
 from hgadapt.simulate import simulate
 
-from conftest import REPO
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(built):
-    return os.path.dirname(built["example3"]["controller"]["path"])
-
-
-@pytest.fixture(scope="module")
-def third_party(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
-    out = tmp_path_factory.mktemp("third_party")
-    return str(FmuBuilder.build_FMU(os.path.join(REPO, "tests", "third_party", "thirdpartyplant.py"), dest=out))
 
 
 def test_zero_delay_loop_equals_the_in_process_sampled_loop(fmu_dir, prepared):

@@ -19,18 +19,6 @@ from hgadapt.errors import HgadaptError
 from conftest import REPO
 
 
-@pytest.fixture(scope="module")
-def fmu_dir(built):
-    return os.path.dirname(built["example3"]["controller"]["path"])
-
-
-@pytest.fixture(scope="module")
-def third_party(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
-    out = tmp_path_factory.mktemp("third_party")
-    return str(FmuBuilder.build_FMU(os.path.join(REPO, "tests", "third_party", "thirdpartyplant.py"), dest=out))
-
-
 def test_prepared_get_and_set_agree_with_get_and_set_by_name(fmu_dir):
     c = FMUInstance(os.path.join(fmu_dir, "controller_example3.fmu"), "prep_c")
     c.initialize()

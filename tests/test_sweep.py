@@ -14,11 +14,6 @@ from hgadapt.cosim.sweep import SweepSpec, parse_axis, plan_runs, run_one, summa
 from hgadapt.errors import HgadaptError
 
 
-@pytest.fixture(scope="module")
-def fmu_dir(built):
-    return os.path.dirname(built["example3"]["controller"]["path"])
-
-
 def test_axes():
     assert parse_axis("0.01,0.02") == [0.01, 0.02]
     assert parse_axis("1e-4:1e-2:3") == [1e-4, 1e-3, 1e-2]

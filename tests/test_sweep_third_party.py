@@ -4,27 +4,12 @@ parameters; the same numbers as the sweep of hgadapt's own plant of that design.
 
 import csv
 import json
-import os
 
 import pytest
 
 from hgadapt.cli import main
 from hgadapt.cosim.sweep import SweepSpec, sweep
 from hgadapt.errors import HgadaptError
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-@pytest.fixture(scope="module")
-def third_party(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
-    out = tmp_path_factory.mktemp("third_party_sweep")
-    return str(FmuBuilder.build_FMU(os.path.join(REPO, "tests", "third_party", "thirdpartyplant.py"), dest=out))
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(built):
-    return os.path.dirname(built["example2"]["controller"]["path"])
 
 
 def _mapping(path):

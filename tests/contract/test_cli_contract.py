@@ -25,18 +25,6 @@ USER_DESIGN = os.path.join(REPO, "examples", "my_plant.py")
 RT = "_native" if resolve_runtime(None)[0] == "native" else ""
 
 
-@pytest.fixture(scope="module")
-def fmu_dir(built):
-    return os.path.dirname(built["example3"]["controller"]["path"])
-
-
-@pytest.fixture(scope="module")
-def third_party(tmp_path_factory):
-    from pythonfmu.builder import FmuBuilder
-    out = tmp_path_factory.mktemp("third_party_contract")
-    return str(FmuBuilder.build_FMU(os.path.join(REPO, "tests", "third_party", "thirdpartyplant.py"), dest=out))
-
-
 def _run(capsys, argv):
     """main(argv) -> (exit status, stdout, stderr); no traceback ever reaches stderr."""
     code = main(argv)

@@ -8,12 +8,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-
-
-@pytest.fixture(scope="module")
-def fmu_dir(built):
-    return os.path.dirname(built["example3"]["controller"]["path"])
 
 
 def _tasks(client):
