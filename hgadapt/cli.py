@@ -6,7 +6,7 @@
                   [--platforms linux64,win64,darwin64]
     hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
-    hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--out DIR]
+    hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--scan AXIS] [--out DIR]
     hgadapt --version;  --debug (anywhere) shows the traceback of an error
 
 Exit status: 0 the work succeeded; 1 a run failed (its partial results are
@@ -523,6 +523,16 @@ def _print_predictions(summary):
         group = ", ".join(f"{k}={v}" for k, v in m["group"].items())
         print(f"measured ({group}): largest stable T/epsilon {'none' if lo is None else f'{lo:.4g}'}, smallest "
               f"diverged {'none' if hi is None else f'{hi:.4g}'}: {verdict}")
+    meas = {(str(m["group"]), str(m["sampling"])): m for m in summary.get("measured", [])}
+    for e in pred.get("upper_edge") or []:
+        m = meas.get((str(e["group"]), str(e["sampling"])), {})
+        (col, s), = e["sampling"].items()
+        group = ", ".join(f"{k}={v}" for k, v in e["group"].items())
+        edge = "none" if e.get("edge") is None else f"{e['edge']:.3g}"
+        best = m.get("largest_passing_eps")
+        print(f"upper edge of epsilon ({group}, {col} = {s:g}): predicted {edge} (linearised loop, a necessary "
+              f"bound{'' if e.get('edge') is not None else ': ' + e.get('note', '')}); largest epsilon that meets "
+              f"the criterion {'none' if best is None else f'{best:.3g}'}")
 
 
 def _number(text):
@@ -545,6 +555,7 @@ def cmd_limits(args):
     noise = None if args.noise in (None, "auto") else parse_axis(args.noise, name="noise")
     spec = LimitsSpec(args.target, T=parse_axis(args.T, name="T") if args.T else None, methods=parse_axis(args.method, str, "method"),
                       noise=noise, ratio=args.ratio,
+                      scan_eps=parse_axis(args.scan, name="scan") if args.scan else None,
                       noise_eps=parse_axis(args.epsilon, name="epsilon") if args.epsilon else None,
                       workers=args.workers, fmu_dir=args.fmus, seed=args.seed, runtime=_runtime(args.runtime))
     rep = limits(spec, out=args.out, echo=lambda text: print(text, flush=True))
@@ -651,13 +662,15 @@ def build_parser():
     lm.add_argument("target", nargs="?", default="example3", help="design (default example3)")
     lm.add_argument("--T", help="sampling periods of the limit rows, AXIS (default 0.1 eps_d, eps_d the "
                     "design's epsilon: 1e-3 for Example 3)")
-    lm.add_argument("--noise", default="auto", help="noise levels, AXIS, or auto (default: placed from the "
-                    "prediction so that eps* falls inside the epsilon grid)")
+    lm.add_argument("--noise", default="auto", help="noise levels, AXIS, or auto (default: placed so that each "
+                    "predicted eps* falls inside the asymptotic range the noise-free scan finds)")
     lm.add_argument("--method", default="forward_euler,backward_euler,bilinear,zoh",
                     help="observer discretizations whose limit is measured (default all four)")
-    lm.add_argument("--ratio", type=float, help="T / epsilon of the noise sweep (default r*/2)")
-    lm.add_argument("--epsilon", help="epsilon grid of the noise sweep, AXIS (default 0.5 eps_d:20 eps_d:8, "
-                    "0.005:0.2:8 for Example 3)")
+    lm.add_argument("--ratio", type=float, help="T / epsilon of the scan and the noise runs (default r*/2)")
+    lm.add_argument("--scan", help="epsilon grid of the noise-free scan that finds the asymptotic range, AXIS "
+                    "(default 0.1 eps_d .. 50 eps_d in steps of about 1.5x, capped at 3x the predicted upper edge)")
+    lm.add_argument("--epsilon", help="one epsilon grid for every noise level, AXIS (default: a local grid of 7 "
+                    "around each level's predicted eps*, inside the range)")
     lm.add_argument("--seed", type=int, default=0, help="noise seed")
     lm.add_argument("--workers", type=int, default=2, help="local processes (default 2)")
     lm.add_argument("--fmus", default="build", help="FMU folder (default build/)")

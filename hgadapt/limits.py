@@ -17,16 +17,25 @@ alone, in r = T / epsilon:
   is reported as a disagreement.
 - **Peaking.** From e_hat(0) != e(0) the estimates peak like
   |e_hat_i| ~ epsilon^-(i-1) (:func:`peaking_exponents`: 0, -1, .., -(n-1)).
-- **Noise.** With measurement noise of size delta the error of the highest
-  estimate is bounded by c1 eps + c2 delta / eps^(n-1) (Khalil's high-gain-observer
-  bound); its minimiser is eps* = ((n-1) c2 delta / c1)^(1/n) (:func:`eps_star`),
-  so log eps* against log delta has slope 1/n.  For white noise drawn once per
-  sample at a fixed ratio r, c2 is the observer's stationary noise gain
-  (:func:`noise_gain`, the standard deviation of eps^(n-1) e_hat_n per unit noise);
-  at a fixed T instead of a fixed r the noise is averaged over eps / T samples and
-  the noise term becomes c2' delta sqrt(T / eps) / eps^(n-1) (the slope is then
-  2 / (2n + 1)): measure eps* at a fixed ratio.  c1 depends on the signals (the
-  n-th derivative of the tracking error), so it is fitted from noise-free runs.
+- **Noise.**  With measurement noise of size delta the error of the highest
+  estimate has two parts: one from the signal, c1 eps, and one from the noise,
+  c2 delta / eps^(n-1) (Khalil's high-gain-observer bound).  The tool measures an
+  rms, and the two parts are uncorrelated, so they add in quadrature:
+  err^2 = (c1 eps)^2 + (c2 delta / eps^(n-1))^2, whose minimiser is
+  eps* = (sqrt(n-1) c2 delta / c1)^(1/n) (:func:`eps_star`; the additive bound's
+  minimiser ((n-1) c2 delta / c1)^(1/n) is (n-1)^(1/(2n)) too large:
+  2^(1/6) = 1.12 for n = 3), so log eps* against log delta has slope 1/n.
+  For white noise drawn once per sample at a fixed ratio r, c2 is the observer's
+  stationary noise gain (:func:`noise_gain`, the standard deviation of
+  eps^(n-1) e_hat_n per unit noise); at a fixed T instead of a fixed r the noise is
+  averaged over eps / T samples and the noise term becomes
+  c2' delta sqrt(T / eps) / eps^(n-1) (the slope is then 2 / (2n + 1)): measure
+  eps* at a fixed ratio.  c1 depends on the signals: to first order it is
+  kappa(r) rms(e^(n)), kappa the discrete observer's steady-state error per unit
+  eps e^(n) (:func:`observer_error_gain`); it is measured from noise-free runs, at
+  the epsilon where it is used (it drifts as epsilon approaches the edge of the
+  high-gain regime, :func:`asymptotic_range`), and :func:`eps_star_from_curve`
+  minimises the quadrature sum with that measured noise-free curve.
 
 Fits: :func:`fit_bound` (c0 + c1 eps + c2 delta / eps^(n-1), non-negative, in
 relative error), :func:`argmin_loglog` (the measured eps* of one noise level: the
@@ -46,14 +55,15 @@ from .observer import METHODS, ObserverDiscretization, forward_euler_limit
 
 __all__ = ["predicted_limit", "spectral_radius", "scan_limit", "peaking_exponents", "noise_gain", "eps_star",
            "bound", "fit_bound", "loglog_slope", "argmin_loglog", "observed_limit", "predictions",
-           "auto_noise", "verdicts", "PEAKING_TOL", "SLOPE_TOL", "EPS_STAR_FACTOR"]
+           "observer_error_gain", "asymptotic_range", "eps_star_from_curve", "noise_for_eps_star", "verdicts",
+           "PEAKING_TOL", "SLOPE_TOL", "EPS_STAR_FACTOR", "RANGE_FACTOR"]
 
 #: A measured peaking slope agrees when within this of -(i-1).
 PEAKING_TOL = 0.3
 #: The slope of log eps* against log noise agrees when within this of 1/n.
 SLOPE_TOL = 0.1
 #: A measured eps* agrees with the predicted one when within this factor.
-EPS_STAR_FACTOR = 1.5
+EPS_STAR_FACTOR = 1.15
 
 
 def predicted_limit(alpha, method):
@@ -113,21 +123,74 @@ def noise_gain(alpha, r, method="forward_euler"):
     return [float(math.sqrt(max(v, 0.0))) for v in np.diag(cov)]
 
 
+def observer_error_gain(alpha, r, method="forward_euler"):
+    """kappa(r): the discrete observer's steady-state error of e_hat_n per unit eps e^(n).
+
+    For a measured output whose n-th derivative is constant (e1 = c t^n / n!) the observer's
+    error e_n - e_hat_n settles to kappa eps c; a signal whose n-th derivative varies slowly
+    against the observer gives an error of about kappa eps e^(n)(t), so the noise-free error's
+    c1 is, to first order, kappa rms(e^(n)).  (The lower estimates' errors may grow for such a
+    signal, forward Euler's lag of one sample; only the n-th matters here.)
+
+    Computed exactly (eps = 1, T = r): the error eta_k = x(t_k) - q_k obeys
+    eta_k = F eta_k-1 + d_k with d_k a polynomial in k; its particular solution is a polynomial
+    in k, found by matching coefficients from the top degree down.
+
+    Returns None when the discrete observer is unstable at r, or when the n-th error is not
+    constant (zoh's bias: it treats the samples as a staircase).  Well conditioned for the ratios
+    ``hgadapt limits`` runs (r of order r*); as r -> 0 the coefficients grow like r^-n and the
+    value tends to the continuous observer's alpha_(n-1) / alpha_n, which is the answer there.
+    """
+    obs = ObserverDiscretization(alpha, 1.0, float(r), method)
+    if obs.spectral_radius() >= 1.0:
+        return None
+    n = obs.n
+    F, G0, G1 = np.array(obs.F), np.array(obs.G0), np.array(obs.G1)
+
+    def x_true(t):                  # [e1, e1', .., e1^(n-1)] of e1 = t^n / n!
+        return np.array([t ** (n - i) / math.factorial(n - i) for i in range(n)])
+    ks = np.arange(n + 1, dtype=float)
+    d = np.array([x_true(k * r) - F @ x_true((k - 1) * r) - G0 * x_true(k * r)[0] - G1 * x_true((k - 1) * r)[0]
+                  for k in ks])                                     # (n + 1) x n
+    V = np.vander(ks, n + 1, increasing=True)
+    dc = np.linalg.solve(V, d)                                      # dc[j]: coefficient of k^j
+    inv = np.linalg.inv(np.eye(n) - F)
+    c = [None] * (n + 1)
+    for i in range(n, -1, -1):
+        rhs = dc[i] + F @ sum((math.comb(j, i) * (-1) ** (j - i) * c[j] for j in range(i + 1, n + 1)),
+                              np.zeros(n))
+        c[i] = inv @ rhs
+    kappa = float(abs(c[0][-1]))
+    if any(abs(c[j][-1]) > 1e-6 * max(kappa, 1e-300) for j in range(1, n + 1)):
+        return None
+    return kappa
+
+
 def eps_star(c1, c2, noise, n):
-    """Minimiser of c1 eps + c2 delta / eps^(n-1): ((n-1) c2 delta / c1)^(1/n) (None when undefined)."""
+    """Minimiser of the rms error sqrt((c1 eps)^2 + (c2 delta / eps^(n-1))^2): (sqrt(n-1) c2 delta / c1)^(1/n).
+
+    None when undefined (n < 2: the noise part does not grow as epsilon shrinks, so the error is
+    smallest at the smallest epsilon; or a coefficient that is not positive).
+    """
     if n < 2 or not (c1 > 0 and c2 > 0 and noise > 0):
         return None
-    return float(((n - 1) * c2 * noise / c1) ** (1.0 / n))
+    return float((math.sqrt(n - 1) * c2 * noise / c1) ** (1.0 / n))
 
 
-def bound(eps, noise, n, c1, c2, c0=0.0):
-    """c0 + c1 eps + c2 delta / eps^(n-1)."""
+def bound(eps, noise, n, c1, c2, c0=0.0, quadrature=False):
+    """The error model: c0 + c1 eps + c2 delta / eps^(n-1), or with ``quadrature`` the rms sum
+    sqrt(c0^2 + (c1 eps)^2 + (c2 delta / eps^(n-1))^2) of uncorrelated parts."""
     eps = np.asarray(eps, dtype=float)
+    if quadrature:
+        return np.sqrt(c0 ** 2 + (c1 * eps) ** 2 + (c2 * noise * eps ** (1 - n)) ** 2)
     return c0 + c1 * eps + c2 * noise * eps ** (1 - n)
 
 
-def fit_bound(eps, noise, err, n, floor=False):
+def fit_bound(eps, noise, err, n, floor=False, quadrature=False):
     """Fit err ~ c0 + c1 eps + c2 delta / eps^(n-1) with c_k >= 0, least squares in relative error.
+
+    With ``quadrature`` the model is the rms sum err^2 ~ c0^2 + (c1 eps)^2 + (c2 delta / eps^(n-1))^2
+    (uncorrelated parts, :func:`bound`), fitted linearly in the squares, in relative error of err^2.
 
     Parameters
     ----------
@@ -151,6 +214,8 @@ def fit_bound(eps, noise, err, n, floor=False):
         return None
     eps, noise, err = eps[ok], noise[ok], err[ok]
     cols = [np.ones_like(eps), eps, noise * eps ** (1 - n)]
+    if quadrature:
+        cols, err = [c ** 2 for c in cols], err ** 2
     names = ["c0", "c1", "c2"]
     use = [1, 2] if not floor else [0, 1, 2]
     A = np.column_stack([cols[k] / err for k in use])
@@ -170,7 +235,7 @@ def fit_bound(eps, noise, err, n, floor=False):
     out = {"c0": 0.0, "c1": 0.0, "c2": 0.0}
     if best is not None:
         for k, c in zip(use, best[1]):
-            out[names[k]] = float(c)
+            out[names[k]] = float(math.sqrt(c) if quadrature else c)
         out["rms_rel_residual"] = float(math.sqrt(best[0] / len(err)))
     else:
         out["rms_rel_residual"] = math.nan
@@ -275,19 +340,113 @@ def predictions(alpha, n, methods=METHODS, ratio=None):
     return out
 
 
-def auto_noise(c1, c2, n, eps_lo, eps_hi, fractions=(0.3, 0.5, 0.7)):
-    """Noise levels whose predicted eps* sits at the given log-fractions of [eps_lo, eps_hi].
+#: The asymptotic (high-gain) range: the noise-free error of e_hat_n over epsilon stays within this
+#: factor of its small-epsilon value.
+RANGE_FACTOR = 2.0
 
-    delta = c1 eps*^n / ((n-1) c2), the inverse of :func:`eps_star`; rounded to 2
-    significant digits.  Empty when c1 or c2 is not positive.
+
+def asymptotic_range(eps, err, usable, factor=None):
+    """Where a noise-free scan is in the high-gain regime: error / eps within ``factor`` of its small-eps value.
+
+    The range is the longest run of consecutive scan points (ties: the one at smaller epsilon),
+    each usable, whose error / eps stays within ``factor`` of the run's first (smallest-epsilon)
+    point.  Above it the loop leaves the high-gain regime; below it, if anything lies below, the
+    error has stopped shrinking like epsilon for another reason (for n >= 3 at tiny epsilon, the
+    rounding of e_hat_n = q_n / eps^(n-1): finite word length).
+
+    Parameters
+    ----------
+    eps, err : sequences of float
+        The scan's epsilons and the noise-free rms error of e_hat_n at each.
+    usable : sequence of bool
+        The run did not fail, did not diverge and never saturated in its window.
+    factor : float
+        Default :data:`RANGE_FACTOR`.
+
+    Returns
+    -------
+    dict
+        ``lo``, ``edge`` (the smallest and largest epsilon of the range), ``c1_small`` (error /
+        eps at ``lo``), ``first_outside`` (the first scan point past the edge, None when the range
+        reaches the end of the scan), ``reason`` (why that point is outside, in words),
+        ``below`` (the scan points below ``lo``) and ``below_reason``, ``factor``, ``points``
+        (per scan point: eps, c1 = error / eps, inside).  ``lo`` and ``edge`` are None when no
+        point is usable.
+    """
+    factor = RANGE_FACTOR if factor is None else float(factor)
+    rows = sorted(zip((float(e) for e in eps), err, usable), key=lambda r: r[0])
+    c1s = [v / e if (ok and v is not None and math.isfinite(v) and v > 0) else None for e, v, ok in rows]
+    best = None
+    for i, ref in enumerate(c1s):
+        if ref is None:
+            continue
+        j = i
+        while j + 1 < len(rows) and c1s[j + 1] is not None and ref / factor <= c1s[j + 1] <= ref * factor:
+            j += 1
+        if best is None or j - i > best[1] - best[0]:
+            best = (i, j)
+    out = {"lo": None, "edge": None, "c1_small": None, "first_outside": None, "reason": None,
+           "below": [], "below_reason": None, "factor": factor, "points": []}
+
+    def why(k, ref):
+        e, v, ok = rows[k]
+        if not ok:
+            return "the run failed, diverged or saturated"
+        if c1s[k] is None:
+            return "no finite error"
+        return (f"error / eps = {c1s[k]:.3g} is {c1s[k] / ref:.3g} x the range's small-eps value {ref:.3g} "
+                f"(the range allows {factor:g} x)")
+    if best is not None:
+        i, j = best
+        ref = c1s[i]
+        out.update(lo=rows[i][0], edge=rows[j][0], c1_small=ref)
+        if j + 1 < len(rows):
+            out["first_outside"], out["reason"] = rows[j + 1][0], why(j + 1, ref)
+        if i > 0:
+            out["below"] = [r[0] for r in rows[:i]]
+            out["below_reason"] = why(i - 1, ref) + (": below the range the error no longer shrinks like "
+                                                      "epsilon (finite word length, or another floor)")
+    else:
+        out["reason"] = "no scan point is usable (every run failed, diverged or saturated)"
+    for k, (e, _, _) in enumerate(rows):
+        out["points"].append({"eps": e, "c1": c1s[k],
+                              "inside": best is not None and best[0] <= k <= best[1]})
+    return out
+
+
+def _loglog_interp(x, xs, ys):
+    """ys(x) by linear interpolation in log-log (held constant beyond the ends)."""
+    return float(np.exp(np.interp(math.log(x), np.log(xs), np.log(ys))))
+
+
+def eps_star_from_curve(eps, err0, c2, noise, n, lo=None, hi=None):
+    """The minimiser of sqrt(err0(eps)^2 + (c2 delta / eps^(n-1))^2) with err0 the measured noise-free error.
+
+    err0 is interpolated in log-log between the given points, so c1 = err0 / eps is taken where
+    the minimum lies rather than averaged over a grid.  ``lo``, ``hi`` bound the search (default
+    the points' range).  Returns ``(eps_star, c1_at_eps_star)``, or (None, None) for n < 2 or no
+    positive points.
+    """
+    pts = sorted((float(e), float(v)) for e, v in zip(eps, err0) if v is not None and v > 0 and math.isfinite(v))
+    if n < 2 or not pts or not (c2 > 0 and noise > 0):
+        return None, None
+    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+    lo = xs[0] if lo is None else lo
+    hi = xs[-1] if hi is None else hi
+    grid = np.geomspace(lo, hi, 2001)
+    total = [math.hypot(_loglog_interp(e, xs, ys), c2 * noise * e ** (1 - n)) for e in grid]
+    e = float(grid[int(np.argmin(total))])
+    return e, _loglog_interp(e, xs, ys) / e
+
+
+def noise_for_eps_star(target, c1, c2, n):
+    """The noise level delta whose eps* (quadrature minimiser, c1 taken at ``target``) is ``target``.
+
+    delta = c1 target^n / (sqrt(n-1) c2), rounded to 2 significant digits; None when undefined.
     """
     if n < 2 or not (c1 > 0 and c2 > 0 and math.isfinite(c2)):
-        return []
-    out = []
-    for f in fractions:
-        e = math.exp(math.log(eps_lo) + f * (math.log(eps_hi) - math.log(eps_lo)))
-        out.append(float(f"{c1 * e ** n / ((n - 1) * c2):.2g}"))
-    return out
+        return None
+    return float(f"{c1 * target ** n / (math.sqrt(n - 1) * c2):.2g}")
 
 
 def _fmt(v, spec=".4g"):
@@ -295,30 +454,67 @@ def _fmt(v, spec=".4g"):
 
 
 def verdicts(predicted, measured, n):
-    """One verdict per prediction: dicts with ``prediction``, ``predicted``, ``measured``, ``agree``, ``line``.
+    """One verdict per prediction: dicts with ``prediction``, ``predicted``, ``measured``, ``status``, ``agree``, ``line``.
 
-    ``measured`` has the shape :func:`hgadapt.cosim.limits.measure` returns
-    (``limit``, ``peaking``, ``noise``; each may be missing).  The rules:
+    ``status`` is ``agree``, ``disagree`` or ``untestable`` (``agree`` True, False, None): a
+    prediction that cannot be tested inside the asymptotic range says so, with the range's edge
+    and the reason; only a disagreement measured inside the range is a disagreement.
 
-    - limits: every run of every row (a T) is compared with its prediction (stable
-      iff T/eps < r*; for the methods without a limit, stable everywhere); runs
-      within one grid step of r* are not judged.  So the verdict agrees when the
-      measured limit lies within one grid step of r* and nothing else in the row
-      fails; a loop that fails below r* (its own sampling limit) disagrees;
-    - peaking: agree when every measured slope is within :data:`PEAKING_TOL` of -(i-1);
-    - noise: agree when the slope of log eps* against log delta is within
-      :data:`SLOPE_TOL` of 1/n (over the noise levels whose minimum lies inside the grid);
-      the eps* values when each is within :data:`EPS_STAR_FACTOR` of
-      ((n-1) c2 delta / c1)^(1/n) with c1 from the noise-free runs and c2 the
-      observer's noise gain; the noise-free error's slope when within
-      :data:`PEAKING_TOL` of 1; the fitted c2 when within a factor 2 of the noise gain.
+    ``measured`` has the shape :func:`hgadapt.cosim.limits.measure` returns (``range``,
+    ``limit``, ``peaking``, ``noise``; each may be missing).  The rules:
+
+    - upper edge: the origin-linearised loop's edge is a necessary bound, so it agrees when the
+      measured range ends at or below it (within one scan step), and disagrees when the loop is
+      measured inside the range beyond it;
+    - limits: every run of every row (a T) is compared with its prediction (stable iff T/eps <
+      r*; for the methods without a limit, stable everywhere); runs within one grid step of r*
+      are not judged, nor failed runs.  A loop that fails below r* (its own sampling limit)
+      disagrees.  Rows run at an epsilon beyond the range's edge are untestable there;
+    - peaking: over the epsilons inside the range, agree when every slope is within
+      :data:`PEAKING_TOL` of -(i-1) (fewer than two epsilons inside: untestable);
+    - noise: agree when the slope of log eps* against log delta is within :data:`SLOPE_TOL` of 1/n
+      over the testable levels whose minimum lies inside their grid; each measured eps* within
+      :data:`EPS_STAR_FACTOR` of the predicted one; the noise-free error's slope over the range
+      within :data:`PEAKING_TOL` of 1; the fitted c2 within a factor 2 of the noise gain.  For
+      n = 1 there is no noise-optimal epsilon (untestable, with the reason).
     """
     out = []
 
-    def add(pred, p, m, ok, line):
-        out.append({"prediction": pred, "predicted": p, "measured": m, "agree": bool(ok),
-                    "line": f"{'agree' if ok else 'DISAGREE'}: {line}"})
+    def add(pred, p, m, status, line):
+        word = {"agree": "agree", "disagree": "DISAGREE", "untestable": "cannot test"}[status]
+        out.append({"prediction": pred, "predicted": p, "measured": m, "status": status,
+                    "agree": {"agree": True, "disagree": False, "untestable": None}[status],
+                    "line": f"{word}: {line}"})
 
+    def judge(ok):
+        return "agree" if ok else "disagree"
+
+    rng = measured.get("range") or {}
+    lo, edge = rng.get("lo"), rng.get("edge")
+    where = (f"the asymptotic range is eps {lo:.3g} .. {edge:.3g}" if edge is not None
+             else "there is no asymptotic range (the smallest scanned epsilon is already outside it)")
+    if rng and "upper_edge" in predicted:
+        ue = predicted.get("upper_edge") or {}
+        pe = ue.get("edge")
+        past = rng.get("first_outside")
+        if ue.get("error"):
+            add("upper edge of epsilon", None, edge, "untestable", f"upper edge not predicted: {ue['error']}")
+        elif edge is None:
+            add("upper edge of epsilon", pe, None, "untestable",
+                f"upper edge predicted {_fmt(pe, '.3g')}; {where}: {rng.get('reason')}")
+        elif pe is None:
+            add("upper edge of epsilon", None, edge, "untestable",
+                f"the linearised loop is stable over the whole span searched; measured range ends at {edge:.3g}"
+                + (f" ({rng.get('reason')} at {past:.3g})" if past is not None else " (the end of the scan)"))
+        else:
+            # The measured edge is a grid point; the loop leaves the range somewhere before the next one.
+            ok = edge <= pe * (1 + 1e-9)
+            text = (f"predicted (origin-linearised loop, a necessary bound) stable for eps < {pe:.3g}; measured: "
+                    + where + (f", left at {past:.3g} ({rng.get('reason')})" if past is not None
+                               else ", to the end of the scan")
+                    + (f"; the sweep's criterion holds up to {rng['sweep_edge']:.3g}" if rng.get("sweep_edge") else "")
+                    + ("" if ok else "; the loop is in the high-gain regime beyond the linearised loop's edge"))
+            add("upper edge of epsilon (necessary)", pe, edge, judge(ok), text)
     lim = measured.get("limit") or {}
     for method, rec in lim.items():
         r_pred = predicted["limit_by_method"].get(method)
@@ -328,15 +524,21 @@ def verdicts(predicted, measured, n):
             rs, st = row["ratios"], row["stable"]
             step = min(np.diff(sorted(rs))) if len(rs) > 1 else 0.0
             rho = row.get("observer_spectral_radius") or [None] * len(rs)
-            for r, s, q in zip(rs, st, rho):
-                if abs(r - cut) <= step + 1e-12:
-                    continue                       # within one grid step of r*: either is consistent
+            epss = row.get("epsilon") or [None] * len(rs)
+            for r, s, q, e in zip(rs, st, rho, epss):
+                if s is None or abs(r - cut) <= step + 1e-12:
+                    continue                       # failed, or within one grid step of r*: either is consistent
+                if edge is not None and e is not None and e > edge:
+                    continue                       # outside the asymptotic range: not judged
                 if bool(s) != (r < cut):
                     wrong.append((T, r, s, q))
             parts.append(f"T = {T}: stable up to {_fmt(row['last_stable'])}, first unstable "
                          f"{_fmt(row['first_unstable'])}")
-        ok = not wrong
         text = "; ".join(parts)
+        outside = rec.get("outside_range") or []
+        if outside:
+            text += (f"; {len(outside)} runs at eps up to {max(outside):.3g} lie beyond the range's edge "
+                     f"{edge:.3g} and are not judged")
         beyond = [(T, r) for T, r, s, q in wrong if s]
         below = [(T, r, q) for T, r, s, q in wrong if not s]
         if beyond:
@@ -349,51 +551,87 @@ def verdicts(predicted, measured, n):
                      + ": the loop fails for another reason ("
                      + ("the bias of zoh's estimates at a fixed T/eps" if method == "zoh" else
                         "the loop's own sampling limit, or an observer too slow for the loop") + ")")
+        judged = sum(1 for row in rec["rows"].values() for s in row["stable"] if s is not None) - len(outside)
+        status = judge(not wrong) if judged > 0 else "untestable"
+        if judged <= 0:
+            text += f"; no run could be judged ({where})"
         if r_pred is not None:
-            add(f"{method} limit T/eps < r*", r_pred, rec.get("observed_limit"), ok,
+            add(f"{method} limit T/eps < r*", r_pred, rec.get("observed_limit"), status,
                 f"{method}: predicted stable iff T/eps < {r_pred:.4g}; measured {text}")
         else:
-            add(f"{method} has no limit", None, rec.get("first_unstable"), ok,
+            add(f"{method} has no limit", None, rec.get("first_unstable"), status,
                 f"{method}: predicted no limit on T/eps; measured up to T/eps = {_fmt(rec.get('max_ratio'), '.3g')}: {text}")
     pk = measured.get("peaking")
     if pk:
         slopes = pk.get("slopes") or []
         pred = predicted["peaking_exponents"]
-        ok = len(slopes) == len(pred) and all(s is not None and abs(s - p) <= PEAKING_TOL
-                                              for s, p in zip(slopes, pred))
+        inside = sum(1 for v in pk.get("inside", []) if v)
         pairs = ", ".join(f"e_hat_{i + 1}: {_fmt(s, '.3f')} (predicted {p:g})" for i, (s, p) in enumerate(zip(slopes, pred)))
-        add("peaking max|e_hat_i| ~ eps^-(i-1)", pred, slopes, ok, f"peaking slopes {pairs}; tolerance {PEAKING_TOL}")
+        late = [f"e_hat_{i + 1} at eps {', '.join(f'{e:.3g}' for e in eps)}"
+                for i, eps in enumerate(pk.get("late") or []) if eps]
+        note = ("; largest later than the first " + f"{pk.get('window', 0):g} eps (flagged): " + "; ".join(late)) if late else ""
+        if inside < 2:
+            add("peaking max|e_hat_i| ~ eps^-(i-1)", pred, slopes, "untestable",
+                f"peaking: {inside} of the peaking epsilons lie inside the range ({where}); a slope needs two{note}")
+        else:
+            ok = len(slopes) == len(pred) and all(s is not None and abs(s - p) <= PEAKING_TOL
+                                                  for s, p in zip(slopes, pred))
+            add("peaking max|e_hat_i| ~ eps^-(i-1)", pred, slopes, judge(ok),
+                f"peaking slopes inside the range ({inside} epsilons, max over the first {pk.get('window', 0):g} eps) "
+                f"{pairs}; tolerance {PEAKING_TOL}{note}")
     nz = measured.get("noise")
-    if nz and not any(v > 0 for v in nz.get("noise", [])):
-        nz = dict(nz, eps_star_by_noise={}, skip_eps_star=True)       # no noise was run: nothing to say on eps*
-    if nz:
-        s = nz.get("eps_star_slope")
-        ok = s is not None and abs(s - 1.0 / n) <= SLOPE_TOL
-        skip = nz.get("skip_eps_star")
-        stars = ", ".join(f"{k}: {_fmt(v, '.3g')}" for k, v in (nz.get("eps_star_by_noise") or {}).items())
-        fit = nz.get("fit") or {}
-        if not skip:
-            add("eps* ~ noise^(1/n)", 1.0 / n, s, ok,
-                f"slope of log eps* vs log noise {_fmt(s, '.3f')} (predicted 1/n = {1.0 / n:.3f}, tolerance {SLOPE_TOL}); "
-                f"eps* by noise {stars}; fitted c1 = {_fmt(fit.get('c1'), '.3g')}, c2 = {_fmt(fit.get('c2'), '.3g')}")
-        pe = predicted.get("eps_star_by_noise") or {}
-        pairs = [(k, v, pe.get(k)) for k, v in (nz.get("eps_star_by_noise") or {}).items()
-                 if v and pe.get(k) and (nz.get("interior") or {}).get(k)]
-        if pairs:
-            worst = max(max(v / p, p / v) for _, v, p in pairs)
-            add("eps* values", {k: p for k, _, p in pairs}, {k: v for k, v, _ in pairs}, worst <= EPS_STAR_FACTOR,
-                "eps* measured / predicted (from the noise-free c1 and the noise gain): "
-                + ", ".join(f"{k}: {v:.3g} / {p:.3g}" for k, v, p in pairs)
-                + f"; agree within a factor {EPS_STAR_FACTOR:g}")
-        s0 = nz.get("noise_free_slope")
-        if s0 is not None:
-            ok0 = abs(s0 - 1.0) <= PEAKING_TOL
-            add("noise-free estimation error ~ eps", 1.0, s0, ok0,
-                f"without noise the error of e_hat_{n} grows like eps^{s0:.3f} (predicted eps^1, tolerance {PEAKING_TOL})")
-        c2p, c2m = nz.get("c2_predicted"), fit.get("c2")
-        if c2p and c2m and not skip:
+    if nz is not None:
+        levels = nz.get("levels") or {}
+        if nz.get("none_given"):
+            pass                                   # no noise was run: nothing to say on eps*
+        elif n < 2:
+            add("eps* ~ noise^(1/n)", None, None, "untestable",
+                "n = 1: the estimate's noise does not grow as epsilon shrinks, so the error is smallest at the "
+                "smallest epsilon: there is no noise-optimal epsilon to measure")
+        elif not levels:
+            add("eps* ~ noise^(1/n)", 1.0 / n, None, "untestable",
+                f"no noise level could be placed: {where}, too narrow for a local grid (x/÷ 2) around an eps*")
+        else:
+            s = nz.get("eps_star_slope")
+            usable = {k: lv for k, lv in levels.items() if lv["testable"] and lv["interior"] and lv["eps_star"]}
+            skipped = [f"noise {k}: {lv['reason'] or 'its minimum lies at an end of its grid'}"
+                       for k, lv in levels.items() if k not in usable]
+            stars = ", ".join(f"{k}: {_fmt(lv['eps_star'], '.3g')}" for k, lv in usable.items())
+            fit = nz.get("fit") or {}
+            tail = ("; not used: " + "; ".join(skipped)) if skipped else ""
+            if s is None:
+                add("eps* ~ noise^(1/n)", 1.0 / n, None, "untestable",
+                    f"fewer than two noise levels have a minimum inside the range ({where}){tail}")
+            else:
+                add("eps* ~ noise^(1/n)", 1.0 / n, s, judge(abs(s - 1.0 / n) <= SLOPE_TOL),
+                    f"slope of log eps* vs log noise {s:.3f} (predicted 1/n = {1.0 / n:.3f}, tolerance {SLOPE_TOL}); "
+                    f"eps* by noise {stars}; fitted c1 = {_fmt(fit.get('c1'), '.3g')}, c2 = {_fmt(fit.get('c2'), '.3g')}"
+                    f"{tail}")
+            if usable:
+                worst = max(max(lv["eps_star"] / lv["predicted"], lv["predicted"] / lv["eps_star"])
+                            for lv in usable.values())
+                add("eps* values", {k: lv["predicted"] for k, lv in usable.items()},
+                    {k: lv["eps_star"] for k, lv in usable.items()}, judge(worst <= EPS_STAR_FACTOR),
+                    "eps* measured / predicted (quadrature minimiser with the noise-free error taken at eps*, and "
+                    "the noise gain): " + ", ".join(f"{k}: {lv['eps_star']:.3g} / {lv['predicted']:.3g}"
+                                                    for k, lv in usable.items())
+                    + f"; agree within a factor {EPS_STAR_FACTOR:g}")
+        c2p, c2m = nz.get("c2_predicted"), (nz.get("fit") or {}).get("c2")
+        if n >= 2 and c2p and c2m and levels:
             ratio = c2m / c2p
-            okc = 0.5 <= ratio <= 2.0
-            add("c2 = observer noise gain", c2p, c2m, okc,
-                f"fitted c2 = {c2m:.3g} against the observer's noise gain {c2p:.3g} (ratio {ratio:.2f}, agree within 2x)")
+            add("c2 = observer noise gain", c2p, c2m, judge(0.5 <= ratio <= 2.0),
+                f"fitted c2 = {c2m:.3g} (inside the range) against the observer's noise gain {c2p:.3g} "
+                f"(ratio {ratio:.2f}, agree within 2x)")
+    if rng and rng.get("points"):
+        s0 = (nz or {}).get("noise_free_slope") if nz is not None else None
+        if s0 is None:
+            pts = [(p["eps"], p["c1"] * p["eps"]) for p in rng["points"] if p["inside"] and p["c1"]]
+            s0 = loglog_slope([a for a, _ in pts], [b for _, b in pts]) if len(pts) >= 2 else None
+        if s0 is not None:
+            add("noise-free estimation error ~ eps", 1.0, s0, judge(abs(s0 - 1.0) <= PEAKING_TOL),
+                f"inside the range the noise-free error of e_hat_{n} grows like eps^{s0:.3f} (predicted eps^1, "
+                f"tolerance {PEAKING_TOL}); c1 = error / eps: {_fmt(rng.get('c1_small'), '.3g')} at the smallest "
+                f"eps, first principles kappa rms(e^({n})) = {_fmt(predicted.get('c1_first_principles'), '.3g')}")
+        elif edge is None:
+            add("noise-free estimation error ~ eps", 1.0, None, "untestable", f"{where}: {rng.get('reason')}")
     return out

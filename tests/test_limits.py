@@ -11,6 +11,7 @@ import pytest
 
 from hgadapt import limits as L
 from hgadapt.cosim import limits as CL
+from hgadapt.errors import HgadaptError
 from hgadapt.observer import ObserverDiscretization
 
 ALPHA = {"example2": [1.0, 1.0], "example3": [2.0, 4.0, 3.0]}
@@ -58,7 +59,7 @@ def test_eps_star_minimises_the_bound_and_the_fits_recover_it():
     grid = np.geomspace(1e-3, 1, 20001)
     for d in (1e-7, 1e-6, 1e-5):
         e = L.eps_star(c1, c2, d, n)
-        assert grid[np.argmin(L.bound(grid, d, n, c1, c2))] == pytest.approx(e, rel=1e-3)
+        assert grid[np.argmin(L.bound(grid, d, n, c1, c2, quadrature=True))] == pytest.approx(e, rel=1e-3)
     eps = np.geomspace(0.005, 0.2, 8)
     noise = [0.0, 1e-7, 1e-6, 1e-5]
     E = np.concatenate([eps] * 4)
@@ -67,9 +68,11 @@ def test_eps_star_minimises_the_bound_and_the_fits_recover_it():
     assert fit["c1"] == pytest.approx(c1, rel=1e-6) and fit["c2"] == pytest.approx(c2, rel=1e-6)
     fit0 = L.fit_bound(E, D, L.bound(E, D, n, c1, c2, c0=0.01), n, floor=True)
     assert fit0["c0"] == pytest.approx(0.01, rel=1e-6)
+    fq = L.fit_bound(E, D, L.bound(E, D, n, c1, c2, quadrature=True), n, quadrature=True)
+    assert fq["c1"] == pytest.approx(c1, rel=1e-6) and fq["c2"] == pytest.approx(c2, rel=1e-6)
     stars = []
     for d in noise[1:]:
-        s, inside = L.argmin_loglog(eps, L.bound(eps, d, n, c1, c2))
+        s, inside = L.argmin_loglog(eps, L.bound(eps, d, n, c1, c2, quadrature=True))
         assert inside and s == pytest.approx(L.eps_star(c1, c2, d, n), rel=0.1)
         stars.append(s)
     assert L.loglog_slope(noise[1:], stars) == pytest.approx(1 / n, abs=0.03)
@@ -91,22 +94,122 @@ def test_a_limit_row_that_fails_below_r_star_disagrees():
 
 
 # ------------------------------------------------------ measured (in-process)
+PLANTS = os.path.join(os.path.dirname(__file__), "plants")
+#: Every target of the checks: the paper's examples and plants of our own making (tests/plants/README.md).
+TARGETS = ["example1", "example2", "example3", "first_order", "duffing", "unknown_gain", "third_order_zero",
+           "fourth_order"]
+#: Our plants whose high-gain edge lies inside the default grids.
+EDGE_INSIDE = ["duffing", "unknown_gain", "third_order_zero", "fourth_order"]
+
+
+def _target(name):
+    return name if name.startswith("example") else os.path.join(PLANTS, f"{name}.py")
+
+
+def _limits_report(name):
+    return name, CL.limits(CL.LimitsSpec(_target(name), backend="inprocess"))
+
+
+@pytest.fixture(scope="session")
+def reports():
+    """``hgadapt limits`` (all four methods, default grids) of every target, in-process, on two processes."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as ex:
+        return dict(ex.map(_limits_report, TARGETS))
+
+
 @pytest.fixture(scope="module", params=["example3", "example2"])
-def measured(request):
-    spec = CL.LimitsSpec(request.param, backend="inprocess", methods=["forward_euler"])
-    return request.param, CL.limits(spec)
+def measured(request, reports):
+    return request.param, reports[request.param]
+
+
+@pytest.mark.parametrize("name", TARGETS)
+def test_the_predictions_hold_inside_the_asymptotic_range(reports, name):
+    """Issue 16's checks on every target: the slope of log eps* against log noise within 0.1 of 1/n, every eps*
+    within 1.15 of its prediction, the peaking slopes within 0.3, and no DISAGREE without its reason."""
+    rep = reports[name]
+    n = rep["n"]
+    v = {x["prediction"]: x for x in rep["verdicts"]}
+    rng = rep["measured"]["range"]
+    assert rng["edge"] is not None and rng["edge"] > rng["lo"] * 4, rng
+    if n >= 2:
+        nz = rep["measured"]["noise"]
+        used = [lv for lv in nz["levels"].values() if lv["testable"] and lv["interior"]]
+        assert len(used) >= 2, nz["levels"]
+        assert abs(nz["eps_star_slope"] - 1 / n) <= 0.1, nz["eps_star_slope"]
+        for lv in used:
+            assert lv["epsilon"][0] >= rng["lo"] and lv["epsilon"][-1] <= rng["edge"]       # inside the range
+            assert 1 / 1.15 <= lv["eps_star"] / lv["predicted"] <= 1.15, lv
+        assert v["eps* ~ noise^(1/n)"]["status"] == "agree" and v["eps* values"]["status"] == "agree"
+    else:
+        assert v["eps* ~ noise^(1/n)"]["status"] == "untestable"
+        assert "no noise-optimal epsilon" in v["eps* ~ noise^(1/n)"]["line"]
+    pk = rep["measured"]["peaking"]
+    assert sum(pk["inside"]) >= 2
+    for i, s in enumerate(pk["slopes"]):
+        assert abs(s - (-i)) <= 0.3, pk["slopes"]
+    for x in rep["verdicts"]:
+        if x["status"] == "disagree":
+            assert "for another reason (" in x["line"], x["line"]        # said why: zoh's bias at a fixed T/eps
+        if x["status"] == "untestable":
+            assert x["line"].startswith("cannot test: ") and len(x["line"]) > 40
+    assert [x["prediction"] for x in rep["verdicts"] if x["status"] == "disagree"] in ([], ["zoh has no limit"])
+
+
+@pytest.mark.parametrize("name", TARGETS)
+def test_the_predicted_upper_edge_lies_above_the_measured_one(reports, name):
+    """The origin-linearised loop's edge is a necessary bound: the high-gain range, and the sweep's criterion,
+    end at or below it on every target."""
+    rep = reports[name]
+    pe = rep["predicted"]["upper_edge"]["edge"]
+    rng = rep["measured"]["range"]
+    assert pe is not None and rng["edge"] <= pe
+    assert rng["sweep_edge"] is None or rng["sweep_edge"] <= pe * 1.6      # at most one scan step (1.5x) beyond
+    v = {x["prediction"]: x for x in rep["verdicts"]}
+    assert v["upper edge of epsilon (necessary)"]["status"] == "agree"
+
+
+@pytest.mark.parametrize("name", EDGE_INSIDE)
+def test_our_fast_plants_leave_the_high_gain_regime_inside_the_default_grid(reports, name):
+    """Where the old fixed grid (0.5 .. 20 eps_d) reached past the edge and the verdicts disagreed, the scan now
+    finds the edge inside it and measures below it."""
+    rep = reports[name]
+    rng = rep["measured"]["range"]
+    eps_d = 0.01
+    assert rng["first_outside"] is not None and rng["first_outside"] <= 20 * eps_d
+    assert rng["reason"]
+    assert rep["predicted"]["upper_edge"]["edge"] < 20 * eps_d
+
+
+def test_c1_beside_its_first_principles_value(reports):
+    """c1 (the noise-free error / eps at the range's small end) against kappa(r) rms(e^(n)) of the state-feedback
+    run: within 15 % for m = 0, where the sampled loop's e^(n) is the smooth one; for m = 1 the held u adds a
+    staircase in y^(n-1) that the formula leaves out (larger measured c1)."""
+    for name, rep in reports.items():
+        fp, c1 = rep["predicted"]["c1_first_principles"], rep["measured"]["range"]["c1_small"]
+        assert fp and c1
+        if rep["m"] == 0:
+            assert 1 / 1.15 <= c1 / fp <= 1.15, (name, c1, fp)
+        else:
+            assert 0.8 <= c1 / fp <= 1.6, (name, c1, fp)
 
 
 def test_default_grids_scale_with_the_designs_epsilon():
-    """Example 3 (eps_d = 0.01) keeps the grids the page quotes; Example 1 (eps_d = 0.001) gets them ten times
-    smaller, so its limit rows are not at a T ten times its own FMUs' step."""
+    """The limit rows sit at 0.1 eps_d and the scan spans 0.1 .. 50 eps_d (capped at 3x the predicted edge):
+    Example 1 (eps_d = 0.001) gets them ten times smaller than Example 3 (eps_d = 0.01)."""
     s3 = CL.LimitsSpec("example3", backend="inprocess")
-    assert s3.T == [1e-3] and s3.noise_eps[0] == 0.005 and s3.noise_eps[-1] == 0.2
-    assert s3.peaking_eps[0] == 0.005 and s3.peaking_eps[-1] == 0.05
+    assert s3.T == [1e-3] and s3.noise_eps is None and s3.peaking_eps is None
+    grid3 = CL._scan_grid(s3, None)
+    assert grid3[0] == pytest.approx(1e-3) and grid3[-1] == pytest.approx(0.5)
+    assert all(1.4 < b / a < 1.6 for a, b in zip(grid3, grid3[1:]))
+    assert CL._scan_grid(s3, 0.05)[-1] == pytest.approx(0.15)            # 3x the predicted edge
     s1 = CL.LimitsSpec("example1", backend="inprocess")
-    assert s1.T == [1e-4] and s1.noise_eps[0] == 0.0005 and s1.noise_eps[-1] == 0.02
+    assert s1.T == [1e-4] and CL._scan_grid(s1, None)[0] == pytest.approx(1e-4)
     assert CL.LimitsSpec("example3", backend="inprocess", design={"epsilon": 0.02}).T == [2e-3]
     assert CL.LimitsSpec("example1", T=[5e-4], backend="inprocess").T == [5e-4]
+    with pytest.raises(HgadaptError, match="scan_eps needs at least 3"):
+        CL.LimitsSpec("example3", backend="inprocess", scan_eps=[0.01, 0.02])
 
 
 def test_example1_forward_euler_limit_is_measured_where_predicted():
@@ -124,22 +227,6 @@ def test_example1_forward_euler_limit_is_measured_where_predicted():
     assert [v for v in rep["verdicts"] if v["prediction"].startswith("forward_euler")][0]["agree"]
 
 
-def test_noise_optimal_epsilon_scales_like_noise_to_the_one_over_n(measured):
-    name, rep = measured
-    n = rep["n"]
-    nz = rep["measured"]["noise"]
-    inside = [k for k, v in nz["interior"].items() if v]
-    assert len(inside) >= 3, nz["eps_star_by_noise"]
-    assert abs(nz["eps_star_slope"] - 1 / n) <= 0.1, nz["eps_star_by_noise"]
-    assert abs(nz["noise_free_slope"] - 1.0) <= 0.3
-    # c2 is the observer's noise gain (predicted from the polynomial), c1 fitted
-    assert 0.5 <= nz["fit"]["c2"] / rep["predicted"]["c2"] <= 2.0
-    v = {x["prediction"]: x for x in rep["verdicts"]}
-    assert v["eps* ~ noise^(1/n)"]["agree"] and v["eps* values"]["agree"]
-    for k, e in nz["eps_star_by_noise"].items():            # measured beside predicted, within 1.5x
-        assert 1 / 1.5 <= e / rep["predicted"]["eps_star_by_noise"][k] <= 1.5
-
-
 def test_measured_forward_euler_limit_within_one_grid_step(measured):
     name, rep = measured
     r_star = rep["predicted"]["forward_euler_r_star"]
@@ -151,28 +238,24 @@ def test_measured_forward_euler_limit_within_one_grid_step(measured):
     assert [x for x in rep["verdicts"] if x["prediction"].startswith("forward_euler")][0]["agree"]
 
 
-def test_measured_peaking_slopes(measured):
-    name, rep = measured
-    slopes = rep["measured"]["peaking"]["slopes"]
-    assert len(slopes) == rep["n"]
-    for i, s in enumerate(slopes):
-        assert abs(s - (-i)) <= 0.3, slopes
-
-
-def test_a_loop_faster_than_the_prediction_is_reported_as_a_disagreement():
+def test_a_loop_faster_than_its_observer_is_measured_outside_its_range_and_said_so():
     """Example 2 with a 100 rad/s closed loop and no effective saturation: at T = 5 ms the loop fails at every
-    T/eps, also below r* where the observer is stable; the report says so instead of passing."""
+    T/eps, also below r* where the observer is stable.  The scan finds why: the loop leaves the high-gain regime
+    at an epsilon below the rows', and the linearised loop predicts it; the verdict says it cannot test the
+    limit there, naming the range's edge, instead of passing (or blaming the observer)."""
     w = 100.0
     spec = CL.LimitsSpec("example2", backend="inprocess", methods=["forward_euler"], T=[5e-3],
                          design=dict(K=[w * w, 1.4 * w], S=1e9, S_i=[1e9, 1e9], c4=None))
     rep = CL.limits(spec, parts=("limit",))
-    (v,) = rep["verdicts"]
-    assert not v["agree"] and not rep["agree"]
-    assert v["line"].startswith("DISAGREE") and "loop fails for another reason" in v["line"]
+    (v,) = [x for x in rep["verdicts"] if x["prediction"].startswith("forward_euler")]
+    assert v["status"] == "untestable" and v["agree"] is None
+    edge = rep["measured"]["range"]["edge"]
+    assert f"beyond the range's edge {edge:.3g}" in v["line"] and v["line"].startswith("cannot test: ")
     (row,) = rep["measured"]["limit"]["forward_euler"]["rows"].values()
-    assert not any(row["stable"])
+    assert not any(row["stable"]) and min(row["epsilon"]) > edge
     assert all(q < 1 for r, q in zip(row["ratios"], row["observer_spectral_radius"]) if r < 1)
-    assert "DISAGREE" in CL.format_report(rep)
+    assert rep["predicted"]["upper_edge"]["edge"] < min(row["epsilon"])        # the linear loop says it too
+    assert "cannot test: forward_euler" in CL.format_report(rep)
 
 
 # --------------------------------------------------------- through the FMUs
@@ -274,10 +357,18 @@ def test_default_sweep_criterion_is_not_failed_by_the_adaptation_floor(built, tm
 
 
 def test_without_noise_there_is_no_eps_star_verdict():
+    """Noise levels given as 0 only: the noise-free error's verdict, and nothing on eps*; one level: no slope,
+    said so (cannot test), not passed."""
     pred = L.predictions(ALPHA["example2"], 2, ())
-    nz = {"noise": [0.0], "eps_star_by_noise": {}, "noise_free_slope": 1.02, "fit": {"c1": 0.1, "c2": 0.0},
-          "c2_predicted": 0.78}
-    assert [v["prediction"] for v in L.verdicts(pred, {"noise": nz}, 2)] == ["noise-free estimation error ~ eps"]
-    nz.update(noise=[0.0, 1e-4], eps_star_by_noise={"0.0001": 0.03}, interior={"0.0001": True}, eps_star_slope=None)
-    v = {x["prediction"]: x["agree"] for x in L.verdicts(pred, {"noise": nz}, 2)}
-    assert v["eps* ~ noise^(1/n)"] is False                    # one level: no slope, said so, not passed
+    rng = L.asymptotic_range([0.001, 0.002, 0.004, 0.008], [1e-4, 2e-4, 4e-4, 8e-4], [True] * 4)
+    nz = {"levels": {}, "none_given": True, "noise_free_slope": 1.0, "fit": None, "c2_predicted": 0.78}
+    assert [v["prediction"] for v in L.verdicts(pred, {"noise": nz, "range": rng}, 2)] == [
+        "noise-free estimation error ~ eps"]                       # no upper edge predicted: no verdict on it
+    lv = {"noise": 1e-4, "target": None, "predicted": 0.003, "c1_at_eps_star": 0.1, "epsilon": [0.001, 0.008],
+          "testable": True, "reason": None, "eps_star": 0.0031, "interior": True}
+    nz.update(none_given=False, levels={"0.0001": lv}, eps_star_slope=None)
+    v = {x["prediction"]: x for x in L.verdicts(pred, {"noise": nz, "range": rng}, 2)}
+    assert v["eps* ~ noise^(1/n)"]["status"] == "untestable" and v["eps* ~ noise^(1/n)"]["agree"] is None
+    assert v["eps* values"]["status"] == "agree"
+    assert L.verdicts(pred, {"noise": dict(nz, levels={}), "range": rng}, 2)[0]["line"].startswith(
+        "cannot test: no noise level could be placed")

@@ -52,7 +52,9 @@ Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_
     ``peaking_exponents``, ``eps_star_exponent`` (1/n, for the error of the
     highest estimate at a fixed T/eps) and ``eps_star_exponent_fixed_T``
     (2/(2n+1): white noise drawn once per sample is averaged over eps/T samples
-    at a fixed T).
+    at a fixed T); ``upper_edge`` (per group and T or alpha: ``edge``, the largest
+    epsilon for which the origin-linearised sampled loop is stable, a necessary bound
+    (:mod:`hgadapt.linear_loop`), None with a ``note`` when there is none to give).
 ``measured``
     One entry per group of the axes other than noise (``group``) and per T or
     alpha (``sampling``: ``T`` or ``alpha`` and its value); from the runs of the
@@ -64,7 +66,8 @@ Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_
     ``eps_star_by_noise`` (the grid minimum per noise level, refined in log-log),
     ``eps_star_interior`` and ``eps_star_slope`` (of log eps* against log noise,
     over the noise levels > 0 whose minimum lies inside the grid; None for fewer
-    than two).
+    than two), ``largest_passing_eps`` (the largest epsilon of the panel that meets
+    the criterion) beside ``upper_edge_predicted``.
 ``measured_limit``
     The same limit fields (``limit_noise``, ``largest_stable_ratio``,
     ``smallest_diverged_ratio``, ``limit_consistent``) per group of the axes other
@@ -115,6 +118,9 @@ __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summariz
 #: The default pass metric: rms_e less the rms_e of the state-feedback benchmark over the same window
 #: (see the module docstring for when to use rms_e or sf_distance_y instead).
 DEFAULT_METRIC = "rms_e_excess"
+#: The default criterion's bound on the metric, and on the fraction of the window with v saturated.
+DEFAULT_TOLERANCE = 0.01
+DEFAULT_MAX_SATURATED = 0.01
 #: Metrics the sweep adds to those of :func:`~hgadapt.cosim.metrics.loop_metrics` (see :func:`benchmark_metrics`).
 EXTRA_METRICS = ("rms_e_sf", "rms_e_excess", "sf_rms_distance_y")
 
@@ -185,7 +191,8 @@ class SweepSpec:
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
-                 metric=None, tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero", max_saturated=0.01,
+                 metric=None, tolerance=DEFAULT_TOLERANCE, seed=0, fmu_dir="build", observer_start="zero",
+                 max_saturated=DEFAULT_MAX_SATURATED,
                  runtime="python", plant_fmu=None, reference_fmu=None):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
@@ -637,7 +644,7 @@ def _diverged(row):
     return str(row.get("diverged")) in ("True", "1", "true")
 
 
-def _ok(row, metric, tol, max_saturated=0.01):
+def _ok(row, metric, tol, max_saturated=DEFAULT_MAX_SATURATED):
     """The criterion: not diverged, metric <= tol, and v saturated at most ``max_saturated`` of the time."""
     sat = _num(row.get("saturated_fraction"))
     return not _diverged(row) and _num(row.get(metric)) <= tol and not sat > max_saturated and sat == sat
@@ -791,11 +798,56 @@ def predicted_vs_measured(rows, spec):
         measured_limit.append({"group": dict(key), "limit_noise": quiet, "largest_stable_ratio": lo,
                                "smallest_diverged_ratio": hi, "limit_consistent": consistent})
     measured = []
+    edges = _upper_edges(panels, spec, col)
+    predicted["upper_edge"] = [{"group": dict(key), "sampling": {col: s}, **edges[(key, s)]}
+                               for (key, s) in sorted(panels, key=str)]
     for (key, s), rs in sorted(panels.items(), key=lambda kv: str(kv[0])):
         quiet, lo, hi, consistent = limit(rs, dict(key).get("method"))
         _, _, _, fit, stars, inside, slope = _panel_measure(rs, _shown(spec.metric), n)
+        passing = [_num(r["epsilon"]) for r in rs if _ok(r, spec.metric, spec.tolerance, spec.max_saturated)]
         measured.append({"group": dict(key), "sampling": {col: s}, "metric": _shown(spec.metric), "limit_noise": quiet,
                          "largest_stable_ratio": lo, "smallest_diverged_ratio": hi, "limit_consistent": consistent,
                          "fit": fit, "eps_star_by_noise": stars, "eps_star_interior": inside,
-                         "eps_star_slope": slope})
+                         "eps_star_slope": slope, "largest_passing_eps": max(passing) if passing else None,
+                         "upper_edge_predicted": edges[(key, s)]["edge"]})
     return {"predicted": predicted, "measured": measured, "measured_limit": measured_limit}
+
+
+def _upper_edges(panels, spec, col):
+    """{(group, sampling): {"edge", "note"}}: the origin-linearised loop's largest stable epsilon per panel.
+
+    :mod:`hgadapt.linear_loop` at the panel's T (or T = alpha epsilon), method, delay and plant
+    parameters, searched over a decade beyond the grid each way.  A necessary bound: the loop cannot
+    be in the high-gain regime above it.  None, with the reason, for another tool's plant (no model
+    to linearise) or a plant without a rest point at y = 0.
+    """
+    from ..errors import DesignError
+    from ..linear_loop import LinearLoop, upper_edge
+    from ..targets import example_of
+    from .metrics import true_theta
+    out = {}
+    if spec.plant_fmu or spec.reference_fmu:
+        return {k: {"edge": None, "note": "the plant or reference is another tool's FMU: no model to linearise"}
+                for k in panels}
+    ex = example_of(spec.target)
+    # The linearisation needs no saturation levels: given ones spare the (slow) level search.
+    d = ex.design(S=1.0, S_i=[1.0] * ex.plant.p, search=False)
+    loops = {}
+    for (key, s), rs in panels.items():
+        kd = dict(key)
+        params = {k[len("param_"):]: _num(v) for k, v in kd.items() if k.startswith("param_") and v not in (None, "")}
+        eps = [_num(r["epsilon"]) for r in rs]
+        lk = (kd.get("method"), tuple(sorted(params.items())))
+        try:
+            if lk not in loops:
+                loops[lk] = LinearLoop(d, ex.physical, true_theta(spec.target, params), method=kd.get("method"),
+                                       params=params)
+            kw = {"ratio": s} if col == "alpha" else {"T": s}
+            e = upper_edge(loops[lk], eps_min=min(eps) / 10, eps_max=max(eps) * 10, delay=int(_num(kd.get("delay") or 0)),
+                           **kw)
+            note = ("stable over the whole span searched" if e["stable_to_end"] else
+                    "unstable over the whole span searched" if e["edge"] is None else "necessary bound")
+            out[(key, s)] = {"edge": e["edge"], "note": note, "searched": [min(eps) / 10, max(eps) * 10]}
+        except DesignError as exc:
+            out[(key, s)] = {"edge": None, "note": str(exc)}
+    return out

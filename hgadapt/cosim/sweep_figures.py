@@ -305,8 +305,9 @@ def _text_colour(rgba):
     return "black" if 0.2126 * r + 0.7152 * g + 0.0722 * b > 0.45 else "white"
 
 
-def _frame(fig, grid, spec, alpha_star, key=()):
-    """The cell axes and the legend axes below them; the outline and the forward-Euler line drawn.
+def _frame(fig, grid, spec, alpha_star, key=(), edges=None):
+    """The cell axes and the legend axes below them; the outline, the forward-Euler line and (with
+    ``edges``, T or alpha -> epsilon) the predicted upper edge of epsilon drawn.
 
     Returns (ax, legend_ax, handles).
     """
@@ -361,6 +362,22 @@ def _frame(fig, grid, spec, alpha_star, key=()):
     ax.tick_params(labelsize=8)
     handles = [Line2D([], [], color="black", lw=2.2, path_effects=halo_w, label="outline of the cells that pass"),
                Line2D([], [], color="white", ls="--", lw=1.8, path_effects=halo_k, label=fe_text)]
+    # The predicted upper edge of each row, drawn across the row's cells as a staircase.
+    rows = [(i, _near(edges, v)) for i, v in enumerate(grid.ys)]
+    xs, ys = [], []
+    for i, e in rows:
+        if e is None:
+            continue
+        xs += [e, e]
+        ys += [ye[i], ye[i + 1]]
+    if xs:
+        halo_edge = [pe.withStroke(linewidth=4.0, foreground="white")]
+        edge, = ax.plot(xs, ys, color="#AD1457", ls="-.", lw=2.0, zorder=5, path_effects=halo_edge)
+        edge.set_gid("upper_edge")
+        text = "predicted upper edge of epsilon (necessary)"
+        if all(x > xe[-1] for x in xs):
+            text += f": beyond the grid, from {min(xs):.3g}"
+        handles.append(Line2D([], [], color="#AD1457", ls="-.", lw=2.0, path_effects=halo_edge, label=text))
     return ax, lax, handles
 
 
@@ -385,7 +402,7 @@ def _figsize(grid):
     return min(11.0, max(7.4, 3.4 + 0.62 * nc)), min(9.5, max(5.6, 2.4 + 0.42 * nr))
 
 
-def metric_map(rows, spec, metric, alpha_star, key=(), unit=None):
+def metric_map(rows, spec, metric, alpha_star, key=(), unit=None, edges=None):
     """The map of one metric over one group's (epsilon, T) grid, as a Figure (not saved).
 
     Parameters
@@ -402,6 +419,8 @@ def metric_map(rows, spec, metric, alpha_star, key=(), unit=None):
         The group (for the title).
     unit : str, optional
         The metric's unit; default from :func:`metric_units` of ``spec.target``.
+    edges : dict, optional
+        T (or alpha) -> the predicted upper edge of epsilon (summary.json's ``upper_edge``), drawn.
 
     Returns
     -------
@@ -423,7 +442,7 @@ def metric_map(rows, spec, metric, alpha_star, key=(), unit=None):
         unit = metric_units(spec.target).get(metric, "1")
     grid = _Grid(rows, spec)
     fig = Figure(figsize=_figsize(grid), layout="constrained")
-    ax, lax, handles = _frame(fig, grid, spec, alpha_star, key)
+    ax, lax, handles = _frame(fig, grid, spec, alpha_star, key, edges)
     Z = grid.values(metric)
     shown = np.where(grid.diverged | ~(Z > 0), np.nan, Z)
     finite = shown[np.isfinite(shown)]
@@ -467,7 +486,7 @@ def metric_map(rows, spec, metric, alpha_star, key=(), unit=None):
     return fig
 
 
-def pass_fail_map(rows, spec, alpha_star, key=()):
+def pass_fail_map(rows, spec, alpha_star, key=(), edges=None):
     """The pass/fail map of one group's grid, as a Figure (not saved).
 
     Each cell coloured by :func:`cell_category` (missing runs white), its code written in it
@@ -481,7 +500,7 @@ def pass_fail_map(rows, spec, alpha_star, key=()):
 
     grid = _Grid(rows, spec)
     fig = Figure(figsize=_figsize(grid), layout="constrained")
-    ax, lax, handles = _frame(fig, grid, spec, alpha_star, key)
+    ax, lax, handles = _frame(fig, grid, spec, alpha_star, key, edges)
     names = list(CATEGORIES)
     codes = np.full(grid.shape, np.nan)
     for (i, j), r in grid.cells.items():
@@ -520,7 +539,28 @@ def _save(fig, path, dpi=110):
     return path
 
 
-def heatmaps(rows, spec, out, alpha_star, metrics=HEATMAP_METRICS):
+def upper_edges(summary):
+    """summary.json's predicted upper edges as {group without noise: {T or alpha: epsilon}}."""
+    out = {}
+    for item in ((summary or {}).get("predicted") or {}).get("upper_edge") or []:
+        (s, *_), = [tuple(item["sampling"].values())]
+        out.setdefault(tuple(sorted(item["group"].items())), {})[float(s)] = item.get("edge")
+    return out
+
+
+def _near(table, value):
+    """table[value] for a float key equal to ``value`` to 6 significant digits (as the grid rounds them)."""
+    for k, v in (table or {}).items():
+        if abs(k - float(value)) <= 5e-6 * max(abs(k), abs(float(value))):
+            return v
+    return None
+
+
+def _edges_of(edges, key):
+    return (edges or {}).get(tuple(sorted((k, v) for k, v in key if k != "noise")))
+
+
+def heatmaps(rows, spec, out, alpha_star, metrics=HEATMAP_METRICS, edges=None):
     """Save one :func:`metric_map` per metric and group into ``out``; returns the paths.
 
     Files ``heatmap_<metric>_<group>.png`` (see the module docstring); none for a metric
@@ -533,21 +573,22 @@ def heatmaps(rows, spec, out, alpha_star, metrics=HEATMAP_METRICS):
         for metric in metrics:
             if not any(math.isfinite(_num(r.get(metric))) for r in rs):
                 continue        # nothing to draw (the benchmark metrics of a third-party plant)
-            fig = metric_map(rs, spec, metric, alpha_star, key=key, unit=units.get(metric, "1"))
+            fig = metric_map(rs, spec, metric, alpha_star, key=key, unit=units.get(metric, "1"),
+                             edges=_edges_of(edges, key))
             paths.append(_save(fig, os.path.join(out, f"heatmap_{metric}_{tag}.png")))
     return paths
 
 
-def pass_fail_maps(rows, spec, out, alpha_star):
+def pass_fail_maps(rows, spec, out, alpha_star, edges=None):
     """Save one :func:`pass_fail_map` per group into ``out`` (``pass_fail_<group>.png``); returns the paths."""
     paths = []
     for key, rs in _groups(rows, spec):
-        fig = pass_fail_map(rs, spec, alpha_star, key=key)
+        fig = pass_fail_map(rs, spec, alpha_star, key=key, edges=_edges_of(edges, key))
         paths.append(_save(fig, os.path.join(out, f"pass_fail_{group_tag(key)}.png")))
     return paths
 
 
-def error_vs_epsilon_figure(key, items, spec, n, col="T"):
+def error_vs_epsilon_figure(key, items, spec, n, col="T", edges=None):
     """The error against epsilon of one group of the axes other than noise, as a Figure (not saved).
 
     Parameters
@@ -560,6 +601,8 @@ def error_vs_epsilon_figure(key, items, spec, n, col="T"):
     n : int
         The plant's relative degree (the bound's eps^(n-1)).
     col : {"T", "alpha"}
+    edges : dict, optional
+        T (or alpha) -> the predicted upper edge of epsilon, drawn as a vertical line.
 
     Returns
     -------
@@ -595,6 +638,10 @@ def error_vs_epsilon_figure(key, items, spec, n, col="T"):
             st = stars.get(f"{nz:.6g}")
             if st:
                 ax.axvline(st, color=line.get_color(), ls="--", lw=0.8)
+        edge = _near(edges, s)
+        if edge is not None and eps and edge <= 10 * eps[-1]:
+            ax.axvline(edge, color="#AD1457", ls="-.", lw=1.2, label=f"predicted upper edge {edge:.3g}",
+                       gid="upper_edge")
         if positive:                  # a log axis needs a positive value (all runs may have failed)
             ax.set_xscale("log")
             ax.set_yscale("log")
@@ -624,8 +671,9 @@ def error_vs_epsilon(rows, spec, out, summary=None):
     for (key, s), rs in panels.items():
         groups.setdefault(key, []).append((s, rs))
     paths = []
+    edges = upper_edges(summary)
     for key, items in sorted(groups.items(), key=lambda kv: str(kv[0])):
-        fig = error_vs_epsilon_figure(key, items, spec, n, col)
+        fig = error_vs_epsilon_figure(key, items, spec, n, col, edges=(edges or {}).get(tuple(sorted(key))))
         paths.append(_save(fig, os.path.join(out, f"error_vs_eps_{metric}_{group_tag(key)}.png"), dpi=100))
     return paths
 
@@ -641,5 +689,6 @@ def write_figures(rows, spec, out, summary):
     if not rows:
         return []
     alpha_star = summary["forward_euler_alpha_star"]
-    return (heatmaps(rows, spec, out, alpha_star) + pass_fail_maps(rows, spec, out, alpha_star)
+    edges = upper_edges(summary)
+    return (heatmaps(rows, spec, out, alpha_star, edges=edges) + pass_fail_maps(rows, spec, out, alpha_star, edges)
             + error_vs_epsilon(rows, spec, out, summary))

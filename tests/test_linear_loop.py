@@ -1,0 +1,193 @@
+"""The origin-linearised sampled loop and the predictions of hgadapt limits that need no co-simulation.
+
+The linear loop is held to the executable specification: the sampled controller and the physical
+plant (hgadapt.sampled.simulate_sampled), started a hair away from the origin with a zero reference,
+decay below the predicted upper edge of epsilon and grow above it, on plants of our own making as
+well as the paper's.
+"""
+
+import math
+import os
+import random
+
+import numpy as np
+import pytest
+
+from hgadapt import limits as L
+from hgadapt.errors import DesignError
+from hgadapt.linear_loop import LinearLoop, equilibrium, upper_edge
+from hgadapt.observer import ObserverDiscretization
+from hgadapt.reference import Sinusoid
+from hgadapt.sampled import simulate_sampled
+from hgadapt.targets import example_of
+
+PLANTS = os.path.join(os.path.dirname(__file__), "plants")
+
+
+def _target(name):
+    return name if name.startswith("example") else os.path.join(PLANTS, f"{name}.py")
+
+
+def _design(ex):
+    # The linearisation needs no saturation levels: given ones spare the level search.
+    return ex.design(S=1e6, S_i=[1e6] * ex.plant.p, search=False)
+
+
+def _amplitude(ex, d, eps, T, t_end, method="forward_euler"):
+    """The sampled loop started at y0 = 1e-6 with a zero reference: max |e1| over the first and the last tenth."""
+    zero = Sinusoid(d.n, amplitude=0.0)
+    res = simulate_sampled(d, ex.physical, ex.theta, zero, T=T, t_end=t_end, method=method, epsilon=eps, y0=1e-6,
+                           theta_hat0=ex.theta, substeps=20)
+    e = np.abs(res["e"])
+    k = max(2, len(e) // 10)
+    return float(np.max(e[:k])), float(np.max(e[-k:]))
+
+
+@pytest.mark.parametrize("name", ["duffing", "third_order_zero", "example3"])
+def test_below_the_predicted_edge_the_sampled_loop_decays_and_above_it_grows(name):
+    ex = example_of(_target(name))
+    d = _design(ex)
+    ratio = 0.5 * L.predictions(d.alpha, d.n, ())["forward_euler_r_star"]
+    loop = LinearLoop(d, ex.physical, ex.theta)
+    edge = upper_edge(loop, ratio=ratio, eps_min=1e-3, eps_max=10.0)["edge"]
+    assert edge is not None
+    for factor, grows in ((0.8, False), (1.25, True)):
+        eps = factor * edge
+        rho = loop.spectral_radius(eps, ratio * eps)
+        assert (rho > 1) == grows
+        steps = int(math.ceil(math.log(1e3) / abs(math.log(rho))))      # a factor 1e3 either way
+        first, last = _amplitude(ex, d, eps, ratio * eps, steps * ratio * eps)
+        if grows:
+            assert last > 30 * first, (name, factor, first, last)
+        else:
+            assert last < first / 30, (name, factor, first, last)
+
+
+def test_the_linear_loop_matrix_steps_like_the_sampled_loop_at_small_amplitude():
+    """M run from the state the sampled loop starts in (xi = initial_state(a), q = 0, e1_prev = 0, z = 0: with
+    forward Euler the controller's unstepped first sample is M's too) gives the sampled loop's e1 at every
+    sample, to first order in the amplitude a (the plant's y^2 terms are second order)."""
+    ex = example_of(_target("example3"))
+    d = _design(ex)
+    loop = LinearLoop(d, ex.physical, ex.theta)
+    eps, T = 0.05, 0.05 / 6
+    M = loop.matrix(eps, T)
+    for a in (1e-4, 1e-5):
+        res = simulate_sampled(d, ex.physical, ex.theta, Sinusoid(3, amplitude=0.0), T=T, t_end=40 * T,
+                               epsilon=eps, y0=a, theta_hat0=ex.theta, substeps=50)
+        x = np.zeros(M.shape[0])
+        x[:3] = ex.physical.initial_state(a)
+        pred = []
+        for _ in range(len(res["e"])):
+            pred.append(x[0])
+            x = M @ x
+        assert np.max(np.abs(res["e"] - pred)) < 1e-3 * a, (a, np.max(np.abs(res["e"] - pred)))
+        assert np.max(np.abs(np.diff(pred))) > 1e-2 * a          # it moved: the comparison means something
+
+
+def test_the_edge_at_a_fixed_T_lies_above_the_forward_euler_floor_and_grows_with_the_loop_slower():
+    """At a fixed T the forward-Euler observer needs eps > T / r*; the linear loop is stable from there up to its
+    edge.  A slower state-feedback loop (poles -1 instead of -6) has a larger edge (or none up to eps = 10)."""
+    ex = example_of(_target("duffing"))
+    fast = LinearLoop(_design(ex), ex.physical, ex.theta)
+    slow = LinearLoop(ex.design(poles=[-1.0, -1.0], S=1e6, S_i=[1e6, 1e6], search=False), ex.physical, ex.theta)
+    r_star = L.predictions([2.0, 1.0], 2, ())["forward_euler_r_star"]
+    T = 1e-3
+    e_fast = upper_edge(fast, T=T, eps_min=1e-5, eps_max=10.0)
+    e_slow = upper_edge(slow, T=T, eps_min=1e-5, eps_max=10.0)
+    assert T / r_star < e_fast["stable_from"] < 1.2 * T / r_star
+    assert e_slow["edge"] is None or e_fast["edge"] < e_slow["edge"]
+    assert slow.stable(2 * e_fast["edge"], T)
+    assert fast.stable(0.5 * e_fast["edge"], T) and not fast.stable(1.1 * e_fast["edge"], T)
+
+
+def test_a_delayed_control_lowers_the_edge():
+    ex = example_of(_target("duffing"))
+    loop = LinearLoop(_design(ex), ex.physical, ex.theta)
+    e0 = upper_edge(loop, ratio=1.0, eps_min=1e-4, eps_max=10.0)["edge"]
+    e1 = upper_edge(loop, ratio=1.0, eps_min=1e-4, eps_max=10.0, delay=1)["edge"]
+    assert e1 < e0
+    with pytest.raises(DesignError, match="whole number of steps"):
+        loop.matrix(0.01, 0.01, delay=0.5)
+
+
+def test_a_plant_without_a_rest_point_at_y_zero_is_refused_naming_it():
+    from hgadapt.physical import PhysicalPlant
+    p = PhysicalPlant(name="drift", state_names=("y",), rhs=lambda xi, u, prm: [1.0], output=lambda xi: xi[0],
+                      io_state=lambda xi, z, prm: [xi[0]], initial_state=lambda y0: [y0])
+    with pytest.raises(DesignError, match="no rest point with y = 0"):
+        equilibrium(p)
+
+
+# ---------------------------------------------------------------- the observer's gains
+@pytest.mark.parametrize("alpha, r", [([2.0, 1.0], 1.0), ([1.0, 1.0], 0.5), ([2.0, 4.0, 3.0], 1 / 6),
+                                      ([3.0, 3.0, 1.0], 1.0), ([4.0, 6.0, 4.0, 1.0], 1.0)])
+@pytest.mark.parametrize("method", ["forward_euler", "backward_euler", "bilinear"])
+def test_the_steady_state_error_gain_is_what_the_observer_does_on_a_polynomial(alpha, r, method):
+    n = len(alpha)
+    kappa = L.observer_error_gain(alpha, r, method)
+    eps, c = 1.0, 3.0                 # eps = 1: the simulation itself stays well conditioned
+    obs = ObserverDiscretization(alpha, eps, r * eps, method)
+    q, prev = [0.0] * n, 0.0
+    T = r * eps
+    errs = []
+    for k in range(1, 600):
+        t = k * T
+        e1 = c * t ** n / math.factorial(n)
+        q = obs.step(q, e1, prev)
+        prev = e1
+        errs.append(c * t - obs.estimate(q)[-1])              # e_n = e1^(n-1) = c t
+    assert errs[-1] == pytest.approx(errs[-2], rel=1e-6)      # settled
+    assert abs(errs[-1]) == pytest.approx(kappa * eps * c, rel=1e-6)
+
+
+def test_the_error_gain_tends_to_the_continuous_observers_alpha_n_minus_1_over_alpha_n():
+    for alpha in ([2.0, 1.0], [2.0, 4.0, 3.0], [4.0, 6.0, 4.0, 1.0]):
+        for method in ("forward_euler", "backward_euler", "bilinear"):      # first order in r: within 2 r
+            assert L.observer_error_gain(alpha, 1e-2, method) == pytest.approx(alpha[-2] / alpha[-1], rel=2e-2)
+    assert L.observer_error_gain([2.0, 4.0, 3.0], 0.4) is None       # beyond r*: unstable
+    assert L.observer_error_gain([2.0, 1.0], 0.5, "zoh") is None      # biased: the error grows
+
+
+def test_the_quadrature_eps_star_minimises_the_rms_and_the_additive_one_is_too_large():
+    rng = random.Random(4)
+    for _ in range(20):
+        n = rng.choice([2, 3, 4])
+        c1, c2, d = rng.uniform(0.01, 1), rng.uniform(0.5, 5), 10 ** rng.uniform(-9, -4)
+        grid = np.geomspace(1e-5, 10, 200001)
+        rms = L.bound(grid, d, n, c1, c2, quadrature=True)
+        e = L.eps_star(c1, c2, d, n)
+        assert grid[np.argmin(rms)] == pytest.approx(e, rel=1e-3)
+        additive = ((n - 1) * c2 * d / c1) ** (1 / n)
+        assert additive / e == pytest.approx((n - 1) ** (1 / (2 * n)), rel=1e-12)
+    assert L.eps_star(0.1, 1.0, 1e-6, 1) is None
+
+
+def test_eps_star_from_a_measured_curve_follows_a_drifting_c1():
+    """With c1 constant the curve minimiser is the formula's; with c1 falling as eps grows it moves up, as the
+    rms of the two parts does."""
+    n, c2, d = 2, 1.4, 1e-7
+    eps = np.geomspace(1e-3, 0.05, 15)
+    e_const, c1 = L.eps_star_from_curve(eps, 0.01 * eps, c2, d, n)
+    assert e_const == pytest.approx(L.eps_star(0.01, c2, d, n), rel=2e-3) and c1 == pytest.approx(0.01, rel=1e-9)
+    falling = 0.01 * eps * (eps / 1e-3) ** -0.2
+    e_fall, _ = L.eps_star_from_curve(eps, falling, c2, d, n)
+    brute = eps_grid = np.geomspace(1e-3, 0.05, 100001)
+    c1_b = 0.01 * (eps_grid / 1e-3) ** -0.2
+    brute = eps_grid[np.argmin(np.hypot(c1_b * eps_grid, c2 * d / eps_grid))]
+    assert e_fall > e_const and e_fall == pytest.approx(brute, rel=2e-3)
+    assert L.noise_for_eps_star(0.004, 0.01, c2, n) == pytest.approx(float(f"{0.01 * 0.004 ** 2 / c2:.2g}"))
+
+
+def test_the_asymptotic_range_is_the_longest_run_within_the_factor():
+    eps = [1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3, 3.2e-3, 6.4e-3, 1.28e-2]
+    c1 = [3.0, 0.4, 0.38, 0.36, 0.5, 0.75, 0.9, 40.0]           # a rounding floor below, the edge above
+    err = [a * e for a, e in zip(c1, eps)]
+    rng = L.asymptotic_range(eps, err, [True] * 8)
+    assert rng["lo"] == 2e-4 and rng["edge"] == 3.2e-3 and rng["first_outside"] == 6.4e-3
+    assert "2.25 x" in rng["reason"] and rng["below"] == [1e-4] and "word length" in rng["below_reason"]
+    usable = [True] * 8
+    usable[4] = False                                           # a saturated run ends the range there
+    rng = L.asymptotic_range(eps, err, usable)
+    assert rng["edge"] == 8e-4 and rng["reason"].startswith("the run failed, diverged or saturated")
+    assert L.asymptotic_range(eps, err, [False] * 8)["edge"] is None
