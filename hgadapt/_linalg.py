@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["identity", "matmul", "matvec", "add", "scale", "solve", "expm", "is_hurwitz",
-           "norm1"]
+           "norm1", "quadratic_form", "lambda_max"]
 
 
 def identity(n):
@@ -130,3 +130,63 @@ def is_hurwitz(coefficients):
         new = [(b[0] * a[j + 1] - a[0] * b[j + 1]) / b[0] for j in range(width - 1)] + [0.0]
         rows.append(new)
     return all(r[0] > 0.0 for r in rows[:n + 1])
+
+
+def quadratic_form(v, M):
+    """v^T M v, every product rounded once and the sum exactly rounded (math.fsum).
+
+    The design uses it (c1, c2) instead of numpy's ``v @ M @ v``, which goes through
+    BLAS and differs in the last bits from one CPU's kernels to another's.
+    """
+    return math.fsum(a * m * b for a, row in zip(v, M) for m, b in zip(row, v))
+
+
+def _positive_definite(M):
+    """True if the symmetric M has a Cholesky factor with positive pivots (plain floats)."""
+    n = len(M)
+    L = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = math.fsum([M[i][j]] + [-L[i][k] * L[j][k] for k in range(j)])
+            if i == j:
+                if not acc > 0.0:
+                    return False
+                L[i][i] = math.sqrt(acc)
+            else:
+                L[i][j] = acc / L[j][j]
+    return True
+
+
+def lambda_max(A, B=None):
+    """The largest lambda with A v = lambda B v (A symmetric, B symmetric positive definite).
+
+    B defaults to the identity (the largest eigenvalue of A).  Bisection on lambda:
+    lambda B - A is positive definite exactly when lambda exceeds the largest
+    eigenvalue, and that is decided by a Cholesky factorization in plain floats.  The
+    bisection runs until the bracket has no float inside; the upper end is returned.
+    Deterministic (no LAPACK), to within a few ulps times the conditioning of B.
+    """
+    n = len(A)
+    B = identity(n) if B is None else B
+
+    def above(s):
+        return _positive_definite([[s * b - a for a, b in zip(ra, rb)] for ra, rb in zip(A, B)])
+
+    hi = 1.0
+    while not above(hi):
+        hi *= 2.0
+        if not math.isfinite(hi):
+            raise ValueError("lambda_max: no finite upper bound (A or B not finite or B not positive definite)")
+    lo = 0.0
+    if above(lo):
+        lo = -1.0
+        while above(lo):
+            lo *= 2.0
+    while True:
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            return hi
+        if above(mid):
+            hi = mid
+        else:
+            lo = mid

@@ -11,9 +11,9 @@ import json
 import math
 import numbers
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
 
 from .design_data import DesignData, PlantSizes
 from .errors import DesignError
@@ -22,7 +22,97 @@ from .observer import (binomial_alpha, check_alpha, forward_euler_limit,
 from .saturation_levels import DEFAULT_MARGIN, search_maxima
 from .sets import Box, Ellipsoid, LevelSet
 
-__all__ = ["Design", "design", "gain_from_poles"]
+__all__ = ["Design", "design", "gain_from_poles", "lyapunov_solution"]
+
+
+def lyapunov_solution(A, Q):
+    """P with A^T P + P A = -Q, solved exactly from the float entries and rounded once.
+
+    The n(n+1)/2 equations for the entries of the symmetric P are solved by Gaussian
+    elimination in rational arithmetic (``fractions.Fraction``: every float is a
+    rational number), and each entry of the exact solution is rounded to the nearest
+    float.  So P is the correctly rounded solution for the given A and Q, exactly
+    symmetric, and the same on every machine (LAPACK's Bartels-Stewart solver, used
+    before, differs in the last bits from one CPU's kernels to another's, and P goes
+    into the controller FMU as P b).  A few milliseconds for n <= 10.
+
+    Parameters
+    ----------
+    A : n x n nested sequence or ndarray, Hurwitz (the solution is then unique)
+    Q : n x n nested sequence or ndarray, symmetric
+
+    Returns
+    -------
+    ndarray, n x n
+    """
+    A = [[Fraction(float(v)) for v in row] for row in np.asarray(A, dtype=float).tolist()]
+    Q = np.asarray(Q, dtype=float).tolist()
+    n = len(A)
+    index = {}
+    for i in range(n):
+        for j in range(i, n):
+            index[(i, j)] = len(index)
+
+    def col(i, j):
+        return index[(i, j) if i <= j else (j, i)]
+
+    # Row (i, j): sum_k A[k][i] P[k][j] + sum_k P[i][k] A[k][j] = -Q[i][j]; rows as sparse dicts.
+    rows = []
+    for (i, j) in index:
+        row = {}
+        for k in range(n):
+            for c, a in ((col(k, j), A[k][i]), (col(i, k), A[k][j])):
+                if a:
+                    row[c] = row.get(c, 0) + a
+        rows.append([{c: a for c, a in row.items() if a}, -Fraction(Q[i][j])])
+    remaining = list(range(len(rows)))
+    order = []
+    for c in range(len(rows)):
+        piv = next((r for r in remaining if c in rows[r][0]), None)
+        if piv is None:
+            raise DesignError("the Lyapunov equation A^T P + P A = -Q has no unique solution "
+                              "(A has eigenvalues summing to zero)")
+        remaining.remove(piv)
+        prow, prhs = rows[piv]
+        inv = 1 / prow[c]
+        for r in remaining:
+            row = rows[r][0]
+            f = row.get(c)
+            if f:
+                f *= inv
+                for cc, a in prow.items():
+                    v = row.get(cc, 0) - f * a
+                    if v:
+                        row[cc] = v
+                    else:
+                        row.pop(cc, None)
+                rows[r][1] -= f * prhs
+        order.append((c, piv))
+    x = [None] * len(rows)
+    for c, piv in reversed(order):
+        row, rhs = rows[piv]
+        x[c] = (rhs - sum(a * x[cc] for cc, a in row.items() if cc != c)) / row[c]
+    return np.array([[float(x[col(i, j)]) for j in range(n)] for i in range(n)])
+
+
+def _inverse(M):
+    """M^-1 solved exactly from the float entries (Gauss-Jordan in fractions) and rounded once.
+
+    The same on every machine (LAPACK's inverse is not); for the small Gamma of a design.
+    """
+    n = len(M)
+    A = [[Fraction(float(v)) for v in row] + [Fraction(int(i == j)) for j in range(n)]
+         for i, row in enumerate(M)]
+    for c in range(n):
+        piv = next(r for r in range(c, n) if A[r][c])    # M is positive definite: never None
+        A[c], A[piv] = A[piv], A[c]
+        inv = 1 / A[c][c]
+        A[c] = [a * inv for a in A[c]]
+        for r in range(n):
+            f = A[r][c]
+            if r != c and f:
+                A[r] = [a - f * b for a, b in zip(A[r], A[c])]
+    return np.array([[float(a) for a in row[n:]] for row in A])
 
 
 def gain_from_poles(poles):
@@ -274,8 +364,7 @@ def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=
 
     prov["Q"] = "default" if Q is None else "given"
     Q = _matrix("Q", 1.0 if Q is None else Q, n)
-    P = solve_continuous_lyapunov(A_m.T, -Q)
-    P = 0.5 * (P + P.T)
+    P = lyapunov_solution(A_m, Q)
     prov["P"] = "computed"
 
     gamma = _matrix("Gamma", gamma, p)
@@ -298,7 +387,7 @@ def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=
     elif not isinstance(E0, LevelSet):
         raise DesignError("E0 must be a Box, a LevelSet or an Ellipsoid")
     c1 = E0.max_quadratic(P)
-    c2 = plant.omega.c2(np.linalg.inv(gamma))
+    c2 = plant.omega.c2(_inverse(gamma.tolist()))
     prov["c1"] = prov["c2"] = "computed"
     if c4 is None:
         c4 = 1.1 * (c1 + c2)

@@ -105,12 +105,13 @@ class Hypercube:
 
         A convex quadratic attains its maximum over the box of differences at a vertex.
         """
-        import numpy as np
-        width = np.array(self.upper) - np.array(self.lower) + self.delta
+        from ._linalg import quadratic_form         # plain floats: the same c2 on every machine
+        G = [[float(a) for a in row] for row in gamma_inv]
+        width = [b - a + self.delta for a, b in zip(self.lower, self.upper)]
         best = 0.0
         for signs in _sign_vertices(self.p):
-            d = width * signs
-            best = max(best, 0.5 * float(d @ gamma_inv @ d))
+            d = [w * s for w, s in zip(width, signs)]
+            best = max(best, 0.5 * quadratic_form(d, G))
         return best
 
     def sample(self, rng, count, enlarged=True):
@@ -168,8 +169,8 @@ class Ball:
 
     def c2(self, gamma_inv):
         """max of (1/2) theta_tilde^T Gamma^-1 theta_tilde: antipodal points on the largest eigenvector."""
-        import numpy as np
-        lam = float(np.max(np.linalg.eigvalsh(gamma_inv)))
+        from ._linalg import lambda_max             # bisection, no LAPACK: the same c2 everywhere
+        lam = lambda_max([[float(a) for a in row] for row in gamma_inv])
         return 0.5 * lam * (math.sqrt(self.k + self.delta) + math.sqrt(self.k)) ** 2
 
     def sample(self, rng, count, enlarged=True):
@@ -195,9 +196,8 @@ def _check_delta(delta):
 
 
 def _sign_vertices(p):
-    import numpy as np
     for code in range(2 ** p):
-        yield np.array([1.0 if (code >> i) & 1 else -1.0 for i in range(p)])
+        yield [1.0 if (code >> i) & 1 else -1.0 for i in range(p)]
 
 
 def parameter_set_from_dict(data):

@@ -56,8 +56,14 @@ class Box:
         return [np.array(v) for v in itertools.product(*zip(self.lower, self.upper))]
 
     def max_quadratic(self, P):
-        """max of x^T P x over the box (P positive semidefinite: attained at a vertex)."""
-        return max(float(v @ P @ v) for v in self.vertices())
+        """max of x^T P x over the box (P positive semidefinite: attained at a vertex).
+
+        In plain floats with an exactly rounded sum (:func:`hgadapt._linalg.quadratic_form`),
+        so that c1 is the same on every machine.
+        """
+        from ._linalg import quadratic_form
+        P = [[float(a) for a in row] for row in P]
+        return max(quadratic_form(v, P) for v in itertools.product(*zip(self.lower, self.upper)))
 
     def to_dict(self):
         return {"kind": "box", "lower": list(self.lower), "upper": list(self.upper)}
@@ -100,11 +106,14 @@ class Ellipsoid:
         object.__setattr__(self, "r", float(r))
 
     def max_quadratic(self, P):
-        """r * lambda_max(M^-1/2 P M^-1/2) = r * lambda_max(M^-1 P)."""
-        import numpy as np
-        Ma = np.array(self.M)
-        lam = np.linalg.eigvals(np.linalg.solve(Ma, P))
-        return float(self.r * np.max(lam.real))
+        """r * lambda_max(M^-1/2 P M^-1/2) = r * lambda_max(M^-1 P).
+
+        By bisection in plain floats (:func:`hgadapt._linalg.lambda_max`, no LAPACK), so
+        that c1 is the same on every machine.
+        """
+        from ._linalg import lambda_max
+        P = [[float(a) for a in row] for row in P]
+        return float(self.r * lambda_max(P, [list(row) for row in self.M]))
 
     def to_dict(self):
         return {"kind": "ellipsoid", "M": [list(r) for r in self.M], "r": self.r}
