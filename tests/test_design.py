@@ -5,6 +5,7 @@ import pytest
 
 from hgadapt import Box, DesignError, gain_from_poles
 from hgadapt.observer import ObserverDiscretization, forward_euler_limit, observer_poles
+from hgadapt.saturation_levels import LEVEL_DIGITS, round_up
 
 
 def test_P_solves_lyapunov_and_K_places_poles(ex3):
@@ -14,6 +15,51 @@ def test_P_solves_lyapunov_and_K_places_poles(ex3):
     assert np.allclose(d.P @ Am + Am.T @ d.P, -d.Q, atol=1e-10)
     assert np.all(np.linalg.eigvalsh(d.P) > 0)
     assert np.allclose(np.sort_complex(np.linalg.eigvals(Am)), np.sort_complex(np.array(poles)), atol=1e-9)
+
+
+@pytest.mark.parametrize("poles", [[-1.0], [-1.0, -2.5], [-1.0, -2.0 + 1.0j, -2.0 - 1.0j], [-0.7, -1.3, -3.0, -9.0]])
+def test_P_is_the_correctly_rounded_exact_solution_of_the_lyapunov_equation(poles):
+    """P is the exact rational solution for the float K and Q, rounded once: sympy solves the same
+    equations independently, and P is exactly symmetric (the same P on every machine)."""
+    import sympy
+    from hgadapt.design import lyapunov_solution
+    n = len(poles)
+    K = gain_from_poles(poles)
+    A = np.diag(np.ones(n - 1), 1)
+    A[-1, :] -= K
+    Q = np.diag([1.0 + 0.1 * i for i in range(n)])
+    P = lyapunov_solution(A, Q)
+    S = sympy.Matrix(n, n, lambda i, j: sympy.Symbol(f"p{min(i, j)}{max(i, j)}"))
+    Qs = sympy.Matrix(n, n, lambda i, j: sympy.Rational(float(Q[i, j])))
+    As = sympy.Matrix(n, n, lambda i, j: sympy.Rational(float(A[i, j])))
+    sol = sympy.solve(list(As.T * S + S * As + Qs), list(S.free_symbols), dict=True)[0]
+    exact = np.array([[float(S[i, j].subs(sol)) for j in range(n)] for i in range(n)])
+    assert np.array_equal(P, exact) and np.array_equal(P, P.T)
+    assert np.allclose(P @ A + A.T @ P, -Q, rtol=0, atol=1e-13 * np.abs(P).max() * np.abs(A).max())
+
+
+def test_levels_are_rounded_up_to_the_stated_digits():
+    assert round_up(55.01179406) == 55.02 and round_up(7.864112412361498) == 7.865
+    assert round_up(55.0) == 55.0 and round_up(9999.5) == 10000.0 and round_up(1.0000000000000002) == 1.001
+    assert round_up(1.5916e9 * 1.1) == 1.751e9 and round_up(0.375, 2) == 0.38
+    # the float 3.3e-7 lies above the decimal 3.3e-7 (Decimal shows its exact value): up means up
+    from decimal import Decimal
+    assert Decimal(3.3e-7) > Decimal("3.3e-7") and round_up(3.3e-7, 2) == 3.4e-7
+    for x in np.random.default_rng(3).lognormal(0.0, 8.0, 2000):
+        r = round_up(x)
+        assert x <= r <= x * (1 + 1e-3) and float(f"{r:.4g}") == r
+
+
+def test_lambda_max_matches_the_eigenvalues():
+    from hgadapt._linalg import lambda_max
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 5):
+        X, Y = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+        A, B = X @ X.T, Y @ Y.T + n * np.eye(n)
+        lam = np.max(np.linalg.eigvals(np.linalg.solve(B, A)).real)
+        assert lambda_max(A.tolist(), B.tolist()) == pytest.approx(lam, rel=1e-12)
+        assert lambda_max((A - 10 * np.eye(n)).tolist()) == pytest.approx(np.max(np.linalg.eigvalsh(A)) - 10,
+                                                                          rel=1e-12, abs=1e-12)
 
 
 def test_paper_gains_give_paper_poles():
@@ -72,7 +118,10 @@ def test_computed_levels_bound_the_functions_on_random_points(ex3):
     d = ex3.design(S=None, S_i=None)
     s = d.saturation_search
     assert all(s["check_passed"])
-    assert d.provenance["S"] == "computed" and d.S == pytest.approx(1.1 * max(s["max_found"][0], s["check_max"][0]))
+    # level = 1.1 x the maximum found, rounded up to LEVEL_DIGITS significant digits (at most 1e-3 more)
+    assert s["max_found"][0] >= s["check_max"][0] and d.provenance["S"] == "computed"
+    assert d.S == round_up(1.1 * s["max_found"][0], LEVEL_DIGITS) and s["level_digits"] == LEVEL_DIGITS == 4
+    assert 1.1 * s["max_found"][0] <= d.S <= 1.1 * s["max_found"][0] * (1 + 1e-3)
     # Independent random points over E1 x Z x YR x Omega_delta never exceed the found maxima.
     rng = np.random.default_rng(7)
     R = np.linalg.cholesky(d.P).T

@@ -423,18 +423,55 @@ def test_rule9_example2_computes_a_certified_S_2_at_the_true_maximum(capsys, tmp
 
 
 def test_rule9_a_level_that_cannot_be_certified_is_an_error_naming_it(monkeypatch):
+    """A peak that the search cannot see and the check cover hits, with the refinement disabled.
+
+    n = 1, f_1 = 1, g_1 = 0 and f0 a top hat: H on a narrow interval around x*, 0 elsewhere, so
+    psi = y_r' - f0(x) - 2 e - theta_hat.  Off the hat |psi| <= 1 + 4 + 1.1 = 6.1 (a corner of the
+    set); on it |psi| > H - 6.1.  x* is the x of the point of the (independent) check cover farthest
+    from every point of the search cover, and the hat is half that gap wide, so no search cover
+    point lies on it, and the maximum found, 6.1, shows that the climbs did not land on it either.
+    The covers are exact dyadic points and the search plain floats, so this holds on every
+    machine, whichever local maxima a CPU's arithmetic would favour.
+    """
+    import bisect
     import functools
     import importlib
 
-    design_module = importlib.import_module("hgadapt.design")     # the module (hgadapt.design is the function)
+    from hgadapt import Box, Hypercube, IOPlant
+    from hgadapt import saturation_levels as sl
     from hgadapt.errors import DesignError
-    from hgadapt.examples import get_example
+    design_module = importlib.import_module("hgadapt.design")     # the module (hgadapt.design is the function)
+    hat = {"x": 0.0, "r": -1.0, "H": 1000.0}
+    plant = IOPlant(n=1, m=0, f0=lambda x, z: hat["H"] if abs(x[0] - hat["x"]) < hat["r"] else 0.0,
+                    f=lambda x, z: [1.0], g0=1.0, g=[0.0], omega=Hypercube([-1.0], [1.0], 0.1), name="hat")
+
+    def make(**kw):
+        return design_module.design(plant, K=[2.0], gamma=10.0, alpha=[1.0], epsilon=0.01,
+                                    E0=Box.symmetric([0.5]), c4=1.0, reference=Box.symmetric([1.0, 1.0]), **kw)
+    d0 = make(S=1.0, S_i=[1.0], search=False)
+    dom = sl._Domain(plant, d0.P, d0.c4, None, d0.reference)
+    search = sorted(e[0] + yR[0] for e, _, yR, _ in map(dom.point, sl._cover(dom.dim, 12, 0)))
+    check = [dom.point(u) for u in sl._cover(dom.dim, 14, sl._check_seed(0, 0))]
+
+    def gap(x):
+        i = bisect.bisect(search, x)
+        return min(abs(x - search[k]) for k in (i - 1, i) if 0 <= k < len(search))
+    hat["x"] = max((e[0] + yR[0] for e, _, yR, _ in check), key=gap)
+    hat["r"] = 0.5 * gap(hat["x"])
+    assert hat["r"] > 0 and not any(abs(x - hat["x"]) < hat["r"] for x in search)
+    law = d0.law(saturate=False)
+    expected = max(abs(law.psi_phi(*pt)[0]) for pt in check)
+    assert expected > hat["H"] - 6.1
+
     monkeypatch.setattr(design_module, "search_maxima", functools.partial(design_module.search_maxima, rounds=0))
-    with pytest.raises(DesignError, match=r"^S_2 could not be certified: after 0 refinements an independent "
-                                          r"cover still exceeds the maximum found \(40\.6\d+ > 34\.8\d+\)"):
-        get_example("example2").design(S=None, S_i=None)
-    d = get_example("example2").design()           # the paper's given levels: reported, not refused
-    assert d.saturation_search["check_passed"][2] is False and d.S_i == [10.0, 32.2]
+    with pytest.raises(DesignError) as err:
+        make(S=None, S_i=None)
+    assert str(err.value) == (f"S could not be certified: after 0 refinements an independent cover still "
+                              f"exceeds the maximum found ({expected:.6g} > 6.1); give S by hand or raise "
+                              "cover_points")
+    d = make(S=5.0, S_i=[1.0])                  # given levels are reported with their check, never refused
+    assert d.saturation_search["check_passed"] == [False, True] and d.S == 5.0
+    assert d.saturation_search["check_max"][0] == expected and d.saturation_search["max_found"][0] == 6.1
 
 
 def test_rule9_an_unbounded_plant_function_is_refused_naming_it_and_the_point():
