@@ -154,12 +154,12 @@ def test_design_levels_table(metrics):
     e3, e2 = lv["example3"], lv["example2"]
     for text, value in zip(("48.7", "7.15"), e3["max_found"]):
         claim(D, text, value)
-    claim(D, "53.5", e3["computed"]["S"])
-    claim(D, "7.86", e3["computed"]["S_i"][0])
+    # the computed levels are rounded up to 4 digits, so the page quotes them exactly
+    assert (e3["computed"]["S"], e3["computed"]["S_i"]) == (53.55, [7.865])
+    assert (e2["computed"]["S"], e2["computed"]["S_i"]) == (15.17, [17.32, 55.02])
+    for text in ("53.55", "7.865", "15.17", "17.32", "55.02"):
+        claim(D, text, float(text), slack=0.0)
     for text, value in zip(("13.8", "15.7", "50.0"), e2["max_found"]):
-        claim(D, text, value)
-    claim(D, "15.2", e2["computed"]["S"])
-    for text, value in zip(("17.3", "55.0"), e2["computed"]["S_i"]):
         claim(D, text, value)
     assert all(e3["check_passed"]) and all(e2["check_passed"])
 
