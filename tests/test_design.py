@@ -35,6 +35,9 @@ def test_P_is_the_correctly_rounded_exact_solution_of_the_lyapunov_equation(pole
     sol = sympy.solve(list(As.T * S + S * As + Qs), list(S.free_symbols), dict=True)[0]
     exact = np.array([[float(S[i, j].subs(sol)) for j in range(n)] for i in range(n)])
     assert np.array_equal(P, exact) and np.array_equal(P, P.T)
+    # The residual of a correctly rounded P is at most about 2 n |A| |P| u (u = 1.1e-16: each entry of P
+    # off by half an ulp, plus the rounding of the residual's own products and sums, whatever BLAS
+    # kernel computes them); 1e-13 |A| |P| leaves a factor of more than 50 for n <= 4.
     assert np.allclose(P @ A + A.T @ P, -Q, rtol=0, atol=1e-13 * np.abs(P).max() * np.abs(A).max())
 
 
