@@ -10,6 +10,9 @@ at initialization (the observer's step matrices, the reference model's
 zero-order-hold matrices) are done here, for the observer's small sizes
 (n <= 10).  The same functions serve the in-process library, so there is one
 implementation of each discretization; the tests check them against scipy.
+The design uses the quadratic forms, the Cholesky factor and ``lambda_max`` for
+numbers that must be the same on every machine (c1, c2, the map onto E1), which
+BLAS and LAPACK, whose kernels are chosen per CPU, are not.
 
 Matrices are lists of rows; vectors are lists.
 """
@@ -19,7 +22,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["identity", "matmul", "matvec", "add", "scale", "solve", "expm", "is_hurwitz",
-           "norm1", "quadratic_form", "lambda_max"]
+           "norm1", "quadratic_form", "cholesky", "lambda_max"]
 
 
 def identity(n):
@@ -141,8 +144,9 @@ def quadratic_form(v, M):
     return math.fsum(a * m * b for a, row in zip(v, M) for m, b in zip(row, v))
 
 
-def _positive_definite(M):
-    """True if the symmetric M has a Cholesky factor with positive pivots (plain floats)."""
+def cholesky(M):
+    """Lower-triangular L with M = L L^T (plain floats, exactly rounded sums); None unless M is
+    positive definite (a pivot that is not > 0)."""
     n = len(M)
     L = [[0.0] * n for _ in range(n)]
     for i in range(n):
@@ -150,11 +154,11 @@ def _positive_definite(M):
             acc = math.fsum([M[i][j]] + [-L[i][k] * L[j][k] for k in range(j)])
             if i == j:
                 if not acc > 0.0:
-                    return False
+                    return None
                 L[i][i] = math.sqrt(acc)
             else:
                 L[i][j] = acc / L[j][j]
-    return True
+    return L
 
 
 def lambda_max(A, B=None):
@@ -170,7 +174,7 @@ def lambda_max(A, B=None):
     B = identity(n) if B is None else B
 
     def above(s):
-        return _positive_definite([[s * b - a for a, b in zip(ra, rb)] for ra, rb in zip(A, B)])
+        return cholesky([[s * b - a for a, b in zip(ra, rb)] for ra, rb in zip(A, B)]) is not None
 
     hi = 1.0
     while not above(hi):

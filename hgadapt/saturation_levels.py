@@ -80,6 +80,7 @@ import math
 import random
 from decimal import ROUND_CEILING, Decimal
 
+from ._linalg import cholesky
 from .control_law import ControlLaw
 
 __all__ = ["search_maxima", "round_up", "DEFAULT_MARGIN", "LEVEL_DIGITS"]
@@ -107,22 +108,6 @@ def round_up(x, digits=LEVEL_DIGITS):
     return float(d.quantize(quantum, rounding=ROUND_CEILING))
 
 
-def _cholesky(P):
-    """Lower-triangular L with P = L L^T, plain floats (exactly rounded sums)."""
-    n = len(P)
-    L = [[0.0] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            acc = _fsum([P[i][j]] + [-L[i][k] * L[j][k] for k in range(j)])
-            if i == j:
-                if not acc > 0.0:
-                    raise ValueError("P is not positive definite")
-                L[i][i] = _sqrt(acc)
-            else:
-                L[i][j] = acc / L[j][j]
-    return L
-
-
 def _upper_inverse(U):
     """The inverse of an upper-triangular matrix, by back substitution (plain floats)."""
     n = len(U)
@@ -141,7 +126,9 @@ class _Domain:
         self.n, self.m, self.p = n, m, p = plant.n, plant.m, plant.p
         omega = plant.omega
         # e = sqrt(c4) R^-1 w, |w| <= 1, with P = R^T R (R = L^T): e^T P e = c4 |w|^2.
-        L = _cholesky([[float(v) for v in row] for row in P])
+        L = cholesky([[float(v) for v in row] for row in P])
+        if L is None:
+            raise ValueError("P is not positive definite")
         Rinv = _upper_inverse([[L[j][i] for j in range(n)] for i in range(n)])
         s = _sqrt(float(c4))
         self.E_rows = [[s * Rinv[i][k] for k in range(i, n)] for i in range(n)]   # row i: columns i..n-1
