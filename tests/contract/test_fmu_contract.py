@@ -422,24 +422,23 @@ def test_rule9_example2_computes_a_certified_S_2_at_the_true_maximum(capsys, tmp
     assert rep["S_i"][1] >= 1.1 * 50.0
 
 
-def test_rule9_a_level_that_cannot_be_certified_is_an_error_naming_it(monkeypatch):
-    """A peak that the search cannot see and the check cover hits, with the refinement disabled.
+def _hat_plant():
+    """A plant whose psi has a peak that the search cover cannot see and the first check cover hits.
 
     n = 1, f_1 = 1, g_1 = 0 and f0 a top hat: H on a narrow interval around x*, 0 elsewhere, so
     psi = y_r' - f0(x) - 2 e - theta_hat.  Off the hat |psi| <= 1 + 4 + 1.1 = 6.1 (a corner of the
     set); on it |psi| > H - 6.1.  x* is the x of the point of the (independent) check cover farthest
     from every point of the search cover, and the hat is half that gap wide, so no search cover
-    point lies on it, and the maximum found, 6.1, shows that the climbs did not land on it either.
-    The covers are exact dyadic points and the search plain floats, so this holds on every
-    machine, whichever local maxima a CPU's arithmetic would favour.
+    point lies on it.  The covers are exact dyadic points and the search plain floats, so all this
+    holds on every machine, whichever local maxima a CPU's arithmetic would favour.
+
+    Returns (make, check_max): ``make(**kw)`` designs it; ``check_max`` is max |psi| over the check cover.
     """
     import bisect
-    import functools
     import importlib
 
     from hgadapt import Box, Hypercube, IOPlant
     from hgadapt import saturation_levels as sl
-    from hgadapt.errors import DesignError
     design_module = importlib.import_module("hgadapt.design")     # the module (hgadapt.design is the function)
     hat = {"x": 0.0, "r": -1.0, "H": 1000.0}
     plant = IOPlant(n=1, m=0, f0=lambda x, z: hat["H"] if abs(x[0] - hat["x"]) < hat["r"] else 0.0,
@@ -460,18 +459,41 @@ def test_rule9_a_level_that_cannot_be_certified_is_an_error_naming_it(monkeypatc
     hat["r"] = 0.5 * gap(hat["x"])
     assert hat["r"] > 0 and not any(abs(x - hat["x"]) < hat["r"] for x in search)
     law = d0.law(saturate=False)
-    expected = max(abs(law.psi_phi(*pt)[0]) for pt in check)
-    assert expected > hat["H"] - 6.1
+    check_max = max(abs(law.psi_phi(*pt)[0]) for pt in check)
+    assert check_max > hat["H"] - 6.1
+    return make, check_max
 
+
+def test_rule9_a_level_that_cannot_be_certified_is_an_error_naming_it(monkeypatch):
+    """The hat plant's peak, with the refinement disabled: the maximum found, 6.1, shows that the
+    climbs did not land on the hat either, and the check's value names the miss."""
+    import functools
+    import importlib
+
+    from hgadapt.errors import DesignError
+    design_module = importlib.import_module("hgadapt.design")
+    make, check_max = _hat_plant()
     monkeypatch.setattr(design_module, "search_maxima", functools.partial(design_module.search_maxima, rounds=0))
     with pytest.raises(DesignError) as err:
         make(S=None, S_i=None)
     assert str(err.value) == (f"S could not be certified: after 0 refinements an independent cover still "
-                              f"exceeds the maximum found ({expected:.6g} > 6.1); give S by hand or raise "
+                              f"exceeds the maximum found ({check_max:.6g} > 6.1); give S by hand or raise "
                               "cover_points")
     d = make(S=5.0, S_i=[1.0])                  # given levels are reported with their check, never refused
     assert d.saturation_search["check_passed"] == [False, True] and d.S == 5.0
-    assert d.saturation_search["check_max"][0] == expected and d.saturation_search["max_found"][0] == 6.1
+    assert d.saturation_search["check_max"][0] == check_max and d.saturation_search["max_found"][0] == 6.1
+
+
+def test_rule9_the_refinement_climbs_a_peak_the_check_found_and_certifies_it():
+    """The same missed peak with the refinement on: the climbs from the check's best points (and the
+    differential evolution) climb on the hat above every value the check saw, and a new independent
+    cover certifies that maximum."""
+    make, check_max = _hat_plant()
+    d = make(S=None, S_i=None)
+    s = d.saturation_search
+    assert all(s["check_passed"]) and s["check_rounds"] == 2 and s["history"][0]["failed"] == [0]
+    assert s["history"][0]["max_found"][0] == 6.1 and s["max_found"][0] >= check_max
+    assert s["max_found"][0] <= 1000.0 + 6.1 and d.S >= 1.1 * s["max_found"][0]
 
 
 def test_rule9_an_unbounded_plant_function_is_refused_naming_it_and_the_point():
