@@ -15,6 +15,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from ._linalg import cholesky, is_hurwitz
 from .design_data import DesignData, PlantSizes
 from .errors import DesignError
 from .observer import (binomial_alpha, check_alpha, forward_euler_limit,
@@ -119,22 +120,43 @@ def gain_from_poles(poles):
     """K for the chain of integrators so that A - b K has the given poles.
 
     The characteristic polynomial of A - b K is s^n + k_n s^(n-1) + ... + k_1, so
-    K = [c_n, ..., c_1] for s^n + c_1 s^(n-1) + ... + c_n.
+    K = [c_n, ..., c_1] for s^n + c_1 s^(n-1) + ... + c_n.  It is multiplied out in
+    plain floats, a real pole p giving the factor s - p and a conjugate pair
+    s^2 - 2 Re(p) s + |p|^2, each coefficient an exactly rounded sum (``math.fsum``):
+    K goes into the controller FMU and is the same on every machine (``numpy.poly``
+    convolves through BLAS, whose kernels differ by CPU in the last bits).
 
     Raises
     ------
     DesignError
         If the poles are not closed under conjugation or not in the open left half-plane.
     """
-    poles = np.asarray(poles, dtype=complex).reshape(-1)
-    if poles.size == 0:
+    poles = np.asarray(poles, dtype=complex).reshape(-1).tolist()
+    if not poles:
         raise DesignError("no poles given")
-    if np.any(poles.real >= 0):
-        raise DesignError(f"requested poles {poles.tolist()} are not all in the open left half-plane")
-    coeffs = np.poly(poles)
-    if np.max(np.abs(coeffs.imag)) > 1e-9 * max(1.0, np.max(np.abs(coeffs.real))):
-        raise DesignError("complex poles must come in conjugate pairs")
-    return coeffs.real[1:][::-1].tolist()
+    if any(p.real >= 0 for p in poles):
+        raise DesignError(f"requested poles {poles} are not all in the open left half-plane")
+    lower = [p for p in poles if p.imag < 0.0]
+    factors = [[1.0, -p.real] for p in poles if p.imag == 0.0]
+    for p in (p for p in poles if p.imag > 0.0):
+        dist = [abs(q - p.conjugate()) for q in lower]
+        i = min(range(len(lower)), key=dist.__getitem__, default=None)
+        if i is not None and dist[i] <= 1e-9 * max(1.0, abs(p)):
+            lower.pop(i)
+            factors.append([1.0, -2.0 * p.real, p.real * p.real + p.imag * p.imag])
+        elif abs(p.imag) <= 1e-9 * max(1.0, abs(p)):      # real up to rounding (np.roots of a double root)
+            factors.append([1.0, -p.real])
+        else:
+            raise DesignError("complex poles must come in conjugate pairs")
+    for q in lower:
+        if abs(q.imag) > 1e-9 * max(1.0, abs(q)):
+            raise DesignError("complex poles must come in conjugate pairs")
+        factors.append([1.0, -q.real])
+    c = [1.0]
+    for f in factors:
+        c = [math.fsum([c[i - k] * f[k] for k in range(len(f)) if 0 <= i - k < len(c)])
+             for i in range(len(c) + len(f) - 1)]
+    return c[1:][::-1]
 
 
 @dataclass
@@ -276,7 +298,7 @@ def _matrix(name, value, size, diag_from_scalar=True):
         raise DesignError(f"{name} must be finite")
     if not np.allclose(arr, arr.T, rtol=1e-12, atol=1e-12):
         raise DesignError(f"{name} must be symmetric")
-    if np.min(np.linalg.eigvalsh(arr)) <= 0:
+    if cholesky(arr.tolist()) is None:            # not positive definite (plain floats, no LAPACK)
         raise DesignError(f"{name} must be positive definite (a gain that is not positive), got {arr.tolist()}")
     return arr
 
@@ -358,8 +380,8 @@ def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=
             raise DesignError(f"K has {len(K)} entries; it needs n = {n}")
     A_m = np.diag(np.ones(n - 1), 1)
     A_m[-1, :] -= np.asarray(K)
-    eig = np.linalg.eigvals(A_m)
-    if np.any(eig.real >= 0):
+    if not is_hurwitz(K[::-1]):                 # Routh, plain floats: the same verdict on every machine
+        eig = np.linalg.eigvals(A_m)
         raise DesignError(f"A - b K is not Hurwitz with K = {K}: eigenvalues {np.round(eig, 6).tolist()}")
 
     prov["Q"] = "default" if Q is None else "given"
