@@ -7,9 +7,10 @@ OpenBLAS (the BLAS and LAPACK under numpy and scipy) picks its kernels by CPU, a
 machine gets to designing on another machine.  For each core type (and the machine's own
 choice, ``default``) a fresh interpreter designs Examples 1-3, the worked pendulum of
 ``examples/my_plant.py`` and five plants of this script's own, with the saturation levels
-computed (``S=None, S_i=None``), and prints its levels and P b (what goes into the
-controller FMU) bit for bit (``float.hex``) with P, c1 .. c4.  The parent prints a table
-and says whether every core type gave identical numbers; exit status 1 if not.
+computed (``S=None, S_i=None``), and reports its levels, K and P b (what goes into the
+controller FMU), P, c1 .. c4 and the maxima found.  The parent prints a table, compares
+them bit for bit (``float.hex``) and says whether every core type gave identical numbers;
+exit status 1 if not.
 
 Not a test: it changes the OpenBLAS setting, which the test suite and CI must not do.
 """
@@ -91,6 +92,7 @@ def child():
             "max_found": d.saturation_search["max_found"],
             "check_passed": d.saturation_search["check_passed"],
             "Pb": d.Pb,
+            "K": list(d.K),
             "P": d.P.tolist(),
             "c": [d.c1, d.c2, d.c3, d.c4],
             "seconds": time.perf_counter() - t,
@@ -137,10 +139,11 @@ def main(argv=None):
             levels = ", ".join(f"{v:.10g}" for v in r["levels"])
             print(f"  {core:<12} {levels:<48} {str(all(r['check_passed'])):<10} {r['seconds']:6.2f}")
         P = ref[name]["P"]
+        print("  K   (default):", ", ".join(repr(v) for v in ref[name]["K"]))
         print("  P b (default):", ", ".join(repr(v) for v in ref[name]["Pb"]))
         print("  P   (default):", json.dumps(P))
         print("  c1..c4 (default):", ", ".join(repr(v) for v in ref[name]["c"]))
-        for key in ("levels", "Pb", "c", "max_found"):
+        for key in ("levels", "K", "Pb", "c", "max_found"):
             vals = {core: bits(results[core][name][key]) for core in cores}
             differ = [core for core in cores if vals[core] != vals[cores[0]]]
             if differ:
@@ -154,7 +157,7 @@ def main(argv=None):
             print("  DIFFERENT P")
     print()
     if same:
-        print(f"IDENTICAL: levels, P, c1..c4 and the maxima found are bit for bit the same under "
+        print(f"IDENTICAL: levels, K, P, c1..c4 and the maxima found are bit for bit the same under "
               f"{', '.join(cores)} for all {len(ref)} designs")
         return 0
     print("NOT IDENTICAL: see DIFFERENT above")
