@@ -45,16 +45,25 @@ fixed by this code:
 
 - the covers: scipy's scrambled Sobol points are integers (XOR of direction
   numbers, scrambled with numpy's PCG64 stream) times 2^-30, which no CPU rounds;
-- the map from the cube onto the set, and the functions, are plain Python floats
-  (+, -, *, / and ``math.sqrt`` are correctly rounded; sums are ``math.fsum``,
-  exactly rounded), the same per-point arithmetic as the
-  :class:`~hgadapt.control_law.ControlLaw` that evaluates psi and phi;
+- the map from the cube onto the set is plain Python floats (+, -, *, / and
+  ``math.sqrt`` are correctly rounded, each a separate operation that no compiler
+  fuses; sums are ``math.fsum``, exactly rounded); psi and phi are the
+  :class:`~hgadapt.control_law.ControlLaw`'s own plain floats, point by point (its
+  sums are Python's ``sum``, whose algorithm Python 3.12 changed: CPU-independent,
+  but a design made under 3.11 may differ from one made under 3.12 before the
+  rounding below);
 - E1 is mapped through a Cholesky factor of P computed here in plain floats
   (not LAPACK);
-- the local climbs work on the unit-cube coordinates, where the set is a box:
-  a BFGS ascent (forward differences, a projected step, an Armijo line search)
-  and a Hooke-Jeeves pattern search, written here on plain floats and
-  ``math.fsum`` (scipy's optimizers call BLAS, and are not ours to pin down);
+- the local climbs work on the unit-cube coordinates, where the set is a box
+  (no constraints left to handle): a BFGS ascent (forward differences, a
+  projected step, an Armijo line search), fast where the functions are smooth,
+  then a Hooke-Jeeves pattern search, which goes on where BFGS stalls (kinks of
+  |psi|, bounds, the fold of the cube onto the ball's surface); both written here
+  on plain floats and ``math.fsum`` (scipy's optimizers call BLAS or numpy
+  reductions, and are not ours to pin down).  On Example 1, whose E1 is so large
+  that its sines make |psi| and |phi_i| ripple with many local maxima, this pair
+  found higher maxima than SLSQP for the four phi_i (phi_4: 2.586e9 against
+  2.451e9) and 0.2 % lower for psi (158.75 against 159.08), in about half the time;
   ties between cover points are broken by their index (no SIMD sort), and the
   global stage is a differential evolution written here on ``random.Random``
   (Mersenne Twister, the same stream on every platform);
@@ -68,9 +77,11 @@ with ``math`` calls the C library (glibc picks FMA or plain versions of sin, exp
 by CPU, which agree to within an ulp or so), and one written with numpy's
 transcendental ufuncs gets their SIMD versions, which differ by CPU in the last
 bits.  The rounding up to ``LEVEL_DIGITS`` significant digits is what keeps such
-last-bit differences out of the FMU: a level changes only when the unrounded
-value lies within a few ulps of a rounding boundary.  Four digits cost at most
-0.1 % of extra conservatism on top of the 10 % margin.
+last-bit differences out of the FMU: a perturbation of a function's last bit
+moves a converged maximum by about as much (or, rarely, turns a climb towards
+another local maximum), and the rounded level changes only when the unrounded
+one lies that close to a rounding boundary, about once in 1e12 levels.  Four
+digits cost at most 0.1 % of extra conservatism, next to the 10 % margin.
 """
 
 from __future__ import annotations
