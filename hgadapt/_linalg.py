@@ -10,6 +10,9 @@ at initialization (the observer's step matrices, the reference model's
 zero-order-hold matrices) are done here, for the observer's small sizes
 (n <= 10).  The same functions serve the in-process library, so there is one
 implementation of each discretization; the tests check them against scipy.
+The design uses the quadratic forms, the Cholesky factor and ``lambda_max`` for
+numbers that must be the same on every machine (c1, c2, the map onto E1), which
+BLAS and LAPACK, whose kernels are chosen per CPU, are not.
 
 Matrices are lists of rows; vectors are lists.
 """
@@ -19,7 +22,7 @@ from __future__ import annotations
 import math
 
 __all__ = ["identity", "matmul", "matvec", "add", "scale", "solve", "expm", "is_hurwitz",
-           "norm1"]
+           "norm1", "quadratic_form", "cholesky", "lambda_max"]
 
 
 def identity(n):
@@ -130,3 +133,64 @@ def is_hurwitz(coefficients):
         new = [(b[0] * a[j + 1] - a[0] * b[j + 1]) / b[0] for j in range(width - 1)] + [0.0]
         rows.append(new)
     return all(r[0] > 0.0 for r in rows[:n + 1])
+
+
+def quadratic_form(v, M):
+    """v^T M v, every product rounded once and the sum exactly rounded (math.fsum).
+
+    The design uses it (c1, c2) instead of numpy's ``v @ M @ v``, which goes through
+    BLAS and differs in the last bits from one CPU's kernels to another's.
+    """
+    return math.fsum(a * m * b for a, row in zip(v, M) for m, b in zip(row, v))
+
+
+def cholesky(M):
+    """Lower-triangular L with M = L L^T (plain floats, exactly rounded sums); None unless M is
+    positive definite (a pivot that is not > 0)."""
+    n = len(M)
+    L = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            acc = math.fsum([M[i][j]] + [-L[i][k] * L[j][k] for k in range(j)])
+            if i == j:
+                if not acc > 0.0:
+                    return None
+                L[i][i] = math.sqrt(acc)
+            else:
+                L[i][j] = acc / L[j][j]
+    return L
+
+
+def lambda_max(A, B=None):
+    """The largest lambda with A v = lambda B v (A symmetric, B symmetric positive definite).
+
+    B defaults to the identity (the largest eigenvalue of A).  Bisection on lambda:
+    lambda B - A is positive definite exactly when lambda exceeds the largest
+    eigenvalue, and that is decided by a Cholesky factorization in plain floats.  The
+    bisection runs until the bracket has no float inside; the upper end is returned.
+    Deterministic (no LAPACK), to within a few ulps times the conditioning of B.
+    """
+    n = len(A)
+    B = identity(n) if B is None else B
+
+    def above(s):
+        return cholesky([[s * b - a for a, b in zip(ra, rb)] for ra, rb in zip(A, B)]) is not None
+
+    hi = 1.0
+    while not above(hi):
+        hi *= 2.0
+        if not math.isfinite(hi):
+            raise ValueError("lambda_max: no finite upper bound (A or B not finite or B not positive definite)")
+    lo = 0.0
+    if above(lo):
+        lo = -1.0
+        while above(lo):
+            lo *= 2.0
+    while True:
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            return hi
+        if above(mid):
+            hi = mid
+        else:
+            lo = mid

@@ -11,10 +11,11 @@ import json
 import math
 import numbers
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
 
+from ._linalg import cholesky, is_hurwitz
 from .design_data import DesignData, PlantSizes
 from .errors import DesignError
 from .observer import (binomial_alpha, check_alpha, forward_euler_limit,
@@ -22,29 +23,140 @@ from .observer import (binomial_alpha, check_alpha, forward_euler_limit,
 from .saturation_levels import DEFAULT_MARGIN, search_maxima
 from .sets import Box, Ellipsoid, LevelSet
 
-__all__ = ["Design", "design", "gain_from_poles"]
+__all__ = ["Design", "design", "gain_from_poles", "lyapunov_solution"]
+
+
+def lyapunov_solution(A, Q):
+    """P with A^T P + P A = -Q, solved exactly from the float entries and rounded once.
+
+    The n(n+1)/2 equations for the entries of the symmetric P are solved by Gaussian
+    elimination in rational arithmetic (``fractions.Fraction``: every float is a
+    rational number), and each entry of the exact solution is rounded to the nearest
+    float.  So P is the correctly rounded solution for the given A and Q, exactly
+    symmetric, and the same on every machine (LAPACK's Bartels-Stewart solver, used
+    before, differs in the last bits from one CPU's kernels to another's, and P goes
+    into the controller FMU as P b).  A few milliseconds for n <= 10.
+
+    Parameters
+    ----------
+    A : n x n nested sequence or ndarray, Hurwitz (the solution is then unique)
+    Q : n x n nested sequence or ndarray, symmetric
+
+    Returns
+    -------
+    ndarray, n x n
+    """
+    A = [[Fraction(float(v)) for v in row] for row in np.asarray(A, dtype=float).tolist()]
+    Q = np.asarray(Q, dtype=float).tolist()
+    n = len(A)
+    index = {}
+    for i in range(n):
+        for j in range(i, n):
+            index[(i, j)] = len(index)
+
+    def col(i, j):
+        return index[(i, j) if i <= j else (j, i)]
+
+    # Row (i, j): sum_k A[k][i] P[k][j] + sum_k P[i][k] A[k][j] = -Q[i][j]; rows as sparse dicts.
+    rows = []
+    for (i, j) in index:
+        row = {}
+        for k in range(n):
+            for c, a in ((col(k, j), A[k][i]), (col(i, k), A[k][j])):
+                if a:
+                    row[c] = row.get(c, 0) + a
+        rows.append([{c: a for c, a in row.items() if a}, -Fraction(Q[i][j])])
+    remaining = list(range(len(rows)))
+    order = []
+    for c in range(len(rows)):
+        piv = next((r for r in remaining if c in rows[r][0]), None)
+        if piv is None:
+            raise DesignError("the Lyapunov equation A^T P + P A = -Q has no unique solution "
+                              "(A has eigenvalues summing to zero)")
+        remaining.remove(piv)
+        prow, prhs = rows[piv]
+        inv = 1 / prow[c]
+        for r in remaining:
+            row = rows[r][0]
+            f = row.get(c)
+            if f:
+                f *= inv
+                for cc, a in prow.items():
+                    v = row.get(cc, 0) - f * a
+                    if v:
+                        row[cc] = v
+                    else:
+                        row.pop(cc, None)
+                rows[r][1] -= f * prhs
+        order.append((c, piv))
+    x = [None] * len(rows)
+    for c, piv in reversed(order):
+        row, rhs = rows[piv]
+        x[c] = (rhs - sum(a * x[cc] for cc, a in row.items() if cc != c)) / row[c]
+    return np.array([[float(x[col(i, j)]) for j in range(n)] for i in range(n)])
+
+
+def _inverse(M):
+    """M^-1 solved exactly from the float entries (Gauss-Jordan in fractions) and rounded once.
+
+    The same on every machine (LAPACK's inverse is not); for the small Gamma of a design.
+    """
+    n = len(M)
+    A = [[Fraction(float(v)) for v in row] + [Fraction(int(i == j)) for j in range(n)]
+         for i, row in enumerate(M)]
+    for c in range(n):
+        piv = next(r for r in range(c, n) if A[r][c])    # M is positive definite: never None
+        A[c], A[piv] = A[piv], A[c]
+        inv = 1 / A[c][c]
+        A[c] = [a * inv for a in A[c]]
+        for r in range(n):
+            f = A[r][c]
+            if r != c and f:
+                A[r] = [a - f * b for a, b in zip(A[r], A[c])]
+    return np.array([[float(a) for a in row[n:]] for row in A])
 
 
 def gain_from_poles(poles):
     """K for the chain of integrators so that A - b K has the given poles.
 
     The characteristic polynomial of A - b K is s^n + k_n s^(n-1) + ... + k_1, so
-    K = [c_n, ..., c_1] for s^n + c_1 s^(n-1) + ... + c_n.
+    K = [c_n, ..., c_1] for s^n + c_1 s^(n-1) + ... + c_n.  It is multiplied out in
+    plain floats, a real pole p giving the factor s - p and a conjugate pair
+    s^2 - 2 Re(p) s + |p|^2, each coefficient an exactly rounded sum (``math.fsum``):
+    K goes into the controller FMU and is the same on every machine (``numpy.poly``
+    convolves through BLAS, whose kernels differ by CPU in the last bits).
 
     Raises
     ------
     DesignError
         If the poles are not closed under conjugation or not in the open left half-plane.
     """
-    poles = np.asarray(poles, dtype=complex).reshape(-1)
-    if poles.size == 0:
+    poles = np.asarray(poles, dtype=complex).reshape(-1).tolist()
+    if not poles:
         raise DesignError("no poles given")
-    if np.any(poles.real >= 0):
-        raise DesignError(f"requested poles {poles.tolist()} are not all in the open left half-plane")
-    coeffs = np.poly(poles)
-    if np.max(np.abs(coeffs.imag)) > 1e-9 * max(1.0, np.max(np.abs(coeffs.real))):
-        raise DesignError("complex poles must come in conjugate pairs")
-    return coeffs.real[1:][::-1].tolist()
+    if any(p.real >= 0 for p in poles):
+        raise DesignError(f"requested poles {poles} are not all in the open left half-plane")
+    lower = [p for p in poles if p.imag < 0.0]
+    factors = [[1.0, -p.real] for p in poles if p.imag == 0.0]
+    for p in (p for p in poles if p.imag > 0.0):
+        dist = [abs(q - p.conjugate()) for q in lower]
+        i = min(range(len(lower)), key=dist.__getitem__, default=None)
+        if i is not None and dist[i] <= 1e-9 * max(1.0, abs(p)):
+            lower.pop(i)
+            factors.append([1.0, -2.0 * p.real, p.real * p.real + p.imag * p.imag])
+        elif abs(p.imag) <= 1e-9 * max(1.0, abs(p)):      # real up to rounding (np.roots of a double root)
+            factors.append([1.0, -p.real])
+        else:
+            raise DesignError("complex poles must come in conjugate pairs")
+    for q in lower:
+        if abs(q.imag) > 1e-9 * max(1.0, abs(q)):
+            raise DesignError("complex poles must come in conjugate pairs")
+        factors.append([1.0, -q.real])
+    c = [1.0]
+    for f in factors:
+        c = [math.fsum([c[i - k] * f[k] for k in range(len(f)) if 0 <= i - k < len(c)])
+             for i in range(len(c) + len(f) - 1)]
+    return c[1:][::-1]
 
 
 @dataclass
@@ -186,7 +298,7 @@ def _matrix(name, value, size, diag_from_scalar=True):
         raise DesignError(f"{name} must be finite")
     if not np.allclose(arr, arr.T, rtol=1e-12, atol=1e-12):
         raise DesignError(f"{name} must be symmetric")
-    if np.min(np.linalg.eigvalsh(arr)) <= 0:
+    if cholesky(arr.tolist()) is None:            # not positive definite (plain floats, no LAPACK)
         raise DesignError(f"{name} must be positive definite (a gain that is not positive), got {arr.tolist()}")
     return arr
 
@@ -268,14 +380,13 @@ def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=
             raise DesignError(f"K has {len(K)} entries; it needs n = {n}")
     A_m = np.diag(np.ones(n - 1), 1)
     A_m[-1, :] -= np.asarray(K)
-    eig = np.linalg.eigvals(A_m)
-    if np.any(eig.real >= 0):
+    if not is_hurwitz(K[::-1]):                 # Routh, plain floats: the same verdict on every machine
+        eig = np.linalg.eigvals(A_m)
         raise DesignError(f"A - b K is not Hurwitz with K = {K}: eigenvalues {np.round(eig, 6).tolist()}")
 
     prov["Q"] = "default" if Q is None else "given"
     Q = _matrix("Q", 1.0 if Q is None else Q, n)
-    P = solve_continuous_lyapunov(A_m.T, -Q)
-    P = 0.5 * (P + P.T)
+    P = lyapunov_solution(A_m, Q)
     prov["P"] = "computed"
 
     gamma = _matrix("Gamma", gamma, p)
@@ -298,7 +409,7 @@ def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=
     elif not isinstance(E0, LevelSet):
         raise DesignError("E0 must be a Box, a LevelSet or an Ellipsoid")
     c1 = E0.max_quadratic(P)
-    c2 = plant.omega.c2(np.linalg.inv(gamma))
+    c2 = plant.omega.c2(_inverse(gamma.tolist()))
     prov["c1"] = prov["c2"] = "computed"
     if c4 is None:
         c4 = 1.1 * (c1 + c2)
