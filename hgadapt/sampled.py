@@ -292,8 +292,13 @@ def simulate_sampled(design, physical, theta, reference, *, T, t_end, method="fo
         if k == steps:
             break
         # u is held on [t_k, t_k+1): with m > 0 the plant sees z_1(t_k) held (zero-order hold).
-        for _ in range(substeps):
-            xi = rk4_step(physical.rhs, xi, u, prm, h)
+        try:
+            for _ in range(substeps):
+                xi = rk4_step(physical.rhs, xi, u, prm, h)
+        except (OverflowError, ValueError, ZeroDivisionError) as exc:
+            # Python raises where IEEE arithmetic (and the native plant FMU) gives inf or NaN: the same end.
+            error = f"plant state became non-finite over [{t:g}, {t + T:g}] s ({type(exc).__name__}: {exc})"
+            break
         ctrl.advance()
         if disc is not None:
             w = reference.advance(w, disc, reference.command(tc))

@@ -372,3 +372,43 @@ def test_without_noise_there_is_no_eps_star_verdict():
     assert v["eps* values"]["status"] == "agree"
     assert L.verdicts(pred, {"noise": dict(nz, levels={}), "range": rng}, 2)[0]["line"].startswith(
         "cannot test: no noise level could be placed")
+
+
+# ----------------------------------------------------------------- the docs' table
+def _g(v, spec=".3g"):
+    return "none" if v is None else format(v, spec)
+
+
+def limits_table(reports):
+    """docs/sweeps.md's table of every target's predicted beside measured values (3 significant digits)."""
+    head = ["| target | n, m | upper edge: predicted | range measured | sweep criterion up to | slope of log eps* "
+            "(1/n) | eps* measured / predicted | peaking slopes | c1 measured / kappa rms(e^(n)) | verdicts |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = []
+    for name in TARGETS:
+        rep = reports[name]
+        n, rng = rep["n"], rep["measured"]["range"]
+        nz = rep["measured"].get("noise") or {}
+        used = [lv for lv in (nz.get("levels") or {}).values() if lv["testable"] and lv["interior"]]
+        ratios = ", ".join(f"{lv['eps_star'] / lv['predicted']:.3f}" for lv in used) or "n = 1: none"
+        slope = f"{nz['eps_star_slope']:.3f} ({1 / n:.3f})" if nz.get("eps_star_slope") is not None else "n = 1: none"
+        counts = {}
+        for v in rep["verdicts"]:
+            counts[v["status"]] = counts.get(v["status"], 0) + 1
+        verdicts = ", ".join(f"{counts[k]} {w}" for k, w in (("agree", "agree"), ("disagree", "DISAGREE"),
+                                                            ("untestable", "cannot test")) if counts.get(k))
+        rows.append(f"| {name} | {n}, {rep['m']} | {_g(rep['predicted']['upper_edge']['edge'])} | "
+                    f"{_g(rng['lo'])} .. {_g(rng['edge'])} | {_g(rng['sweep_edge'])} | {slope} | {ratios} | "
+                    + ", ".join(f"{s:.2f}" for s in rep["measured"]["peaking"]["slopes"])
+                    + f" | {_g(rng['c1_small'])} / {_g(rep['predicted']['c1_first_principles'])} | {verdicts} |")
+    return head + rows
+
+
+def test_the_docs_table_is_what_limits_measures(reports):
+    path = os.path.join(os.path.dirname(__file__), os.pardir, "docs", "sweeps.md")
+    text = open(path).read()
+    start, end = "<!-- limits-table: start -->\n", "<!-- limits-table: end -->"
+    assert start in text and end in text
+    shown = text[text.index(start) + len(start):text.index(end)].strip().splitlines()
+    expected = limits_table(reports)
+    assert shown == expected, "docs/sweeps.md's table should read:\n" + "\n".join(expected)

@@ -33,8 +33,11 @@ Order of work (:func:`limits`):
    - *noise*: noise levels placed so that each predicted eps* falls inside the range
      (at 25, 50 and 75 % of its log span, leaving a factor 2 at each end), or the given levels;
      for each, a local grid of 7 epsilons around its predicted eps* (x 2^(k/3), k = -3 .. 3),
-     kept inside the range.  Predicted eps* (:func:`hgadapt.limits.eps_star_from_curve`): the
-     minimiser of sqrt(err0(eps)^2 + (c2 delta / eps^(n-1))^2), err0 the scan's noise-free error
+     kept inside the range, each run without noise and with as many noise realisations as give
+     2000 samples in the window at the grid's largest T, pooled into one rms (over a few hundred
+     samples the rms scatters by several per cent and the measured minimum by up to 15 %).  Predicted eps*
+     (:func:`hgadapt.limits.eps_star_from_curve`): the minimiser of
+     sqrt(err0(eps)^2 + (c2 delta / eps^(n-1))^2), err0 the noise-free error over the same window
      (so c1 = err0 / eps is taken at the eps of the minimum), c2 the observer's noise gain.
      Measured eps*: the local grid's minimum refined in log-log.  c1 is reported at each eps*
      beside its first-principles value kappa(r) rms(e^(n)), e^(n) the n-th derivative of the
@@ -55,8 +58,10 @@ Order of work (:func:`limits`):
    disagreement inside the range) or ``cannot test`` (the prediction cannot be tested inside the
    range: the line gives the range's edge and the reason).
 
-A run that failed (it could not run, or stopped early) is not a diverged run: it carries
-``diverged`` None and is left out of every verdict, counted apart (``failed``).
+A run that failed (it could not be run at all: it recorded no step) is not a diverged run: it
+carries ``diverged`` None and is left out of every verdict, counted apart (``failed``).  A run that
+ran and then stopped early (a step refused because its values were no longer finite) blew up: it
+is diverged, with the reason kept (``stopped_early``, ``error``).
 
 Outputs in ``out``: ``limits.json``, ``limits.png`` (four panels: stability against T / eps per
 method with r*; peaking; error against eps: the scan with its range and the edges, the noise
@@ -105,10 +110,14 @@ Keys of ``limits.json``:
     |e_hat_i| came after the window), ``slopes`` (per i, over the epsilons inside the range).
 ``measured.noise``
     ``method``, ``ratio``, ``levels`` (noise -> ``target`` (the eps* it was placed at; None for
-    a given level), ``predicted`` (eps*), ``c1_at_eps_star`` (err0 / eps there), ``epsilon``
-    (its local grid), ``est_rms``, ``rms_e``, ``eps_star`` (measured), ``interior``,
-    ``testable`` and ``reason`` when not), ``fit`` (c1, c2 of the quadrature bound fitted over
-    the runs inside the range), ``c2_predicted``, ``noise_free_slope`` (of log err0 against
+    a given level), ``placed_at`` (the scan's prediction that placed the grid), ``epsilon`` (its
+    local grid), ``seeds`` (the noise realisations its runs average: enough for 2000 samples in the
+    window at the grid's largest T),
+    ``est_rms`` and ``est_rms_noise_free`` (each epsilon run with and without the noise over the
+    same window), ``predicted`` (eps* from those noise-free runs), ``c1_at_eps_star``, ``rms_e``,
+    ``eps_star`` (measured), ``interior``, ``testable`` and ``reason`` when not), ``fit`` (``c1``:
+    the geometric mean of err0 / eps, ``c2``: of the noise part sqrt(err^2 - err0^2) eps^(n-1) /
+    delta, over the local grids; ``points``), ``c2_predicted``, ``noise_free_slope`` (of log err0 against
     log eps inside the range), ``eps_star_slope`` (over the testable levels with an interior
     minimum; None for fewer than two), ``none_given`` (the levels given were all zero: no eps*
     to measure).
@@ -145,6 +154,8 @@ OTHER_FACTORS = (1.35, 2.0, 3.0)
 PEAKING_WINDOW = 10.0
 #: The local grid around each predicted eps*: eps* x these.
 LOCAL_GRID = tuple(2.0 ** (k / 3.0) for k in range(-3, 4))
+#: Samples at least in each noise level's windows, over its realisations (see :func:`_level_seeds`).
+NOISE_SAMPLES = 2000
 #: Where the automatic noise levels put their predicted eps*: fractions of the log span of the
 #: range shrunk by a factor 2 at each end (so the local grid fits).
 NOISE_FRACTIONS = (0.25, 0.5, 0.75)
@@ -281,8 +292,10 @@ def run_job(job):
     """Run one case (a plain dict: ``target``, ``backend``, ``epsilon``, ``T``, ``method``, ``noise``, ``seed``,
     ``y0``, ``start`` (zero or consistent), ``stop``, ``transient``, ...); returns its measurements.
 
-    The returned dict has the job's keys and ``failed``, ``error``, ``diverged`` (None for a failed
-    run: it did not run to the end, so it says nothing about stability), ``rms_e``, ``est_rms``
+    The returned dict has the job's keys and ``failed`` (the run could not be run: it recorded no
+    step), ``stopped_early`` (it ran, then a step was refused, its values no longer finite: the loop
+    blew up, which counts as diverged), ``error`` (the reason of either), ``diverged`` (None for a
+    failed run: it says nothing about stability), ``rms_e``, ``est_rms``
     (rms of e_n - e_hat_n after the transient, None when the true e_n is unknown), ``peaks`` (max
     |e_hat_i| over the run, per i), ``early_peaks`` (the same over the first ``peak_window``
     seconds, when the job gives one), ``late_peak``, ``saturated`` (v saturated at some sample),
@@ -293,8 +306,9 @@ def run_job(job):
     from .metrics import loop_metrics
     t0 = time.perf_counter()
     out = dict(job)
-    out.update({"failed": False, "error": "", "diverged": None, "rms_e": None, "est_rms": None, "peaks": None,
-                "early_peaks": None, "late_peak": None, "saturated": None, "saturated_fraction": None})
+    out.update({"failed": False, "stopped_early": False, "error": "", "diverged": None, "rms_e": None,
+                "est_rms": None, "peaks": None, "early_peaks": None, "late_peak": None, "saturated": None,
+                "saturated_fraction": None})
     try:
         ex = _example(job["target"])
         n = ex.plant.n
@@ -332,7 +346,10 @@ def run_job(job):
                 out["failed"], out["error"] = True, str(exc)
         with np.errstate(over="ignore", invalid="ignore"):      # an unstable run's huge values are expected
             m = loop_metrics(res, ex.theta, job["T"], job["transient"])
-        out["diverged"] = None if out["failed"] else bool(m["diverged"])
+        if out["failed"] and len(res.data) > 1:
+            # It ran, then a step was refused (values no longer finite): the loop blew up, a divergence.
+            out["failed"], out["stopped_early"] = False, True
+        out["diverged"] = None if out["failed"] else bool(m["diverged"] or out["stopped_early"])
         out["rms_e"] = m["rms_e"] if math.isfinite(m["rms_e"]) else None
         data = res.data
         if len(data):
@@ -453,10 +470,24 @@ def _scan_grid(spec, edge_pred):
     return _geom(lo, hi, count)
 
 
-def _noise_job(spec, ratio, e, nz, kind="noise"):
-    return dict(_base(spec), kind=kind, method=spec.noise_method, epsilon=float(e), T=float(f"{ratio * e:.6g}"),
-                ratio=ratio, noise=float(nz), y0=0.0, start="consistent", stop=spec.stop_noise,
-                transient=spec.transient)
+def _noise_job(spec, ratio, e, nz, kind="noise", level=None, seed=None):
+    job = dict(_base(spec), kind=kind, method=spec.noise_method, epsilon=float(e), T=float(f"{ratio * e:.6g}"),
+               ratio=ratio, noise=float(nz), y0=0.0, start="consistent", stop=spec.stop_noise,
+               transient=spec.transient, level=level)
+    if seed is not None:
+        job["seed"] = seed
+    return job
+
+
+def _level_seeds(spec, ratio, grid):
+    """How many noise realisations one level's runs average: enough that the window's samples over all of them
+    reach NOISE_SAMPLES at the grid's largest T.  An rms over a few hundred samples scatters by several per
+    cent and moves the measured minimum by up to 15 %; more realisations over the same window (rather than a
+    longer window) keep the noise-free part, and so c1, exactly the scan's."""
+    if not grid:
+        return 1
+    samples = (spec.stop_noise - spec.transient) / (ratio * max(grid))
+    return max(1, math.ceil(NOISE_SAMPLES / samples))
 
 
 def _peaking_jobs(spec, r_star, y0, grid):
@@ -541,8 +572,10 @@ def _noise_plan(spec, rng, scan, c2, n, ratio):
             if nz > 0:
                 levels[f"{nz:.6g}"] = {"noise": nz, "target": None}
     for key, lv in levels.items():
+        # A first prediction from the scan places the local grid; the prediction itself comes from the
+        # noise-free runs on that grid, over the noisy runs' own window (_noise_summary).
         pred, c1 = L.eps_star_from_curve(xs, ys, c2, lv["noise"], n, lo=lo, hi=edge)
-        lv["predicted"], lv["c1_at_eps_star"] = pred, c1
+        lv["placed_at"] = pred
         if spec.noise_eps is not None:
             grid = sorted(spec.noise_eps)
         elif pred is None:
@@ -560,30 +593,43 @@ def _noise_plan(spec, rng, scan, c2, n, ratio):
             lv["testable"] = False
             lv["reason"] = (f"only {len(lv['epsilon'])} of its grid's epsilons lie inside the asymptotic range "
                             f"[{lo:.3g}, {edge:.3g}]")
+    for lv in levels.values():
+        lv["seeds"] = _level_seeds(spec, ratio, lv["epsilon"])
     return levels
 
 
 def _noise_summary(levels, results, rng, n, ratio, method, c2_pred):
     by_key = {}
     for r in results:
-        by_key.setdefault(f"{r['noise']:.6g}", []).append(r)
+        by_key.setdefault((r["level"], r["noise"] > 0), []).append(r)
     lo, edge = rng["lo"], rng["edge"]
-    fe, fn, fv = [], [], []
-    for p, r in zip(rng["points"], rng.get("scan", [])):
-        if p["inside"] and r["est_rms"]:
-            fe.append(r["epsilon"]), fn.append(0.0), fv.append(r["est_rms"])
-    out_levels = {}
+    out_levels, c1s, c2s = {}, [], []
     for key, lv in levels.items():
-        rr = sorted(by_key.get(key, []), key=lambda r: r["epsilon"])
-        est = [r["est_rms"] if _usable(r) and not r["saturated"] else None for r in rr]
-        eps = [r["epsilon"] for r in rr]
+        noisy = _pool_seeds(by_key.get((key, True), []))
+        clean = {r["epsilon"]: r for r in by_key.get((key, False), [])}
+        est = [r["est_rms"] if _usable(r) and not r["saturated"] else None for r in noisy]
+        eps = [r["epsilon"] for r in noisy]
+        est0 = [clean[e]["est_rms"] if e in clean and _usable(clean[e]) and not clean[e]["saturated"] else None
+                for e in eps]
         s, interior = L.argmin_loglog(eps, [math.nan if v is None else v for v in est]) if eps else (None, False)
-        for e, v in zip(eps, est):
-            if v is not None:
-                fe.append(e), fn.append(lv["noise"]), fv.append(v)
-        out_levels[key] = dict(lv, est_rms=est, rms_e=[r["rms_e"] for r in rr], failed=[r["failed"] for r in rr],
-                               eps_star=s, interior=bool(interior))
-    fit = L.fit_bound(fe, fn, fv, n, quadrature=True) if fe else None
+        pts = [(e, v) for e, v in zip(eps, est0) if v]
+        pred, c1 = (L.eps_star_from_curve([a for a, _ in pts], [b for _, b in pts], c2_pred, lv["noise"], n)
+                    if len(pts) >= 2 else (None, None))
+        for e, v, v0 in zip(eps, est, est0):
+            if v and v0:
+                c1s.append(v0 / e)
+                if v > v0:           # the noise part, the two adding in quadrature
+                    c2s.append(math.sqrt(v * v - v0 * v0) * e ** (n - 1) / lv["noise"])
+        item = dict(lv, predicted=pred, c1_at_eps_star=c1, est_rms=est, est_rms_noise_free=est0,
+                    rms_e=[r["rms_e"] for r in noisy], failed=[r["failed"] for r in noisy], eps_star=s,
+                    interior=bool(interior))
+        if item["testable"] and pred is not None and not (eps[0] < pred < eps[-1]):
+            item["testable"] = False
+            item["reason"] = f"its predicted eps* {pred:.3g} lies at an end of its grid"
+        elif item["testable"] and pred is None:
+            item["testable"], item["reason"] = False, "too few noise-free runs inside the range to predict eps*"
+        out_levels[key] = item
+    fit = {"c1": _geomean(c1s), "c2": _geomean(c2s), "points": len(c2s)}
     used = [(lv["noise"], lv["eps_star"]) for lv in out_levels.values()
             if lv["testable"] and lv["interior"] and lv["eps_star"]]
     slope = L.loglog_slope([a for a, _ in used], [b for _, b in used]) if len(used) >= 2 else None
@@ -592,6 +638,28 @@ def _noise_summary(levels, results, rng, n, ratio, method, c2_pred):
     return {"method": method, "ratio": ratio, "levels": out_levels, "fit": fit, "c2_predicted": c2_pred,
             "noise_free_slope": L.loglog_slope([a for a, _ in inside], [b for _, b in inside]) if len(inside) >= 2
             else None, "eps_star_slope": slope, "range": [lo, edge]}
+
+
+def _pool_seeds(runs):
+    """One run per epsilon from the runs of several noise realisations: the rms over all their samples
+    (every realisation has the same window); failed, diverged or saturated if any is."""
+    by_eps = {}
+    for r in runs:
+        by_eps.setdefault(r["epsilon"], []).append(r)
+    out = []
+    for e, rr in sorted(by_eps.items()):
+        pooled = dict(rr[0], failed=any(r["failed"] for r in rr), saturated=any(bool(r["saturated"]) for r in rr),
+                      diverged=None if any(r["failed"] for r in rr) else any(bool(r["diverged"]) for r in rr),
+                      seeds=len(rr))
+        for k in ("est_rms", "rms_e"):
+            vals = [r[k] for r in rr]
+            pooled[k] = None if any(v is None for v in vals) else math.sqrt(sum(v * v for v in vals) / len(vals))
+        out.append(pooled)
+    return out
+
+
+def _geomean(values):
+    return math.exp(sum(math.log(v) for v in values) / len(values)) if values else None
 
 
 def _peaking_summary(results, n, rng):
@@ -668,8 +736,12 @@ def measure(spec, predicted, parts=("limit", "peaking", "noise")):
     levels = {}
     if "noise" in parts:
         levels = _noise_plan(spec, rng, scan, c2, n, ratio)
-        for lv in levels.values():
-            jobs += [_noise_job(spec, ratio, e, lv["noise"]) for e in lv["epsilon"]]
+        for key, lv in levels.items():
+            # Each epsilon with lv["seeds"] noise realisations (the same ones at every epsilon of the level)
+            # and once without noise: the noise-free error over the scan's window.
+            for k in range(lv["seeds"]):
+                jobs += [_noise_job(spec, ratio, e, lv["noise"], level=key, seed=spec.seed + k) for e in lv["epsilon"]]
+            jobs += [_noise_job(spec, ratio, e, 0.0, level=key) for e in lv["epsilon"]]
     peak_grid = _peaking_grid(spec, rng) if "peaking" in parts else []
     extra["peaking_eps_run"] = peak_grid
     if peak_grid:
@@ -679,9 +751,9 @@ def measure(spec, predicted, parts=("limit", "peaking", "noise")):
     results += more
     if "noise" in parts:
         extra["noise_levels"] = [0.0] + [lv["noise"] for lv in levels.values()]
-        extra["eps_star_by_noise"] = {k: lv["predicted"] for k, lv in levels.items()}
         measured["noise"] = _noise_summary(levels, [r for r in more if r["kind"] == "noise"], rng, n, ratio,
                                            spec.noise_method, c2)
+        extra["eps_star_by_noise"] = {k: lv["predicted"] for k, lv in measured["noise"]["levels"].items()}
         measured["noise"]["none_given"] = spec.noise is not None and not any(v > 0 for v in spec.noise)
     if "limit" in parts:
         measured["limit"] = _limit_summary([r for r in results if r["kind"] == "limit"], alpha, rng["edge"])
