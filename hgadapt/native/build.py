@@ -43,7 +43,7 @@ _HEADERS = {"controller": ["hg_linalg.h", "hg_controller.h", "hg_controller_fmu.
 
 
 def _headers(kind):
-    return ["hg_design.h", "hg_fmi2.h"] + _HEADERS[kind]
+    return ["hg_design.h", "hg_fmi2.h", "hg_fmi2_rules.h"] + _HEADERS[kind]
 FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]
 FMI2_FUNCTIONS = ("fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2SetDebugLogging", "fmi2Instantiate",
                   "fmi2FreeInstance", "fmi2SetupExperiment", "fmi2EnterInitializationMode",

@@ -21,41 +21,11 @@ void hg_log(hg_instance *inst, fmi2Status status, const char *fmt, ...) {
     va_start(ap, fmt);
     vsnprintf(msg, sizeof msg, fmt, ap);
     va_end(ap);
-    /* The message is a format string to the host's logger: escape every '%'. */
-    size_t j = 0;
-    for (size_t i = 0; msg[i] && j + 2 < sizeof esc; i++) {
-        if (msg[i] == '%') esc[j++] = '%';
-        esc[j++] = msg[i];
-    }
-    esc[j] = '\0';
-    static const char *const category[] = {"logStatusOK", "logStatusWarning", "logStatusDiscard",
-                                           "logStatusError", "logStatusFatal", "logStatusPending"};
-    inst->cb.logger(inst->cb.componentEnvironment, inst->name, status,
-                    category[status <= fmi2Pending ? status : fmi2Error], esc);
+    hg_escape_percent(msg, esc, sizeof esc);   /* the message is a format string to the host's logger */
+    inst->cb.logger(inst->cb.componentEnvironment, inst->name, status, hg_status_category(status), esc);
 }
 
-const char *hg_repr(double v, char *buf, size_t size) {
-    if (!buf || size < 8) return "?";
-    if (isnan(v)) {
-        snprintf(buf, size, "nan");
-    } else if (isinf(v)) {
-        snprintf(buf, size, v > 0 ? "inf" : "-inf");
-    } else {
-        for (int prec = 1; prec <= 17; prec++) {
-            snprintf(buf, size, "%.*g", prec, v);
-            if (strtod(buf, NULL) == v) break;
-        }
-        /* Python writes 1e+16 as 1e+16 but 100.0 as 100.0 and 1e-05 as 1e-05. */
-        char *e = strchr(buf, 'e');
-        if (!e && !strchr(buf, '.')) {
-            size_t len = strlen(buf);
-            if (len + 2 < size) memcpy(buf + len, ".0", 3);
-        } else if (e && (e[1] == '+' || e[1] == '-') && e[2] == '0' && e[3] != '\0') {
-            /* C writes e-05 and Python e-05 too: nothing to do. */
-        }
-    }
-    return buf;
-}
+const char *hg_repr(double v, char *buf, size_t size) { return hg_repr_double(v, buf, size); }
 
 /* ----------------------------------------------------------------- values */
 
@@ -105,17 +75,11 @@ static void start_values(hg_instance *inst) {
 
 /* ------------------------------------------------------- calling sequence */
 
-static const char *const PHASE_NAME[] = {"instantiated", "initialization", "stepping", "terminated"};
-
-#define ALLOW(bits) (bits)
-#define IN_INST (1 << HG_INSTANTIATED)
-#define IN_INIT (1 << HG_INITIALIZATION)
-#define IN_STEP (1 << HG_STEPPING)
-#define IN_TERM (1 << HG_TERMINATED)
-
+/* The states and the table of which call is allowed in which: hg_fmi2_rules.h. */
 static int allowed(hg_instance *inst, const char *fn, int phases) {
-    if (phases & (1 << inst->core.phase)) return 1;
-    hg_log(inst, fmi2Error, "%s refused: not allowed in the %s state", fn, PHASE_NAME[inst->core.phase]);
+    char msg[HG_MSG];
+    if (hg_sequence_ok(inst->core.phase, phases, fn, msg, sizeof msg)) return 1;
+    hg_log(inst, fmi2Error, "%s", msg);
     return 0;
 }
 
@@ -153,18 +117,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     memset(&probe, 0, sizeof probe);
     probe.cb = *functions;
     snprintf(probe.name, sizeof probe.name, "%s", instanceName ? instanceName : "?");
-    if (!instanceName || !instanceName[0]) {
-        hg_log(&probe, fmi2Error, "fmi2Instantiate refused: the instance name is empty");
-        return NULL;
-    }
-    if (fmuType != fmi2CoSimulation) {
-        hg_log(&probe, fmi2Error, "fmi2Instantiate refused: %s is a co-simulation FMU (fmuType must be fmi2CoSimulation)",
-               HG_MODEL_IDENTIFIER);
-        return NULL;
-    }
-    if (!fmuGUID || strcmp(fmuGUID, HG_GUID) != 0) {
-        hg_log(&probe, fmi2Error, "fmi2Instantiate refused: GUID %s is not this FMU's (%s); use the modelDescription.xml "
-               "that came with this binary", fmuGUID ? fmuGUID : "(NULL)", HG_GUID);
+    char why[2 * HG_MSG];
+    if (hg_instantiate_refusal(instanceName, fmuType, fmuGUID, HG_GUID, HG_MODEL_IDENTIFIER, why, sizeof why)) {
+        hg_log(&probe, fmi2Error, "%s", why);
         return NULL;
     }
     hg_instance *inst = (hg_instance *)calloc(1, sizeof *inst);
@@ -206,7 +161,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     (void)toleranceDefined;
     (void)tolerance;
     char b1[40], b2[40];
-    if (!allowed(inst, "fmi2SetupExperiment", IN_INST)) return fmi2Error;
+    if (!allowed(inst, "fmi2SetupExperiment", HG_SEQ_SETUP_EXPERIMENT)) return fmi2Error;
     if (!isfinite(startTime)) {
         hg_log(inst, fmi2Error, "fmi2SetupExperiment refused: start time %s is not finite",
                hg_repr(startTime, b1, sizeof b1));
@@ -223,14 +178,14 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     CHECK_INSTANCE(c, "fmi2EnterInitializationMode");
-    if (!allowed(inst, "fmi2EnterInitializationMode", IN_INST)) return fmi2Error;
+    if (!allowed(inst, "fmi2EnterInitializationMode", HG_SEQ_ENTER_INITIALIZATION)) return fmi2Error;
     inst->core.phase = HG_INITIALIZATION;
     return fmi2OK;
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     CHECK_INSTANCE(c, "fmi2ExitInitializationMode");
-    if (!allowed(inst, "fmi2ExitInitializationMode", IN_INIT)) return fmi2Error;
+    if (!allowed(inst, "fmi2ExitInitializationMode", HG_SEQ_EXIT_INITIALIZATION)) return fmi2Error;
     inst->core.phase = HG_STEPPING;
     const char *why = hg_model_configure(inst);
     inst->core.params_dirty = 0;
@@ -247,7 +202,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     CHECK_INSTANCE(c, "fmi2Terminate");
-    if (!allowed(inst, "fmi2Terminate", IN_STEP)) return fmi2Error;
+    if (!allowed(inst, "fmi2Terminate", HG_SEQ_TERMINATE)) return fmi2Error;
     inst->core.phase = HG_TERMINATED;
     return fmi2OK;
 }
@@ -319,7 +274,7 @@ static void mark_set(hg_instance *inst, const hg_variable *var) {
     CHECK_INSTANCE(c, FN);                                                                   \
     CHECK_ARRAY(vr, nvr, FN, "the value reference array");                                  \
     CHECK_ARRAY(value, nvr, FN, "the value array");                                          \
-    if (!allowed(inst, FN, IN_INST | IN_INIT | IN_STEP)) return fmi2Error;                   \
+    if (!allowed(inst, FN, HG_SEQ_SET_VALUES)) return fmi2Error;                   \
     for (size_t i = 0; i < nvr; i++) {                                                       \
         int pos;                                                                             \
         char text[HG_MAX_STRING + 8];                                                        \
@@ -376,7 +331,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 }
 
 static int gettable(hg_instance *inst, const char *fn) {
-    return allowed(inst, fn, IN_INIT | IN_STEP | IN_TERM);
+    return allowed(inst, fn, HG_SEQ_GET_VALUES);
 }
 
 static double value_of_real(hg_instance *inst, const hg_variable *var, int pos) {
@@ -433,9 +388,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         hg_log(inst, fmi2Error, "doStep refused: %s", core->refused_msg);
         return fmi2Discard;
     }
-    if (core->phase != HG_STEPPING) {
+    if (!(HG_SEQ_DO_STEP & (1 << core->phase))) {
         hg_log(inst, fmi2Error, "doStep refused: called in the %s state; call fmi2ExitInitializationMode first",
-               PHASE_NAME[core->phase]);
+               hg_phase_name(core->phase));
         return fmi2Discard;
     }
     double h = communicationStepSize;
@@ -615,7 +570,7 @@ static void state_read(hg_instance *inst, const unsigned char *in) {
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     CHECK_INSTANCE(c, "fmi2GetFMUstate");
     CHECK_ARRAY(FMUstate, 1, "fmi2GetFMUstate", "the state pointer");
-    if (!allowed(inst, "fmi2GetFMUstate", IN_INIT | IN_STEP | IN_TERM)) return fmi2Error;
+    if (!allowed(inst, "fmi2GetFMUstate", HG_SEQ_GET_FMU_STATE)) return fmi2Error;
     unsigned char *blob = (unsigned char *)(*FMUstate ? *FMUstate : malloc(state_size()));
     if (!blob) {
         hg_log(inst, fmi2Error, "fmi2GetFMUstate: out of memory");
@@ -629,7 +584,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     CHECK_INSTANCE(c, "fmi2SetFMUstate");
     CHECK_ARRAY(FMUstate, 1, "fmi2SetFMUstate", "the state");
-    if (!allowed(inst, "fmi2SetFMUstate", IN_INST | IN_INIT | IN_STEP | IN_TERM)) return fmi2Error;
+    if (!allowed(inst, "fmi2SetFMUstate", HG_SEQ_SET_FMU_STATE)) return fmi2Error;
     if (!state_check(inst, "fmi2SetFMUstate", (const unsigned char *)FMUstate, state_size())) return fmi2Error;
     state_read(inst, (const unsigned char *)FMUstate);
     return fmi2OK;

@@ -24,14 +24,13 @@
 
 #include "fmi2Functions.h"
 #include "hg_design.h"
+#include "hg_fmi2_rules.h"   /* hg_phase, the calling sequence, the instantiate checks (shared with hg_pyshim.c) */
 
 #define HG_MAX_VARS 160
 #define HG_MAX_STRING 64
 #define HG_MAX_STRINGS 4
 #define HG_MAX_ROLES 48
 #define HG_MSG 640
-
-typedef enum { HG_INSTANTIATED, HG_INITIALIZATION, HG_STEPPING, HG_TERMINATED } hg_phase;
 
 /* The values of the parameters and inputs (by the variable's position in HG_VARIABLES). */
 typedef struct {

@@ -1,0 +1,121 @@
+/*
+ * hg_fmi2_rules: what every hgadapt FMU checks at its C edge, written once.
+ *
+ * Included by hg_fmi2.c (the native FMUs) and by hg_pyshim.c (the status shim in front
+ * of pythonfmu's binary), so that both runtimes refuse the same calls with the same
+ * words:
+ * - the FMI 2.0 co-simulation calling sequence (section 4.2.4): the states an instance
+ *   goes through, and the states in which each function may be called;
+ * - the checks of fmi2Instantiate (instance name, fmuType, GUID);
+ * - the escaping of a message for the host's logger, whose message is a format string,
+ *   and a double written into a message as Python's repr() writes it.
+ *
+ * Header only (static inline), C99, no allocation.
+ */
+#ifndef HG_FMI2_RULES_H
+#define HG_FMI2_RULES_H
+
+#include <math.h>
+#include <stddef.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+typedef enum { HG_INSTANTIATED, HG_INITIALIZATION, HG_STEPPING, HG_TERMINATED } hg_phase;
+
+#define HG_IN_INST (1 << HG_INSTANTIATED)
+#define HG_IN_INIT (1 << HG_INITIALIZATION)
+#define HG_IN_STEP (1 << HG_STEPPING)
+#define HG_IN_TERM (1 << HG_TERMINATED)
+#define HG_IN_ANY (HG_IN_INST | HG_IN_INIT | HG_IN_STEP | HG_IN_TERM)
+
+/* The states in which each function may be called (the others are allowed in any state). */
+#define HG_SEQ_SETUP_EXPERIMENT HG_IN_INST
+#define HG_SEQ_ENTER_INITIALIZATION HG_IN_INST
+#define HG_SEQ_EXIT_INITIALIZATION HG_IN_INIT
+#define HG_SEQ_TERMINATE HG_IN_STEP
+#define HG_SEQ_SET_VALUES (HG_IN_INST | HG_IN_INIT | HG_IN_STEP)
+#define HG_SEQ_GET_VALUES (HG_IN_INIT | HG_IN_STEP | HG_IN_TERM)
+#define HG_SEQ_GET_FMU_STATE (HG_IN_INIT | HG_IN_STEP | HG_IN_TERM)
+#define HG_SEQ_SET_FMU_STATE HG_IN_ANY
+#define HG_SEQ_DO_STEP HG_IN_STEP
+
+static inline const char *hg_phase_name(int phase) {
+    static const char *const name[] = {"instantiated", "initialization", "stepping", "terminated"};
+    return phase >= HG_INSTANTIATED && phase <= HG_TERMINATED ? name[phase] : "unknown";
+}
+
+/* 1 if a function allowed in `phases` may be called in `phase`; else 0, with the refusal in msg. */
+static inline int hg_sequence_ok(int phase, int phases, const char *fn, char *msg, size_t size) {
+    if (phase >= HG_INSTANTIATED && phase <= HG_TERMINATED && (phases & (1 << phase))) return 1;
+    snprintf(msg, size, "%s refused: not allowed in the %s state", fn, hg_phase_name(phase));
+    return 0;
+}
+
+/* NULL when fmi2Instantiate's arguments are acceptable; else the refusal, written into msg. */
+static inline const char *hg_instantiate_refusal(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                                                 const char *guid, const char *identifier, char *msg,
+                                                 size_t size) {
+    if (!instanceName || !instanceName[0]) {
+        snprintf(msg, size, "fmi2Instantiate refused: the instance name is empty");
+    } else if (fmuType != fmi2CoSimulation) {
+        snprintf(msg, size, "fmi2Instantiate refused: %s is a co-simulation FMU (fmuType must be fmi2CoSimulation)",
+                 identifier);
+    } else if (!fmuGUID || strcmp(fmuGUID, guid) != 0) {
+        snprintf(msg, size, "fmi2Instantiate refused: GUID %s is not this FMU's (%s); use the modelDescription.xml "
+                 "that came with this binary", fmuGUID ? fmuGUID : "(NULL)", guid);
+    } else {
+        return NULL;
+    }
+    return msg;
+}
+
+/* `in` with every '%' doubled, into out (size > 0): the host's logger takes it as a format. */
+static inline void hg_escape_percent(const char *in, char *out, size_t size) {
+    size_t j = 0;
+    for (size_t i = 0; in && in[i] && j + 2 < size; i++) {
+        if (in[i] == '%') out[j++] = '%';
+        out[j++] = in[i];
+    }
+    out[j] = '\0';
+}
+
+/* A double as Python's repr() writes it (shortest round trip; "1.0", "inf", "nan"). */
+static inline const char *hg_repr_double(double v, char *buf, size_t size) {
+    if (!buf || size < 8) return "?";
+    if (isnan(v)) {
+        snprintf(buf, size, "nan");
+    } else if (isinf(v)) {
+        snprintf(buf, size, v > 0 ? "inf" : "-inf");
+    } else {
+        for (int prec = 1; prec <= 17; prec++) {
+            snprintf(buf, size, "%.*g", prec, v);
+            if (strtod(buf, NULL) == v) break;
+        }
+        /* Python writes 100.0 as 100.0 (C as 100), and 1e-05 and 1e+16 as C does. */
+        if (!(strchr)(buf, 'e') && !(strchr)(buf, '.')) {
+            size_t len = strlen(buf);
+            if (len + 2 < size) memcpy(buf + len, ".0", 3);
+        }
+    }
+    return buf;
+}
+
+/* The category of a message of `status` (FMI 2.0 section 2.1.5, the categories hgadapt declares). */
+static inline const char *hg_status_category(int status) {
+    static const char *const category[] = {"logStatusOK", "logStatusWarning", "logStatusDiscard",
+                                           "logStatusError", "logStatusFatal", "logStatusPending"};
+    return category[status >= fmi2OK && status <= fmi2Pending ? status : fmi2Error];
+}
+
+/* FNV-1a, 64 bits, continuing from h (start with HG_FNV_START): the GUID tag of a saved state. */
+#define HG_FNV_START 1469598103934665603ull
+static inline unsigned long long hg_fnv1a(unsigned long long h, const void *data, size_t n) {
+    const unsigned char *p = (const unsigned char *)data;
+    for (size_t i = 0; i < n; i++) h = (h ^ p[i]) * 1099511628211ull;
+    return h;
+}
+
+#endif
