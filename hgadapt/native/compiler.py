@@ -9,17 +9,19 @@ the native FMU computes what the Python controller computes, operation by operat
 
 from __future__ import annotations
 
-import hashlib
+import importlib.metadata
 import importlib.util
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from dataclasses import dataclass
 
 from ..errors import HgadaptError
 
-__all__ = ["Compiler", "find_compiler", "PLATFORMS", "FLAGS", "WARNINGS", "have_compiler"]
+__all__ = ["Compiler", "find_compiler", "PLATFORMS", "FLAGS", "WARNINGS", "have_compiler", "cache_root",
+           "zig_environment", "zig_version"]
 
 # FMI 2.0 platform folder -> (zig target, shared-library suffix)
 PLATFORMS = {"linux64": ("x86_64-linux-gnu.2.17", ".so"), "win64": ("x86_64-windows-gnu", ".dll"),
@@ -68,12 +70,8 @@ class Compiler:
             cmd += ["-lm"]
         env = dict(os.environ)
         if self.zig:
-            # zig keeps a cache; a fresh machine may have no writable home.  One cache per zig
-            # installation: two (say, two virtual environments) sharing one keep rebuilding the
-            # Windows C runtime in it, minutes per compile (measured), each for the other.
-            own = hashlib.sha256(os.path.realpath(cmd[0]).encode()).hexdigest()[:12]
-            env.setdefault("ZIG_GLOBAL_CACHE_DIR", os.path.join(_cache_root(), "zig", own))
-            env.setdefault("ZIG_LOCAL_CACHE_DIR", os.path.join(_cache_root(), "zig-local", own))
+            for key, value in zig_environment().items():
+                env.setdefault(key, value)
         try:
             res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
         except OSError as exc:
@@ -84,9 +82,93 @@ class Compiler:
         return output
 
 
-def _cache_root():
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "hgadapt")
+def cache_root():
+    """hgadapt's cache folder: ``$HGADAPT_CACHE_DIR``, else ``$XDG_CACHE_HOME/hgadapt``, else ``~/.cache/hgadapt``.
+
+    It holds zig's cache and the compiled status shims (:mod:`hgadapt.native.pyshim`);
+    everything in it can be deleted at any time.  When it cannot be created (a read-only
+    home), a folder of this user under the temporary directory stands in.
+    """
+    root = os.environ.get("HGADAPT_CACHE_DIR", "").strip()
+    if not root:
+        base = os.environ.get("XDG_CACHE_HOME", "").strip() or os.path.join(os.path.expanduser("~"), ".cache")
+        root = os.path.join(base, "hgadapt")
+    try:
+        os.makedirs(root, exist_ok=True)
+        if os.access(root, os.W_OK):
+            return root
+    except OSError:
+        pass
+    uid = os.getuid() if hasattr(os, "getuid") else os.environ.get("USERNAME", "user")
+    root = os.path.join(tempfile.gettempdir(), f"hgadapt-cache-{uid}")
+    os.makedirs(root, exist_ok=True)
+    return root
+
+
+def zig_version():
+    """The version of the ``ziglang`` package this Python imports (None without it)."""
+    try:
+        return importlib.metadata.version("ziglang")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
+def _zig_lib():
+    spec = importlib.util.find_spec("ziglang")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    lib = os.path.join(list(spec.submodule_search_locations)[0], "lib")
+    return lib if os.path.isdir(lib) else None
+
+
+def _link_or_copy(src, dst):
+    try:
+        os.link(src, dst)
+    except OSError:                    # another file system, or no hard links: a copy
+        shutil.copy2(src, dst)
+
+
+def _shared_lib(folder, own):
+    """``folder/lib``: one copy (hard links where it can) of the zig library, made once, atomically."""
+    dest = os.path.join(folder, "lib")
+    if os.path.isdir(dest):
+        return dest
+    part = tempfile.mkdtemp(prefix=".lib-", dir=folder)
+    try:
+        shutil.copytree(own, os.path.join(part, "lib"), copy_function=_link_or_copy, symlinks=True)
+        try:
+            os.rename(os.path.join(part, "lib"), dest)
+        except OSError:
+            if not os.path.isdir(dest):    # not another build that got there first
+                raise
+    finally:
+        shutil.rmtree(part, ignore_errors=True)
+    return dest
+
+
+def zig_environment():
+    """The environment zig compiles in: one cache per zig version, shared by every installation.
+
+    zig keys its cache entries (the Windows C runtime above all: about two minutes of CPU
+    to build, measured) by the path of its library folder, not by its version.  Two
+    installations of one version (two virtual environments) sharing a cache folder
+    therefore each build their own runtime in it, side by side.  Here every installation
+    of version V compiles with one library path, ``<cache>/zig-V/lib`` (hard links to
+    the first installation's files, so it outlives that environment), and one cache,
+    ``<cache>/zig-V/cache``: the runtime is built once per version and machine.  A
+    variable the caller set (``ZIG_GLOBAL_CACHE_DIR``, ``ZIG_LIB_DIR``) is kept.
+    """
+    version, own = zig_version(), _zig_lib()
+    folder = os.path.join(cache_root(), f"zig-{version or 'unknown'}")
+    env = {"ZIG_GLOBAL_CACHE_DIR": os.path.join(folder, "cache"),
+           "ZIG_LOCAL_CACHE_DIR": os.path.join(folder, "local")}
+    if version and own and "ZIG_LIB_DIR" not in os.environ:
+        try:
+            os.makedirs(folder, exist_ok=True)
+            env["ZIG_LIB_DIR"] = _shared_lib(folder, own)
+        except OSError:
+            pass      # this installation's own library folder: its entries sit beside the others'
+    return env
 
 
 def _zig():
