@@ -1,11 +1,17 @@
-"""The pythonfmu FMUs (``hgadapt build --runtime python``) answer refused calls with fmi2Error.
+"""The pythonfmu FMUs (``hgadapt build --runtime python``) answer every call as the native FMUs do.
 
 pythonfmu 0.7.0's binary returns fmi2OK whenever the Python callback returns, so the
-refusals of hgadapt/fmu/slave.py used to reach the host only as logged Errors.  The
-status shim (hgadapt/native/c/hg_pyshim.c, put in front of pythonfmu's binary by
-hgadapt/native/pyshim.py) turns them into the statuses the native FMUs return:
-fmi2Error, fmi2Discard for a refused step, NULL from fmi2Instantiate for a wrong GUID,
-with the message delivered even when the host instantiated with loggingOn = false.
+refusals of hgadapt/fmu/slave.py used to reach the host only as logged Errors; and it
+trusts every pointer, the calling sequence and every buffer size.  The status shim
+(hgadapt/native/c/hg_pyshim.c, put in front of pythonfmu's binary by
+hgadapt/native/pyshim.py) answers as the native FMUs do: fmi2Error, fmi2Discard for a
+refused step, NULL from fmi2Instantiate for a wrong GUID, with the message delivered even
+when the host instantiated with loggingOn = false; NULL pointers, out-of-order calls,
+short buffers and foreign state bytes refused before pythonfmu sees them (the audit of
+tests/fmi_audit.py, run on the native and the Python FMUs side by side).
+
+The shim is one binary for every FMU (the GUID and the identifier are read when it runs),
+compiled once and cached (``<cache>/pyshim``).
 """
 
 import math
@@ -27,20 +33,55 @@ from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.fmu.build import build_target
 from hgadapt.native.build import check_exports, fmi_headers_dir
 from hgadapt.native.compiler import FLAGS
-from hgadapt.native.pyshim import REAL_SUFFIX, SHIM_SOURCE, shim_fmu, unshimmed_copy
+from hgadapt.native.pyshim import REAL_SUFFIX, SHIM_SOURCE, compile_shim, shim_cache_dir, shim_fmu, unshimmed_copy
 from hgadapt.sampled import SampledController
 
+import fmi_audit
 from conftest import REPO
 
 OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
 H = 1e-3
 
 
+KINDS = ("controller", "plant", "reference")
+OTHER = {"controller": "plant", "plant": "controller", "reference": "plant"}    # whose states are foreign
+
+
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
-    """kind -> build record of Example 3's controller and plant, built as `hgadapt build --runtime python` does."""
+    """kind -> build record of Example 3's FMUs, built as `hgadapt build --runtime python` does."""
     out = tmp_path_factory.mktemp("pyshim")
-    return {r["kind"]: r for r in build_target("example3", str(out), kinds=("controller", "plant"), runtime="python")}
+    return {r["kind"]: r for r in build_target("example3", str(out), kinds=KINDS, runtime="python")}
+
+
+@pytest.fixture(scope="module")
+def native_fmus(tmp_path_factory):
+    """kind -> build record of Example 3's native FMUs (the reference the Python FMUs answer like)."""
+    out = tmp_path_factory.mktemp("native")
+    return {r["kind"]: r for r in build_target("example3", str(out), kinds=KINDS, runtime="native")}
+
+
+def _unzip(path, folder):
+    with zipfile.ZipFile(path) as zf:
+        zf.extractall(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def folders(fmus, native_fmus, tmp_path_factory):
+    """(runtime, kind) -> the unzipped FMU."""
+    root = tmp_path_factory.mktemp("unzipped")
+    table = {}
+    for runtime, recs in (("python", fmus), ("native", native_fmus)):
+        for kind, rec in recs.items():
+            table[runtime, kind] = _unzip(rec["path"], root / f"{runtime}_{kind}")
+    return table
+
+
+@pytest.fixture(scope="module")
+def binaries(folders):
+    """(runtime, kind) -> fmi_audit.Binary: each FMU's linux64 binary, loaded once by ctypes."""
+    return {key: fmi_audit.Binary(folder) for key, folder in folders.items()}
 
 
 @pytest.fixture(scope="module")
@@ -132,8 +173,7 @@ def test_the_cross_compiled_shims_export_every_fmi2_function(fmus, tmp_path):
     assert check_exports(tmp_path / "binaries" / "linux64" / f"{ident}.so", "linux64") == []
     # pythonfmu ships no darwin64 binary, so no build makes that shim; it compiles and exports all the same
     from hgadapt.native.compiler import _zig
-    from hgadapt.native.pyshim import compile_shim
-    mac = compile_shim("{0-1}", ident, "darwin64", tmp_path / f"{ident}.dylib", _zig())
+    mac = compile_shim("darwin64", _zig())
     assert check_exports(mac, "darwin64") == []
 
 
@@ -228,12 +268,14 @@ def test_foreign_and_garbage_states_are_errors_and_change_nothing(fmus):
     plant.free()
     c, twin = _controller(fmus, "victim"), _controller(fmus, "twin")
     assert _step(c, 0, 50) == _step(twin, 0, 50)
-    state = c.fmu.deSerializeFMUstate(foreign)
-    assert _refused(c.fmu.setFMUstate, state) == ERROR
-    assert "the state belongs to another FMU" in _last(c)[1]
-    garbage = c.fmu.deSerializeFMUstate(b"\x00not an FMU state\xff")
-    assert _refused(c.fmu.setFMUstate, garbage) == ERROR
-    assert "could not be decoded" in _last(c)[1]
+    assert _refused(c.fmu.deSerializeFMUstate, foreign) == ERROR
+    assert "fmi2DeSerializeFMUstate refused: the state belongs to another FMU" in _last(c)[1]
+    assert _refused(c.fmu.deSerializeFMUstate, b"\x00not an FMU state\xff") == ERROR
+    assert _last(c)[1] == "fmi2DeSerializeFMUstate refused: the bytes are not an hgadapt FMU state of this format"
+    own = bytearray(c.fmu.serializeFMUstate(c.fmu.getFMUstate()))
+    own[len(own) // 2] ^= 1                      # one bit of pythonfmu's part: the checksum tells
+    assert _refused(c.fmu.deSerializeFMUstate, bytes(own)) == ERROR
+    assert "the state is damaged (its checksum does not match)" in _last(c)[1]
     assert _step(c, 50, 100) == _step(twin, 50, 100)
     c.free()
     twin.free()
@@ -433,11 +475,14 @@ def test_after_fmi2fatal_the_instance_answers_error_and_is_freed_safely(tmp_path
 # --------------------------------------------------------------- sanitizers
 
 
-def test_the_shim_under_address_and_undefined_behaviour_sanitizers_no_report(fmus, tmp_path):
+def test_the_shim_under_address_and_undefined_behaviour_sanitizers_no_report(fmus, folders, tmp_path):
     """The shim compiled with -fsanitize=address,undefined in front of pythonfmu's (uninstrumented)
-    binary, driven by the C host (also instrumented) through a run, a reset and a rerun, a refused
-    parameter, and a wrong GUID.  ASan's runtime must come first in the process, so it is preloaded
-    before libpython.  Its leak checker runs too, with the interpreter's and pythonfmu's allocations
+    binary, driven by the C host (also instrumented) through a run with the FMU state taken,
+    serialized, read back, set and freed after every step, a reset and a rerun, a refused
+    parameter, and a wrong GUID; then through every call of the audit (tests/fmi_audit.py: NULL
+    pointers, out-of-order calls, short buffers, foreign bytes) from a Python process.  ASan's
+    runtime must come first in the process, so it is preloaded (before libpython, in the C host).
+    In the C host its leak checker runs too, with the interpreter's and pythonfmu's allocations
     suppressed (CPython does not free everything at exit): a leak of the shim's own is reported."""
     rec = fmus["controller"]
     with zipfile.ZipFile(rec["path"]) as zf:
@@ -447,9 +492,8 @@ def test_the_shim_under_address_and_undefined_behaviour_sanitizers_no_report(fmu
     vr = {sv.get("name"): sv.get("valueReference") for sv in md.find("ModelVariables")}
     san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g", "-O1"]
     lib = tmp_path / "fmu" / "binaries" / "linux64" / f"{ident}.so"
-    cc = subprocess.run(["cc"] + FLAGS + san + ["-shared", "-fPIC", f"-I{fmi_headers_dir()}",
-                        f'-DHG_PYSHIM_GUID="{guid}"', f'-DHG_PYSHIM_IDENTIFIER="{ident}"', str(SHIM_SOURCE),
-                        "-o", str(lib), "-ldl"], capture_output=True, text=True)
+    cc = subprocess.run(["cc"] + FLAGS + san + ["-shared", "-fPIC", f"-I{fmi_headers_dir()}", f"-I{SHIM_SOURCE.parent}",
+                        str(SHIM_SOURCE), "-o", str(lib), "-ldl"], capture_output=True, text=True)
     assert cc.returncode == 0, cc.stderr
     exe = tmp_path / "host_san"
     cc = subprocess.run(["cc", "-std=c99", "-Wall", "-Werror"] + san + ["-o", str(exe),
@@ -471,12 +515,219 @@ def test_the_shim_under_address_and_undefined_behaviour_sanitizers_no_report(fmu
         return "runtime error" not in out.stderr and "AddressSanitizer" not in out.stderr \
             and "LeakSanitizer" not in out.stderr
 
-    good = run([H, 300, "-i", f"{vr['y']}=0.3,2,0.1", "-o", vr["u"], "-r", "-l", "-p", f"{vr['epsilon']}=0.02"])
+    good = run([H, 300, "-i", f"{vr['y']}=0.3,2,0.1", "-o", vr["u"], "-r", "-l", "-s", "-p", f"{vr['epsilon']}=0.02"])
     assert good.returncode == 0 and clean(good), good.stderr[-3000:]
     assert len(good.stdout.split()) == 600
+    plain = run([H, 300, "-i", f"{vr['y']}=0.3,2,0.1", "-o", vr["u"], "-r", "-p", f"{vr['epsilon']}=0.02"])
+    assert plain.returncode == 0 and plain.stdout == good.stdout      # restoring the state it had changes nothing
     bad = run([H, 10, "-p", f"{vr['epsilon']}=-1"])
     assert bad.returncode == 1 and clean(bad), bad.stderr[-3000:]
     assert "epsilon = -1.0 is refused" in bad.stderr
     wrong = run([H, 10], g="{wrong}")
     assert wrong.returncode == 1 and clean(wrong), wrong.stderr[-3000:]
     assert "is not this FMU's" in wrong.stderr
+    # every call of the audit, from Python (no leak check: the interpreter's own allocations)
+    penv = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
+    penv.update(LD_PRELOAD=asan, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:exitcode=99",
+                UBSAN_OPTIONS="print_stacktrace=1", HGADAPT_FMU_STDERR="0")
+    audit = subprocess.run([sys.executable, os.path.join(REPO, "tests", "fmi_audit.py"), str(tmp_path / "fmu"),
+                            str(folders["python", "plant"])], capture_output=True, text=True, env=penv, timeout=600)
+    assert audit.returncode == 0 and clean(audit), audit.stdout[-3000:] + audit.stderr[-3000:]
+    assert audit.stdout.count(", 0 problems") == len(fmi_audit.CASES), audit.stdout
+
+
+# ------------------------------------------------- the C edge: the audit of issue 18
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_call_of_the_audit_answers_as_the_native_fmu_does(binaries, kind):
+    """Each case of tests/fmi_audit.py (NULL pointers, the calling sequence, buffer sizes, foreign
+    bytes, status inquiries, refused parameters) on the native FMU and on the Python FMU of the same
+    design: the same status for every call, each refusal with a message naming the function, and
+    afterwards the same outputs as an untouched twin (a refused call changes nothing)."""
+    for case in fmi_audit.CASES:
+        native = fmi_audit.run_case(case, binaries["native", kind], binaries["native", OTHER[kind]])
+        python = fmi_audit.run_case(case, binaries["python", kind], binaries["python", OTHER[kind]])
+        assert native[1] == [] and python[1] == [], (case.__name__, native[1], python[1])
+        assert python[0] == native[0], case.__name__
+    assert fmi_audit.case_instantiate(binaries["python", kind]) == fmi_audit.case_instantiate(binaries["native", kind])
+    assert not any(ok for _, ok in fmi_audit.case_instantiate(binaries["python", kind]))
+
+
+def _instantiate(b, uri):
+    b.messages.clear()
+    c = b.instantiate(b"where", uri=uri)
+    return c, (b.messages[-1][1] if b.messages else "")
+
+
+def test_a_null_empty_or_missing_resource_location_is_refused_with_the_reason(binaries, folders, tmp_path):
+    """pythonfmu needs the resources folder (its Python code is there) and crashed on a NULL one; the
+    shim refuses each location it cannot use, naming it, before pythonfmu sees it."""
+    b = binaries["python", "plant"]
+    empty = tmp_path / "empty" / "resources"
+    empty.mkdir(parents=True)
+    cases = [(False, "fmi2Instantiate refused: the resource location is NULL; this FMU runs Python code"),
+             (b"", "fmi2Instantiate refused: the resource location is empty"),
+             (b"http://example.com/x/resources", "the resource location http://example.com/x/resources is not a "
+                                                 "file: URI"),
+             ((tmp_path / "nowhere").as_uri().encode(), "names no folder"),
+             (empty.as_uri().encode(), "the location must be the resources folder of the unzipped FMU"),
+             (b"file://otherhost/x/resources", "names the host otherhost; only local folders can be used"),
+             (b"file:///tmp/%zz", "has a malformed %-escape"),
+             (b"file:relative/resources", "has no absolute path")]
+    for uri, said in cases:
+        c, msg = _instantiate(b, uri)
+        assert not c and said in msg, (uri, msg)
+    # a native FMU needs no resources: it accepts what the Python FMU must refuse
+    native = binaries["native", "plant"]
+    c = native.instantiate(b"where", uri=False)
+    assert c
+    native.fmi2FreeInstance(c)
+
+
+def test_every_form_of_a_local_file_uri_is_read(binaries, folders, tmp_path):
+    """file:/p, file://localhost/p, a trailing slash and a percent-encoded folder name all name the
+    same resources folder, and the FMU runs from it."""
+    import shutil
+    spaced = tmp_path / "a folder with spaces"
+    shutil.copytree(folders["python", "plant"], spaced)
+    b = binaries["python", "plant"]
+    res = str(folders["python", "plant"] / "resources")
+    for uri in ("file:" + res, "file://localhost" + res, "file://" + res + "/", (spaced / "resources").as_uri()):
+        assert "%20" in uri or " " not in uri
+        c, msg = _instantiate(b, uri.encode())
+        assert c, (uri, msg)
+        run = fmi_audit.Run(b, c)
+        run.start(3)
+        assert run.outputs()[0] == OK
+        b.fmi2FreeInstance(c)
+
+
+def test_the_guid_is_read_from_the_fmus_model_description_when_it_runs(folders, tmp_path):
+    """One shim binary for every FMU: the GUID it checks is the one in the FMU it sits in."""
+    import shutil
+    copy = shutil.copytree(folders["python", "reference"], tmp_path / "edited")
+    md = copy / "modelDescription.xml"
+    old = ET.parse(md).getroot().get("guid")
+    md.write_text(md.read_text().replace(f'guid="{old}"', 'guid="{edited-0001}"'))
+    b = fmi_audit.Binary(copy)
+    assert b.guid == "{edited-0001}"
+    c = b.instantiate(guid=old.encode())
+    assert not c and b.messages[-1][1] == (f"fmi2Instantiate refused: GUID {old} is not this FMU's ({{edited-0001}}); "
+                                           "use the modelDescription.xml that came with this binary")
+    c = b.instantiate()
+    assert c
+    run = fmi_audit.Run(b, c)
+    run.start(2)
+    b.fmi2FreeInstance(c)
+
+
+def test_the_shim_is_one_cached_binary_for_every_fmu_and_has_no_guid_in_it(fmus):
+    shims, reals = {}, {}
+    for kind, rec in fmus.items():
+        ident = rec["model_identifier"]
+        with zipfile.ZipFile(rec["path"]) as zf:
+            guid = ET.fromstring(zf.read("modelDescription.xml")).get("guid")
+            for plat, ext in (("linux64", ".so"), ("win64", ".dll")):
+                shims[kind, plat] = zf.read(f"binaries/{plat}/{ident}{ext}")
+                assert guid.encode() not in shims[kind, plat] and ident.encode() not in shims[kind, plat]
+    for plat in ("linux64", "win64"):
+        assert len({shims[k, plat] for k in KINDS}) == 1
+        cached = list(shim_cache_dir().glob(f"hg_pyshim-{plat}-*"))
+        assert shims["plant", plat] in {p.read_bytes() for p in cached}
+
+
+# -------------------------------------------------------------- the cache
+
+
+def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
+    from hgadapt.native.compiler import cache_root
+    monkeypatch.delenv("HGADAPT_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_root() == str(tmp_path / "xdg" / "hgadapt")
+    monkeypatch.setenv("HGADAPT_CACHE_DIR", str(tmp_path / "mine"))
+    assert cache_root() == str(tmp_path / "mine") and shim_cache_dir() == tmp_path / "mine" / "pyshim"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.delenv("HGADAPT_CACHE_DIR")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_root() == str(tmp_path / "home" / ".cache" / "hgadapt")
+
+
+def test_the_shim_is_compiled_once_and_a_cached_one_needs_no_compiler(fmus, monkeypatch, tmp_path):
+    from hgadapt.native import pyshim
+    from hgadapt.native.compiler import Compiler
+    monkeypatch.setenv("HGADAPT_CACHE_DIR", str(tmp_path / "cache"))
+    cc = Compiler(("cc",), False)
+    calls = []
+    compile_ = Compiler.compile
+
+    def counting(self, *args, **kwargs):
+        calls.append(kwargs.get("platform"))
+        return compile_(self, *args, **kwargs)
+    monkeypatch.setattr(Compiler, "compile", counting)
+    first = compile_shim("linux64", cc)
+    assert calls == ["linux64"] and first.parent == tmp_path / "cache" / "pyshim"
+    assert compile_shim("linux64", cc) == first and calls == ["linux64"]
+    assert [p.name for p in first.parent.iterdir()] == [first.name]           # no half-written leftovers
+    # a shim FMU built now compiles nothing for linux64: the binary comes from the cache
+    monkeypatch.setattr(pyshim, "_zig", lambda: None)
+    monkeypatch.setattr(pyshim, "find_compiler", lambda: cc)
+    raw = _raw_copy(fmus, tmp_path)
+    assert shim_fmu(raw)["shimmed"] == ["linux64"] and calls == ["linux64"]
+    with zipfile.ZipFile(raw) as zf:
+        assert zf.read(f"binaries/linux64/{fmus['plant']['model_identifier']}.so") == first.read_bytes()
+    # another shim source is another entry
+    edited = tmp_path / "hg_pyshim.c"
+    edited.write_text(SHIM_SOURCE.read_text() + "\n/* edited */\n")
+    monkeypatch.setattr(pyshim, "SHIM_SOURCE", edited)
+    other = compile_shim("linux64", cc)
+    assert other != first and calls == ["linux64", "linux64"]
+
+
+def test_builds_side_by_side_fill_the_cache_whole(monkeypatch, tmp_path):
+    """Four builds compiling the same shim at once into an empty cache: each gets a whole binary,
+    one entry remains, and no temporary file is left."""
+    from concurrent.futures import ThreadPoolExecutor
+    from hgadapt.native.compiler import Compiler
+    monkeypatch.setenv("HGADAPT_CACHE_DIR", str(tmp_path / "cache"))
+    cc = Compiler(("cc",), False)
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        paths = list(pool.map(lambda _: compile_shim("linux64", cc), range(4)))
+    assert len(set(paths)) == 1
+    assert [p.name for p in paths[0].parent.iterdir()] == [paths[0].name]
+    assert check_exports(paths[0], "linux64") == []
+
+
+def test_every_zig_installation_of_one_version_compiles_with_one_library_folder(monkeypatch, tmp_path):
+    """zig keys its cache by the path of its library folder: two installations of one version get
+    the same path (hard links to the first one's files, which outlive it) and the same cache."""
+    from concurrent.futures import ThreadPoolExecutor
+    from hgadapt.native import compiler
+    monkeypatch.setenv("HGADAPT_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.delenv("ZIG_LIB_DIR", raising=False)
+    installs = []
+    for name in ("venv1", "venv2"):
+        lib = tmp_path / name / "ziglang" / "lib"
+        (lib / "std").mkdir(parents=True)
+        (lib / "std" / "std.zig").write_text("// std\n")
+        (lib / "libc").mkdir()
+        (lib / "libc" / "crt.c").write_text("int x;\n")
+        installs.append(lib)
+    monkeypatch.setattr(compiler, "zig_version", lambda: "9.9.9")
+    monkeypatch.setattr(compiler, "_zig_lib", lambda: str(installs[0]))
+    with ThreadPoolExecutor(max_workers=3) as pool:         # three builds at once, one folder made
+        envs = list(pool.map(lambda _: compiler.zig_environment(), range(3)))
+    folder = tmp_path / "cache" / "zig-9.9.9"
+    assert all(e == envs[0] for e in envs)
+    assert envs[0] == {"ZIG_GLOBAL_CACHE_DIR": str(folder / "cache"), "ZIG_LOCAL_CACHE_DIR": str(folder / "local"),
+                       "ZIG_LIB_DIR": str(folder / "lib")}
+    assert sorted(p.name for p in folder.iterdir()) == ["lib"]
+    assert (folder / "lib" / "libc" / "crt.c").read_text() == "int x;\n"
+    assert os.path.samefile(folder / "lib" / "std" / "std.zig", installs[0] / "std" / "std.zig")
+    monkeypatch.setattr(compiler, "_zig_lib", lambda: str(installs[1]))
+    assert compiler.zig_environment() == envs[0]            # the second installation: the same paths
+    import shutil
+    shutil.rmtree(tmp_path / "venv1")                       # the first environment removed: still whole
+    assert (folder / "lib" / "std" / "std.zig").read_text() == "// std\n"
+    monkeypatch.setenv("ZIG_LIB_DIR", str(installs[1]))     # the caller's choice is kept
+    assert "ZIG_LIB_DIR" not in compiler.zig_environment()

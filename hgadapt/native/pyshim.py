@@ -1,11 +1,20 @@
 """The status shim of the pythonfmu FMUs: ``hgadapt/native/c/hg_pyshim.c`` in front of pythonfmu's binary.
 
 pythonfmu 0.7.0's binary answers a call the Python slave refused (logged with status
-Error) with ``fmi2OK``, never checks the GUID, and forwards messages only while the
-host's debug logging is on.  :func:`shim_fmu` rewrites a built pythonfmu FMU so that
-``binaries/<platform>/<identifier>.<ext>`` is the shim, compiled for that FMU (its GUID
-and model identifier compiled in), and pythonfmu's binary lies beside it as
-``<identifier>_pythonfmu.<ext>``; the shim answers as the native FMUs do (see the C file).
+Error) with ``fmi2OK``, never checks the GUID, forwards messages only while the host's
+debug logging is on, and trusts every pointer and the calling sequence.
+:func:`shim_fmu` rewrites a built pythonfmu FMU so that
+``binaries/<platform>/<identifier>.<ext>`` is the shim and pythonfmu's binary lies beside
+it as ``<identifier>_pythonfmu.<ext>``; the shim answers as the native FMUs do (see the C
+file).
+
+The shim is one binary for every FMU: it takes the model identifier from its own file
+name and the GUID from the FMU's ``modelDescription.xml`` at ``fmi2Instantiate``.  So it
+is compiled once per platform, compiler and shim source, and kept in
+``<cache>/pyshim/`` (:func:`hgadapt.native.compiler.cache_root`: ``$HGADAPT_CACHE_DIR``,
+``$XDG_CACHE_HOME/hgadapt`` or ``~/.cache/hgadapt``); an entry is written whole, under a
+temporary name, and renamed into place, so builds running side by side never read half a
+binary.
 
 Per platform pythonfmu ships (linux64 and win64):
 
@@ -26,21 +35,26 @@ The FMU is rewritten into a temporary file beside it and renamed into place;
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 import re
+import shutil
+import subprocess
 import tempfile
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..errors import HgadaptError
-from .compiler import PLATFORMS, _zig, find_compiler
+from .compiler import FLAGS, PLATFORMS, _zig, cache_root, find_compiler, zig_version
 
-__all__ = ["shim_fmu", "compile_shim", "unshimmed_copy", "SHIM_SOURCE", "REAL_SUFFIX"]
+__all__ = ["shim_fmu", "compile_shim", "shim_cache_dir", "unshimmed_copy", "SHIM_SOURCE", "SHIM_HEADERS",
+           "REAL_SUFFIX"]
 
 SHIM_SOURCE = Path(__file__).parent / "c" / "hg_pyshim.c"
+SHIM_HEADERS = [Path(__file__).parent / "c" / "hg_fmi2_rules.h"]
 REAL_SUFFIX = "_pythonfmu"          # pythonfmu's binary: <identifier>_pythonfmu.<ext>
-_GUID = re.compile(r"^[A-Za-z0-9{}\-_.:]{1,128}$")
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,200}$")
 
 
@@ -59,6 +73,11 @@ def shim_sources():
     return fmi_headers_dir()
 
 
+def shim_cache_dir():
+    """The folder of the compiled shims (``<cache>/pyshim``)."""
+    return Path(cache_root()) / "pyshim"
+
+
 def _compiler_for(platform, default):
     """The compiler for ``platform`` (None: none can build it here)."""
     if platform == "linux64":
@@ -68,22 +87,57 @@ def _compiler_for(platform, default):
     return _zig()
 
 
-def compile_shim(guid, identifier, platform, output, compiler):
-    """Compile the shim of one FMU for ``platform`` into ``output`` (checked with lief off linux64)."""
+@functools.lru_cache(maxsize=None)
+def _compiler_identity(argv, zig):
+    """What makes a compiler's output what it is: zig's version, or the cc binary and its --version."""
+    if zig:
+        return f"zig {zig_version()}"
+    path = os.path.realpath(shutil.which(argv[0]) or argv[0])
+    try:
+        out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        out = ""
+    return f"{path} {out.strip()}"
+
+
+def _shim_key(platform, compiler, headers):
+    digest = hashlib.sha256()
+    for part in (platform, _compiler_identity(compiler.argv, compiler.zig), " ".join(FLAGS)):
+        digest.update(part.encode() + b"\0")
+    for f in [SHIM_SOURCE] + SHIM_HEADERS + sorted(Path(headers).glob("fmi2*.h")):
+        digest.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return digest.hexdigest()[:20]
+
+
+def compile_shim(platform, compiler):
+    """The shim for ``platform``, compiled by ``compiler``: its path in the cache (compiled if not there).
+
+    Off linux64 (and with zig) the binary's FMI 2.0 exports are checked with lief before
+    it enters the cache.
+
+    Raises
+    ------
+    HgadaptError
+        When the compiler fails, or the binary lacks an FMI 2.0 export.
+    """
     from .build import check_exports
-    if not _GUID.match(guid):
-        raise HgadaptError(f"the GUID {guid!r} has characters the shim does not compile in")
-    if not _IDENT.match(identifier):
-        raise HgadaptError(f"the model identifier {identifier!r} is not a C identifier")
-    extra = [f'-DHG_PYSHIM_GUID="{guid}"', f'-DHG_PYSHIM_IDENTIFIER="{identifier}"']
-    if platform == "linux64":
-        extra.append("-ldl")          # dlopen and dladdr live in libdl before glibc 2.34
-    compiler.compile([SHIM_SOURCE], [shim_sources()], output, platform=platform, extra=extra)
-    if platform != "linux64" or compiler.zig:
-        missing = check_exports(output, platform)
-        if missing:
-            raise HgadaptError(f"the {platform} shim of {identifier} does not export {', '.join(missing)}")
-    return output
+    headers = shim_sources()
+    suffix = PLATFORMS[platform][1]
+    folder = shim_cache_dir()
+    path = folder / f"hg_pyshim-{platform}-{_shim_key(platform, compiler, headers)}{suffix}"
+    if path.is_file():
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".compiling-", dir=folder) as tmp:
+        out = Path(tmp) / f"hg_pyshim{suffix}"
+        extra = ["-ldl"] if platform == "linux64" else []   # dlopen, dladdr: libdl before glibc 2.34
+        compiler.compile([SHIM_SOURCE], [headers, SHIM_HEADERS[0].parent], out, platform=platform, extra=extra)
+        if platform != "linux64" or compiler.zig:
+            missing = check_exports(out, platform)
+            if missing:
+                raise HgadaptError(f"the {platform} status shim does not export {', '.join(missing)}")
+        os.replace(out, path)          # whole or not at all, whoever else compiles it meanwhile
+    return path
 
 
 def shim_fmu(path, compiler=None):
@@ -103,7 +157,7 @@ def shim_fmu(path, compiler=None):
     """
     path = Path(path)
     with zipfile.ZipFile(path) as zf:
-        guid, ident = _read_description(zf)
+        _, ident = _read_description(zf)     # the shim reads the GUID from the FMU when it runs
         names = zf.namelist()
     present = {}
     for plat, (_, suffix) in PLATFORMS.items():
@@ -112,6 +166,8 @@ def shim_fmu(path, compiler=None):
             present[plat] = entry
     if not present:
         raise HgadaptError(f"{path} has no binaries/<platform>/{ident}.* to shim")
+    if not _IDENT.match(ident):
+        raise HgadaptError(f"the model identifier {ident!r} of {path} is not a C identifier")
     if any(n.endswith(REAL_SUFFIX + PLATFORMS[p][1]) for p in present for n in names):
         raise HgadaptError(f"{path} is shimmed already")
     missing = None
@@ -134,35 +190,32 @@ def shim_fmu(path, compiler=None):
     if not shimmed:                    # dropping every binary would leave no FMU at all
         raise HgadaptError(f"{path}: no compiler here builds for its platforms ({', '.join(present)})")
     partial = path.with_name(path.name + ".part")
-    with tempfile.TemporaryDirectory(prefix="hgadapt_pyshim_") as tmp:
-        outs = {plat: Path(tmp) / plat / (ident + PLATFORMS[plat][1]) for plat in shimmed}
-        for out in outs.values():
-            out.parent.mkdir(parents=True)
-        # The compilers run side by side (zig's win64 build is the slow one).
-        with ThreadPoolExecutor(max_workers=len(shimmed)) as pool:
-            jobs = {plat: pool.submit(compile_shim, guid, ident, plat, outs[plat], chosen[plat]) for plat in shimmed}
-            built = {plat: job.result() for plat, job in jobs.items()}
-        try:
-            with zipfile.ZipFile(path) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
-                for info in src.infolist():
-                    plat = next((p for p, e in present.items() if e == info.filename), None)
-                    if plat in dropped:
-                        continue
-                    data = src.read(info.filename)
-                    if plat is None:
-                        dst.writestr(info, data)
-                        continue
-                    real = zipfile.ZipInfo(f"binaries/{plat}/{ident}{REAL_SUFFIX}{PLATFORMS[plat][1]}",
-                                           info.date_time)
-                    real.compress_type, real.external_attr = info.compress_type, info.external_attr
-                    dst.writestr(real, data)
-                    shim = zipfile.ZipInfo(info.filename, info.date_time)
-                    shim.compress_type, shim.external_attr = zipfile.ZIP_DEFLATED, info.external_attr
-                    dst.writestr(shim, built[plat].read_bytes())
-            os.replace(partial, path)
-        finally:
-            if partial.exists():
-                partial.unlink()
+    # One binary for every FMU, compiled once and cached; when not cached yet, the compilers run
+    # side by side (zig's win64 build is the slow one).
+    with ThreadPoolExecutor(max_workers=len(shimmed)) as pool:
+        jobs = {plat: pool.submit(compile_shim, plat, chosen[plat]) for plat in shimmed}
+        built = {plat: job.result() for plat, job in jobs.items()}
+    try:
+        with zipfile.ZipFile(path) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                plat = next((p for p, e in present.items() if e == info.filename), None)
+                if plat in dropped:
+                    continue
+                data = src.read(info.filename)
+                if plat is None:
+                    dst.writestr(info, data)
+                    continue
+                real = zipfile.ZipInfo(f"binaries/{plat}/{ident}{REAL_SUFFIX}{PLATFORMS[plat][1]}",
+                                       info.date_time)
+                real.compress_type, real.external_attr = info.compress_type, info.external_attr
+                dst.writestr(real, data)
+                shim = zipfile.ZipInfo(info.filename, info.date_time)
+                shim.compress_type, shim.external_attr = zipfile.ZIP_DEFLATED, info.external_attr
+                dst.writestr(shim, built[plat].read_bytes())
+        os.replace(partial, path)
+    finally:
+        if partial.exists():
+            partial.unlink()
     note = None
     if dropped:
         note = (f"the Python FMUs have no {', '.join(dropped)} binary: its status shim needs the zig compiler "

@@ -20,6 +20,8 @@
  *                  messages reach the logger, through hgadapt's status shim)
  *     -q           quiet: print only the last row of each run
  *     -t           print the time per step (set inputs + doStep + get outputs) to stderr
+ *     -s           after every step, take the FMU's state, serialize it, read it back, set it and
+ *                  free both states (the state would be the same: the run must not change)
  *
  * Exit status: 0 when every call returned fmi2OK (or fmi2Warning), 1 on a
  * failed call, 2 on bad usage or a library that does not load.
@@ -42,6 +44,8 @@ typedef int fmi2Boolean;
 typedef const char *fmi2String;
 typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
 typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
+typedef void *fmi2FMUstate;
+typedef char fmi2Byte;
 
 typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String,
                                    fmi2String, ...);
@@ -61,6 +65,11 @@ typedef fmi2Status (*SetupExperimentFn)(fmi2Component, fmi2Boolean, fmi2Real, fm
 typedef fmi2Status (*ComponentFn)(fmi2Component);
 typedef fmi2Status (*RealAccessFn)(fmi2Component, const fmi2ValueReference *, size_t, fmi2Real *);
 typedef fmi2Status (*DoStepFn)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean);
+typedef fmi2Status (*StateFn)(fmi2Component, fmi2FMUstate *);           /* Get and Free */
+typedef fmi2Status (*SetStateFn)(fmi2Component, fmi2FMUstate);
+typedef fmi2Status (*StateSizeFn)(fmi2Component, fmi2FMUstate, size_t *);
+typedef fmi2Status (*SerializeFn)(fmi2Component, fmi2FMUstate, fmi2Byte *, size_t);
+typedef fmi2Status (*DeSerializeFn)(fmi2Component, const fmi2Byte *, size_t, fmi2FMUstate *);
 
 #define MAXV 64
 
@@ -94,7 +103,7 @@ static int check(fmi2Status s, const char *what) {
 
 int main(int argc, char **argv) {
     if (argc < 6) {
-        fprintf(stderr, "usage: fmu_host DIR IDENTIFIER GUID STEP NSTEPS [-p VR=V] [-i VR=A,W,B] [-o VR] [-r] [-k] [-l] [-q] [-t] [-L LIBPYTHON]\n");
+        fprintf(stderr, "usage: fmu_host DIR IDENTIFIER GUID STEP NSTEPS [-p VR=V] [-i VR=A,W,B] [-o VR] [-r] [-k] [-l] [-q] [-t] [-s] [-L LIBPYTHON]\n");
         return 2;
     }
     const char *dir = argv[1], *ident = argv[2], *guid = argv[3];
@@ -102,7 +111,7 @@ int main(int argc, char **argv) {
     long nsteps = atol(argv[5]);
     fmi2ValueReference pvr[MAXV], ivr[MAXV], ovr[MAXV];
     double pval[MAXV], ia[MAXV], iw[MAXV], ib[MAXV];
-    int np = 0, ni = 0, no = 0, rerun = 0, keep = 0, logging = 0, quiet = 0, timing = 0;
+    int np = 0, ni = 0, no = 0, rerun = 0, keep = 0, logging = 0, quiet = 0, timing = 0, states = 0;
     const char *libpython = NULL;
     for (int k = 6; k < argc; k++) {
         if (!strcmp(argv[k], "-r")) {
@@ -115,6 +124,8 @@ int main(int argc, char **argv) {
             quiet = 1;
         } else if (!strcmp(argv[k], "-t")) {
             timing = 1;
+        } else if (!strcmp(argv[k], "-s")) {
+            states = 1;
         } else if (k + 1 < argc && !strcmp(argv[k], "-L")) {
             libpython = argv[++k];
         } else if (k + 1 < argc && !strcmp(argv[k], "-p") && np < MAXV) {
@@ -153,6 +164,12 @@ int main(int argc, char **argv) {
     RealAccessFn setReal = (RealAccessFn)sym(lib, "fmi2SetReal");
     RealAccessFn getReal = (RealAccessFn)sym(lib, "fmi2GetReal");
     DoStepFn doStep = (DoStepFn)sym(lib, "fmi2DoStep");
+    StateFn getState = (StateFn)sym(lib, "fmi2GetFMUstate");
+    StateFn freeState = (StateFn)sym(lib, "fmi2FreeFMUstate");
+    SetStateFn setState = (SetStateFn)sym(lib, "fmi2SetFMUstate");
+    StateSizeFn stateSize = (StateSizeFn)sym(lib, "fmi2SerializedFMUstateSize");
+    SerializeFn serialize = (SerializeFn)sym(lib, "fmi2SerializeFMUstate");
+    DeSerializeFn deserialize = (DeSerializeFn)sym(lib, "fmi2DeSerializeFMUstate");
 
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     fmi2Component c = instantiate("host", fmi2CoSimulation, guid, uri, &cb, 0, logging);
@@ -175,6 +192,21 @@ int main(int argc, char **argv) {
             for (int j = 0; j < ni; j++) in[j] = ia[j] * sin(iw[j] * t) + ib[j];
             if (ni) failed |= check(setReal(c, ivr, (size_t)ni, in), "fmi2SetReal");
             failed |= check(doStep(c, t, h, 1), "fmi2DoStep");
+            if (states && !failed) {
+                fmi2FMUstate s1 = NULL, s2 = NULL;
+                size_t n = 0;
+                failed |= check(getState(c, &s1), "fmi2GetFMUstate");
+                failed |= check(stateSize(c, s1, &n), "fmi2SerializedFMUstateSize");
+                fmi2Byte *bytes = (fmi2Byte *)malloc(n ? n : 1);
+                if (!bytes) return 2;
+                failed |= check(serialize(c, s1, bytes, n), "fmi2SerializeFMUstate");
+                failed |= check(deserialize(c, bytes, n, &s2), "fmi2DeSerializeFMUstate");
+                failed |= check(getState(c, &s1), "fmi2GetFMUstate (into the state it gave)");
+                failed |= check(setState(c, s2), "fmi2SetFMUstate");
+                free(bytes);
+                failed |= check(freeState(c, &s1), "fmi2FreeFMUstate");
+                failed |= check(freeState(c, &s2), "fmi2FreeFMUstate");
+            }
             if (no) failed |= check(getReal(c, ovr, (size_t)no, out), "fmi2GetReal");
             if (quiet && k + 1 < nsteps) continue;
             printf("%d,%.17g", run, (k + 1) * h);

@@ -1,45 +1,66 @@
 /*
- * hg_pyshim: the FMI 2.0 statuses of a pythonfmu FMU, told the way hg_fmi2.c tells them.
+ * hg_pyshim: the C edge of a pythonfmu FMU, held to the rules of hgadapt's native FMUs.
  *
  * pythonfmu 0.7.0's binary returns fmi2OK whenever the Python callback returns, even
- * when the slave logged the call as refused (status Error); it never passes the GUID to
- * Python; and it forwards messages to the host only while the host's debug logging is
- * on.  This file is the FMU's binary instead (hgadapt/native/pyshim.py puts pythonfmu's
- * own beside it as <identifier>_pythonfmu.<ext>) and sits between the host and it:
+ * when the slave logged the call as refused; it never checks the GUID; it forwards
+ * messages only while the host's debug logging is on; and it trusts every pointer,
+ * the calling sequence and the buffer sizes a host gives it (a NULL array, a NULL
+ * resource location or fmi2FreeFMUstate(c, NULL) crash the process).  This file is
+ * the FMU's binary instead (hgadapt/native/pyshim.py puts pythonfmu's own beside it as
+ * <identifier>_pythonfmu.<ext>) and answers each call as hg_fmi2.c does:
  *
- * - fmi2Instantiate refuses a wrong GUID (HG_PYSHIM_GUID, compiled in), an empty name,
- *   another fmuType and a NULL callback struct or logger, as hg_fmi2.c does; else it
- *   loads pythonfmu's binary (once per process) and instantiates it with loggingOn =
- *   true and a logger of the shim's own;
- * - the shim's logger keeps the worst status logged during the current call and hands
- *   the message on as hg_fmi2.c's hg_log does: Discard, Error and Fatal always,
- *   OK and Warning only while the host's logging is on (and in its categories, when it
- *   named some with fmi2SetDebugLogging, which the shim answers itself);
- * - every other call is passed on; fmi2OK or fmi2Warning with an Error logged during
- *   the call becomes fmi2Error (fmi2DoStep: fmi2Discard, the status of a refused step),
- *   fmi2OK with a Discard logged fmi2Discard for fmi2DoStep (fmi2Warning elsewhere), with
- *   a Warning logged fmi2Warning; fmi2Fatal, returned or logged, is passed on, and the
- *   instance then answers every call with fmi2Error without calling pythonfmu again.
+ * - one binary for every FMU: the model identifier is this file's own name
+ *   (<identifier>.<ext>), the GUID the one in the FMU's modelDescription.xml, found
+ *   through the resource location the host gives fmi2Instantiate (a file: URI of the
+ *   FMU's resources folder; a NULL, empty, non-file or missing one is refused);
+ * - fmi2Instantiate refuses what hg_fmi2.c refuses (hg_fmi2_rules.h), then loads
+ *   pythonfmu's binary (once per process) and instantiates it with loggingOn = true and
+ *   a logger of the shim's own;
+ * - every call checks its pointers and the calling sequence (the table of
+ *   hg_fmi2_rules.h, the state machine of hg_fmi2.c) before pythonfmu sees it: a
+ *   refused call is answered here, with a logged message naming the function and the
+ *   reason, and the FMU is unchanged;
+ * - the shim's logger keeps the worst status logged during the current call and passes
+ *   the message on as hg_fmi2.c's hg_log does: Discard, Error and Fatal always, OK and
+ *   Warning only while the host's logging is on (and in its categories);
+ * - fmi2OK or fmi2Warning with an Error logged during the call becomes fmi2Error
+ *   (fmi2DoStep: fmi2Discard), with a Discard logged fmi2Discard for fmi2DoStep
+ *   (fmi2Warning elsewhere), with a Warning logged fmi2Warning; fmi2Fatal, returned or
+ *   logged, is passed on, and the instance then answers every call with fmi2Error
+ *   without calling pythonfmu again (pythonfmu's fmi2FreeInstance crashes after it);
+ * - the functions pythonfmu does not implement (the status inquiries, derivatives,
+ *   fmi2CancelStep) are answered here as hg_fmi2.c answers them; fmi2GetRealStatus
+ *   gives t_start + k h, the time of the last step that was done;
+ * - an FMU state is the shim's own record (the calling-sequence state and the time)
+ *   around pythonfmu's; serialized, it is a fixed header (a tag, this FMU's GUID hash,
+ *   the record, the payload's length and a checksum over all of it) before pythonfmu's
+ *   bytes, so bytes that are not a state of this FMU are refused by
+ *   fmi2DeSerializeFMUstate, and a buffer too small for the state by
+ *   fmi2SerializeFMUstate.
  *
  * Not thread-safe where pythonfmu is not: one instance is not to be called from two
  * threads at once, and the first fmi2Instantiate of the process loads the library.
  */
 #if !defined(_WIN32)
-#define _GNU_SOURCE 1 /* dladdr */
+#define _GNU_SOURCE 1 /* dladdr (and with it glibc's type-generic strchr and friends: called as (strchr)) */
 #endif
 
+#include <math.h>
 #include <stdarg.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
+#include "hg_fmi2_rules.h"
 
 #if defined(_WIN32)
 #include <windows.h>
 #define HG_LIB_SUFFIX ".dll"
 #else
 #include <dlfcn.h>
+#include <sys/stat.h>
 #if defined(__APPLE__)
 #define HG_LIB_SUFFIX ".dylib"
 #else
@@ -47,27 +68,20 @@
 #endif
 #endif
 
-#ifndef HG_PYSHIM_GUID
-#error "compile with -DHG_PYSHIM_GUID=\"{...}\" (the GUID of modelDescription.xml)"
-#endif
-#ifndef HG_PYSHIM_IDENTIFIER
-#error "compile with -DHG_PYSHIM_IDENTIFIER=\"<modelIdentifier>\""
-#endif
-
 #define HG_REAL_SUFFIX "_pythonfmu" /* pythonfmu's binary: <identifier>_pythonfmu<suffix> */
 #define HG_MSG 1024
 #define HG_PATH 4096
+#define HG_GUID_MAX 256
+#define HG_IDENT_MAX 256
+#define HG_DESCRIPTION_HEAD 65536 /* the root element of modelDescription.xml lies within this */
 
 /* ------------------------------------------------------------ pythonfmu's functions */
 
-#define HG_REAL_FUNCTIONS(X)                                                                      \
-    X(SetDebugLogging) X(Instantiate) X(FreeInstance) X(SetupExperiment) X(EnterInitializationMode) \
-    X(ExitInitializationMode) X(Terminate) X(Reset) X(GetReal) X(GetInteger) X(GetBoolean)          \
-    X(GetString) X(SetReal) X(SetInteger) X(SetBoolean) X(SetString) X(GetFMUstate) X(SetFMUstate) \
-    X(FreeFMUstate) X(SerializedFMUstateSize) X(SerializeFMUstate) X(DeSerializeFMUstate)          \
-    X(GetDirectionalDerivative) X(SetRealInputDerivatives) X(GetRealOutputDerivatives) X(DoStep)    \
-    X(CancelStep) X(GetStatus) X(GetRealStatus) X(GetIntegerStatus) X(GetBooleanStatus)             \
-    X(GetStringStatus)
+#define HG_REAL_FUNCTIONS(X)                                                                         \
+    X(Instantiate) X(FreeInstance) X(SetupExperiment) X(EnterInitializationMode) X(ExitInitializationMode) \
+    X(Terminate) X(Reset) X(GetReal) X(GetInteger) X(GetBoolean) X(GetString) X(SetReal) X(SetInteger)  \
+    X(SetBoolean) X(SetString) X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate) X(SerializedFMUstateSize) \
+    X(SerializeFMUstate) X(DeSerializeFMUstate) X(DoStep)
 
 typedef struct {
 #define HG_FIELD(name) fmi2##name##TYPE *name;
@@ -79,20 +93,27 @@ static hg_real_api REAL;
 static int real_loaded = 0;
 static const char SELF_MARKER = 0; /* an address inside this library, to find its file */
 
-/* Load pythonfmu's binary (beside this one) and its functions: 1, or 0 and why not (into why). */
-static int load_real(char *why, size_t size) {
-    if (real_loaded) return 1;
+/* This binary's path, its folder (with the separator) and the model identifier its name gives. */
+typedef struct {
     char path[HG_PATH];
+    size_t dir;                        /* length of the folder part of path */
+    char identifier[HG_IDENT_MAX];
+} hg_self;
+
+/* 1, or 0 with why: where this binary is, and its name without the suffix (the model identifier). */
+static int find_self(hg_self *self, char *why, size_t size) {
 #if defined(_WIN32)
-    HMODULE self = NULL;
-    if (!GetModuleHandleExA(GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS | GET_MODULE_HANDLE_EX_FLAG_UNCHANGED_REFCOUNT,
-                            &SELF_MARKER, &self) ||
-        !GetModuleFileNameA(self, path, (DWORD)sizeof path)) {
+    HMODULE mod = NULL;
+    DWORD n = 0;
+    if (GetModuleHandleExA(GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS | GET_MODULE_HANDLE_EX_FLAG_UNCHANGED_REFCOUNT,
+                           &SELF_MARKER, &mod))
+        n = GetModuleFileNameA(mod, self->path, (DWORD)sizeof self->path);
+    if (n == 0 || n >= sizeof self->path) {
         snprintf(why, size, "cannot find this binary's own path (Windows error %lu)", (unsigned long)GetLastError());
         return 0;
     }
-    char *slash = (strrchr)(path, '\\');
-    char *fwd = (strrchr)(path, '/');
+    char *slash = (strrchr)(self->path, '\\');
+    char *fwd = (strrchr)(self->path, '/');
     if (fwd && (!slash || fwd > slash)) slash = fwd;
 #else
     Dl_info info;
@@ -100,19 +121,39 @@ static int load_real(char *why, size_t size) {
         snprintf(why, size, "cannot find this binary's own path (dladdr failed)");
         return 0;
     }
-    snprintf(path, sizeof path, "%s", info.dli_fname);
-    char *slash = (strrchr)(path, '/');
+    if (strlen(info.dli_fname) >= sizeof self->path) {
+        snprintf(why, size, "this binary's path is longer than %d characters", HG_PATH - 1);
+        return 0;
+    }
+    snprintf(self->path, sizeof self->path, "%s", info.dli_fname);
+    char *slash = (strrchr)(self->path, '/');
 #endif
-    size_t dir = slash ? (size_t)(slash - path) + 1 : 0;
-    int n = snprintf(path + dir, sizeof path - dir, "%s%s%s", HG_PYSHIM_IDENTIFIER, HG_REAL_SUFFIX, HG_LIB_SUFFIX);
-    if (n < 0 || (size_t)n >= sizeof path - dir) {
+    self->dir = slash ? (size_t)(slash - self->path) + 1 : 0;
+    const char *base = self->path + self->dir;
+    size_t len = strlen(base), suffix = strlen(HG_LIB_SUFFIX);
+    if (len <= suffix || strcmp(base + len - suffix, HG_LIB_SUFFIX) != 0 || len - suffix >= sizeof self->identifier) {
+        snprintf(why, size, "this binary is named %.900s, not <modelIdentifier>%s", base, HG_LIB_SUFFIX);
+        return 0;
+    }
+    memcpy(self->identifier, base, len - suffix);
+    self->identifier[len - suffix] = '\0';
+    return 1;
+}
+
+/* Load pythonfmu's binary (beside this one) and its functions: 1, or 0 and why not (into why). */
+static int load_real(const hg_self *self, char *why, size_t size) {
+    if (real_loaded) return 1;
+    char path[HG_PATH];
+    int n = snprintf(path, sizeof path, "%.*s%s%s%s", (int)self->dir, self->path, self->identifier, HG_REAL_SUFFIX,
+                     HG_LIB_SUFFIX);
+    if (n < 0 || (size_t)n >= sizeof path) {
         snprintf(why, size, "the path of pythonfmu's binary is too long");
         return 0;
     }
 #if defined(_WIN32)
     HMODULE lib = LoadLibraryExA(path, NULL, LOAD_WITH_ALTERED_SEARCH_PATH);
     if (!lib) {
-        snprintf(why, size, "cannot load pythonfmu's binary %s (Windows error %lu)", path,
+        snprintf(why, size, "cannot load pythonfmu's binary %.900s (Windows error %lu)", path,
                  (unsigned long)GetLastError());
         return 0;
     }
@@ -121,7 +162,7 @@ static int load_real(char *why, size_t size) {
     void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!lib) {
         const char *err = dlerror();
-        snprintf(why, size, "cannot load pythonfmu's binary %s: %s", path, err ? err : "dlopen failed");
+        snprintf(why, size, "cannot load pythonfmu's binary %.900s: %.900s", path, err ? err : "dlopen failed");
         return 0;
     }
 #define HG_SYMBOL(name) dlsym(lib, name)
@@ -129,25 +170,25 @@ static int load_real(char *why, size_t size) {
     hg_real_api api;
     /* Each symbol is copied bytewise into its typed pointer: ISO C has no conversion between
      * the object pointer dlsym returns (or the FARPROC of GetProcAddress) and a function pointer. */
-#define HG_LOAD(name)                                                                        \
-    {                                                                                        \
-        const char *hg_name_ = "fmi2" #name;                                                 \
-        const char *hg_missing_ = NULL;                                                      \
-        HG_LOAD_ONE(name)                                                                    \
-        if (hg_missing_) {                                                                   \
-            snprintf(why, size, "pythonfmu's binary %s does not export %s", path, hg_missing_); \
-            return 0;                                                                        \
-        }                                                                                    \
+#define HG_LOAD(name)                                                                           \
+    {                                                                                           \
+        const char *hg_name_ = "fmi2" #name;                                                    \
+        const char *hg_missing_ = NULL;                                                         \
+        HG_LOAD_ONE(name)                                                                       \
+        if (hg_missing_) {                                                                      \
+            snprintf(why, size, "pythonfmu's binary %.900s does not export %s", path, hg_missing_); \
+            return 0;                                                                           \
+        }                                                                                       \
     }
 #if defined(_WIN32)
-#define HG_LOAD_ONE(name)                                                                    \
-    FARPROC hg_p_ = HG_SYMBOL(hg_name_);                                                     \
-    if (!hg_p_) hg_missing_ = hg_name_;                                                      \
+#define HG_LOAD_ONE(name)                                                                       \
+    FARPROC hg_p_ = HG_SYMBOL(hg_name_);                                                        \
+    if (!hg_p_) hg_missing_ = hg_name_;                                                         \
     else memcpy(&api.name, &hg_p_, sizeof api.name);
 #else
-#define HG_LOAD_ONE(name)                                                                    \
-    void *hg_p_ = HG_SYMBOL(hg_name_);                                                       \
-    if (!hg_p_) hg_missing_ = hg_name_;                                                      \
+#define HG_LOAD_ONE(name)                                                                       \
+    void *hg_p_ = HG_SYMBOL(hg_name_);                                                          \
+    if (!hg_p_) hg_missing_ = hg_name_;                                                         \
     else memcpy(&api.name, &hg_p_, sizeof api.name);
 #endif
     HG_REAL_FUNCTIONS(HG_LOAD)
@@ -159,7 +200,190 @@ static int load_real(char *why, size_t size) {
     return 1;
 }
 
+/* ------------------------------------------------------- the resource location */
+
+static int hex_digit(char c) {
+    if (c >= '0' && c <= '9') return c - '0';
+    if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+    if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+    return -1;
+}
+
+/* The folder a file: URI names (RFC 8089: file:///p, file://localhost/p, file:/p; on Windows also
+ * file:///C:/p and file://host/share), decoded, without a trailing separator: 1, or 0 with why. */
+static int uri_to_path(const char *uri, char *out, size_t size, char *why, size_t wsize) {
+    if (!uri) {
+        snprintf(why, wsize, "the resource location is NULL; this FMU runs Python code from its resources folder, "
+                 "so the host must pass that folder's file: URI");
+        return 0;
+    }
+    if (!uri[0]) {
+        snprintf(why, wsize, "the resource location is empty; this FMU runs Python code from its resources "
+                 "folder, so the host must pass that folder's file: URI");
+        return 0;
+    }
+    static const char scheme[] = "file:";
+    for (size_t i = 0; i < sizeof scheme - 1; i++) {
+        char c = uri[i];
+        if (c >= 'A' && c <= 'Z') c = (char)(c - 'A' + 'a');
+        if (c != scheme[i]) {
+            snprintf(why, wsize, "the resource location %.512s is not a file: URI", uri);
+            return 0;
+        }
+    }
+    const char *p = uri + sizeof scheme - 1;
+    size_t j = 0;
+    if (p[0] == '/' && p[1] == '/') {          /* an authority: empty or localhost is this machine */
+        const char *host = p + 2;
+        const char *end = (strchr)(host, '/');
+        size_t hlen = end ? (size_t)(end - host) : strlen(host);
+        if (hlen == 0 || (hlen == 9 && !strncmp(host, "localhost", 9))) {
+            p = host + hlen;
+        } else {
+#if defined(_WIN32)
+            if (size < 3) return 0;
+            out[j++] = '/';                    /* a UNC path: //host/share/... */
+            out[j++] = '/';
+            p = host;
+#else
+            snprintf(why, wsize, "the resource location %.512s names the host %.*s; only local folders can be "
+                     "used", uri, (int)(hlen < 200 ? hlen : 200), host);
+            return 0;
+#endif
+        }
+    }
+    if (j == 0 && p[0] != '/') {
+        snprintf(why, wsize, "the resource location %.512s has no absolute path", uri);
+        return 0;
+    }
+    for (; *p; p++) {
+        char c = *p;
+        if (c == '?' || c == '#') break;
+        if (c == '%') {
+            int hi = hex_digit(p[1]), lo = hi < 0 ? -1 : hex_digit(p[2]);
+            if (hi < 0 || lo < 0 || (hi == 0 && lo == 0)) {
+                snprintf(why, wsize, "the resource location %.512s has a malformed %%-escape", uri);
+                return 0;
+            }
+            c = (char)(hi * 16 + lo);
+            p += 2;
+        }
+        if (j + 1 >= size) {
+            snprintf(why, wsize, "the resource location is longer than %lu characters", (unsigned long)size - 1);
+            return 0;
+        }
+        out[j++] = c;
+    }
+    out[j] = '\0';
+#if defined(_WIN32)
+    /* file:///C:/x gives /C:/x: the drive letter starts the path */
+    if (out[0] == '/' && out[1] && out[2] == ':') memmove(out, out + 1, strlen(out));
+    for (char *q = out; *q; q++)
+        if (*q == '\\') *q = '/';
+#endif
+    for (size_t len = strlen(out); len > 1 && out[len - 1] == '/'; len--) out[len - 1] = '\0';
+    return 1;
+}
+
+static int is_folder(const char *path) {
+#if defined(_WIN32)
+    DWORD a = GetFileAttributesA(path);
+    return a != INVALID_FILE_ATTRIBUTES && (a & FILE_ATTRIBUTE_DIRECTORY);
+#else
+    struct stat st;
+    return stat(path, &st) == 0 && S_ISDIR(st.st_mode);
+#endif
+}
+
+/* The value of attribute `name` of the root element <fmiModelDescription ...> in text: 1, or 0. */
+static int root_attribute(const char *text, const char *name, char *out, size_t size) {
+    const char *p = (strstr)(text, "<fmiModelDescription");
+    if (!p) return 0;
+    p += strlen("<fmiModelDescription");
+    size_t nlen = strlen(name);
+    for (;;) {
+        while (*p == ' ' || *p == '\t' || *p == '\r' || *p == '\n') p++;
+        if (!*p || *p == '>' || *p == '/') return 0;
+        const char *a = p;
+        while (*p && *p != '=' && *p != ' ' && *p != '\t' && *p != '\r' && *p != '\n' && *p != '>') p++;
+        size_t alen = (size_t)(p - a);
+        while (*p == ' ' || *p == '\t' || *p == '\r' || *p == '\n') p++;
+        if (*p != '=') return 0;
+        p++;
+        while (*p == ' ' || *p == '\t' || *p == '\r' || *p == '\n') p++;
+        char quote = *p;
+        if (quote != '"' && quote != '\'') return 0;
+        const char *v = ++p;
+        while (*p && *p != quote) p++;
+        if (!*p) return 0;
+        if (alen == nlen && !strncmp(a, name, nlen)) {
+            /* decode the five predefined entities; anything else after '&' is refused */
+            size_t j = 0;
+            for (const char *q = v; q < p; q++) {
+                char c = *q;
+                if (c == '&') {
+                    static const char *const ent[] = {"&amp;", "&lt;", "&gt;", "&quot;", "&apos;"};
+                    static const char chr[] = {'&', '<', '>', '"', '\''};
+                    size_t k = 0;
+                    while (k < 5 && strncmp(q, ent[k], strlen(ent[k])) != 0) k++;
+                    if (k == 5) return 0;
+                    c = chr[k];
+                    q += strlen(ent[k]) - 1;
+                }
+                if (j + 1 >= size) return 0;
+                out[j++] = c;
+            }
+            out[j] = '\0';
+            return 1;
+        }
+        p++;
+    }
+}
+
+/* The GUID in <resources>/../modelDescription.xml: 1, or 0 with why. */
+static int read_guid(const char *resources, char *guid, size_t size, char *why, size_t wsize) {
+    char path[HG_PATH];
+    const char *slash = (strrchr)(resources, '/');
+    size_t dir = slash ? (size_t)(slash - resources) + 1 : 0;
+    int n = snprintf(path, sizeof path, "%.*smodelDescription.xml", (int)dir, resources);
+    if (n < 0 || (size_t)n >= sizeof path) {
+        snprintf(why, wsize, "the path of modelDescription.xml is too long");
+        return 0;
+    }
+    FILE *fh = fopen(path, "rb");
+    if (!fh) {
+        snprintf(why, wsize, "cannot read %.900s, the modelDescription.xml beside the resource location %.900s "
+                 "(the location must be the resources folder of the unzipped FMU)", path, resources);
+        return 0;
+    }
+    char *text = (char *)malloc(HG_DESCRIPTION_HEAD + 1);
+    if (!text) {
+        fclose(fh);
+        snprintf(why, wsize, "out of memory");
+        return 0;
+    }
+    size_t got = fread(text, 1, HG_DESCRIPTION_HEAD, fh);
+    fclose(fh);
+    text[got] = '\0';
+    int ok = root_attribute(text, "guid", guid, size);
+    free(text);
+    if (!ok || !guid[0]) {
+        snprintf(why, wsize, "%.900s has no guid attribute this binary can read", path);
+        return 0;
+    }
+    return 1;
+}
+
 /* ------------------------------------------------------------------ the instance */
+
+/* What the shim knows of the instance, as hg_fmi2.c keeps it: the calling-sequence state,
+ * whether the parameters were refused, and the time t0 + k h. */
+typedef struct {
+    hg_phase phase;
+    int refused;
+    double t0, h;                      /* h = 0 until the first step that was done */
+    long k;
+} hg_seq;
 
 typedef struct {
     fmi2Component real;                /* pythonfmu's instance (NULL until instantiated) */
@@ -170,11 +394,12 @@ typedef struct {
     char **categories;                 /* the host's categories (none: all) */
     fmi2Status worst;                  /* the worst status logged during the current call */
     int dead;                          /* pythonfmu returned fmi2Fatal */
+    hg_seq seq;
+    char guid[HG_GUID_MAX];
+    unsigned long long guid_hash;
+    char identifier[HG_IDENT_MAX];
     char name[256];
 } hg_shim;
-
-static const char *const CATEGORY[] = {"logStatusOK", "logStatusWarning", "logStatusDiscard",
-                                       "logStatusError", "logStatusFatal", "logStatusPending"};
 
 static int category_on(const hg_shim *s, const char *category) {
     if (s->n_categories == 0) return 1;
@@ -187,18 +412,17 @@ static int category_on(const hg_shim *s, const char *category) {
 static void forward(hg_shim *s, const char *name, fmi2Status status, const char *category, const char *msg) {
     if (!s->host.logger) return;
     if (status < fmi2Discard && (!s->logging_on || !category_on(s, category))) return;
-    /* The message is a format string to the host's logger: escape every '%'. */
     char esc[2 * HG_MSG + 2];
-    size_t j = 0;
-    for (size_t i = 0; msg && msg[i] && j + 3 < sizeof esc; i++) {
-        if (msg[i] == '%') esc[j++] = '%';
-        esc[j++] = msg[i];
-    }
-    esc[j] = '\0';
-    int st = (int)status;
-    if (!category) category = CATEGORY[st >= 0 && st <= fmi2Pending ? st : fmi2Error];
+    hg_escape_percent(msg, esc, sizeof esc);
+    if (!category) category = hg_status_category((int)status);
     s->host.logger(s->host.componentEnvironment, name ? name : s->name, status, category, esc);
 }
+
+static void shim_log(hg_shim *s, fmi2Status status, const char *fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 3, 4)))
+#endif
+    ;
 
 static void shim_log(hg_shim *s, fmi2Status status, const char *fmt, ...) {
     char msg[HG_MSG];
@@ -254,11 +478,32 @@ static fmi2Status finish(hg_shim *s, fmi2Status status, fmi2Status refused) {
     return status;
 }
 
-#define CALL(fn, args) CALL_AS(fn, args, fmi2Error)
-#define CALL_AS(fn, args, refused)                                                                       \
-    hg_shim *s = begin(c, "fmi2" #fn);                                                                   \
-    if (!s) return fmi2Error;                                                                            \
-    return finish(s, REAL.fn args, refused)
+/* 1 if the call may go on in the current state; else 0 after logging why. */
+static int sequence_ok(hg_shim *s, const char *fn, int phases) {
+    char msg[HG_MSG];
+    if (hg_sequence_ok(s->seq.phase, phases, fn, msg, sizeof msg)) return 1;
+    shim_log(s, fmi2Error, "%s", msg);
+    return 0;
+}
+
+#define BEGIN(fn)                                                                              \
+    hg_shim *s = begin(c, fn);                                                                 \
+    if (!s) return fmi2Error
+
+#define NOT_NULL(ptr, fn, what)                                                                \
+    if (!(ptr)) {                                                                              \
+        shim_log(s, fmi2Error, "%s refused: %s is NULL", fn, what);                            \
+        return fmi2Error;                                                                      \
+    }
+
+#define ARRAY(ptr, count, fn, what)                                                            \
+    if ((count) > 0 && !(ptr)) {                                                               \
+        shim_log(s, fmi2Error, "%s refused: %s is NULL", fn, what);                            \
+        return fmi2Error;                                                                      \
+    }
+
+#define SEQUENCE(fn, phases)                                                                   \
+    if (!sequence_ok(s, fn, phases)) return fmi2Error
 
 /* ------------------------------------------------------------ common functions */
 
@@ -267,12 +512,8 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[]) {
-    hg_shim *s = begin(c, "fmi2SetDebugLogging");
-    if (!s) return fmi2Error;
-    if (nCategories > 0 && !categories) {
-        shim_log(s, fmi2Error, "fmi2SetDebugLogging refused: categories is NULL");
-        return fmi2Error;
-    }
+    BEGIN("fmi2SetDebugLogging");
+    ARRAY(categories, nCategories, "fmi2SetDebugLogging", "categories");
     char **copy = nCategories ? (char **)calloc(nCategories, sizeof *copy) : NULL;
     if (nCategories && !copy) {
         shim_log(s, fmi2Error, "fmi2SetDebugLogging: out of memory");
@@ -296,47 +537,72 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
     return fmi2OK;   /* pythonfmu's own logging stays on, with no categories */
 }
 
+static const hg_seq SEQ_START = {HG_INSTANTIATED, 0, 0.0, 0.0, 0};
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     if (!functions || !functions->logger) return NULL; /* nobody to tell */
-    hg_shim probe;
-    memset(&probe, 0, sizeof probe);
-    probe.host = *functions;
-    snprintf(probe.name, sizeof probe.name, "%s", instanceName ? instanceName : "?");
-    if (!instanceName || !instanceName[0]) {
-        shim_log(&probe, fmi2Error, "fmi2Instantiate refused: the instance name is empty");
-        return NULL;
-    }
-    if (fmuType != fmi2CoSimulation) {
-        shim_log(&probe, fmi2Error, "fmi2Instantiate refused: %s is a co-simulation FMU (fmuType must be "
-                 "fmi2CoSimulation)", HG_PYSHIM_IDENTIFIER);
-        return NULL;
-    }
-    if (!fmuGUID || strcmp(fmuGUID, HG_PYSHIM_GUID) != 0) {
-        shim_log(&probe, fmi2Error, "fmi2Instantiate refused: GUID %s is not this FMU's (%s); use the "
-                 "modelDescription.xml that came with this binary", fmuGUID ? fmuGUID : "(NULL)", HG_PYSHIM_GUID);
-        return NULL;
-    }
-    char why[HG_PATH + 256];
-    if (!load_real(why, sizeof why)) {
-        shim_log(&probe, fmi2Error, "fmi2Instantiate refused: %s", why);
-        return NULL;
-    }
     hg_shim *s = (hg_shim *)calloc(1, sizeof *s);
+    char why[HG_PATH + 512];
     if (!s) {
+        hg_shim probe;
+        memset(&probe, 0, sizeof probe);
+        probe.host = *functions;
+        snprintf(probe.name, sizeof probe.name, "%s", instanceName ? instanceName : "?");
         shim_log(&probe, fmi2Error, "fmi2Instantiate: out of memory");
         return NULL;
     }
-    *s = probe;
+    s->host = *functions;
     s->logging_on = loggingOn != fmi2False;
+    s->seq = SEQ_START;
+    snprintf(s->name, sizeof s->name, "%s", instanceName ? instanceName : "?");
+    hg_self self;
+    char resources[HG_PATH];
+    if (!find_self(&self, why, sizeof why)) goto refused;
+    snprintf(s->identifier, sizeof s->identifier, "%s", self.identifier);
+    /* the checks that need neither the resources nor pythonfmu come first, as in hg_fmi2.c */
+    if (!instanceName || !instanceName[0] || fmuType != fmi2CoSimulation) {
+        hg_instantiate_refusal(instanceName, fmuType, fmuGUID, "", s->identifier, why, sizeof why);
+        shim_log(s, fmi2Error, "%s", why);
+        free(s);
+        return NULL;
+    }
+    if (!uri_to_path(fmuResourceLocation, resources, sizeof resources, why, sizeof why)) goto refused;
+    if (!is_folder(resources)) {
+        snprintf(why, sizeof why, "the resource location %.900s names no folder (%.900s does not exist or is not "
+                 "a folder); pass the file: URI of the unzipped FMU's resources folder", fmuResourceLocation,
+                 resources);
+        goto refused;
+    }
+    if ((strstr)(resources, "%20")) {
+        snprintf(why, sizeof why, "the resources folder %.900s has \"%%20\" in its path, which pythonfmu reads as a "
+                 "space; unzip the FMU elsewhere", resources);
+        goto refused;
+    }
+    if (!read_guid(resources, s->guid, sizeof s->guid, why, sizeof why)) goto refused;
+    s->guid_hash = hg_fnv1a(HG_FNV_START, s->guid, strlen(s->guid));
+    if (hg_instantiate_refusal(instanceName, fmuType, fmuGUID, s->guid, s->identifier, why, sizeof why)) {
+        shim_log(s, fmi2Error, "%s", why);
+        free(s);
+        return NULL;
+    }
+    if (!load_real(&self, why, sizeof why)) goto refused;
+    /* pythonfmu takes the location apart itself (it drops "file://", or "file:///" on Windows, and
+     * decodes only %20): it gets the decoded folder in the one form it reads right. */
+    char uri[HG_PATH + 16];
+#if defined(_WIN32)
+    snprintf(uri, sizeof uri, "file:///%s", resources);
+#else
+    snprintf(uri, sizeof uri, "file://%s", resources);
+#endif
     s->mine = *functions;
     s->mine.logger = shim_logger;
     s->mine.componentEnvironment = s;
-    s->real = REAL.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &s->mine, visible, fmi2True);
+    s->real = REAL.Instantiate(instanceName, fmuType, fmuGUID, uri, &s->mine, visible, fmi2True);
     if (!s->real) {
-        if (s->worst < fmi2Error)
-            shim_log(s, fmi2Error, "fmi2Instantiate: pythonfmu could not instantiate %s", HG_PYSHIM_IDENTIFIER);
+        if (s->worst < fmi2Error) shim_log(s, fmi2Error, "fmi2Instantiate: pythonfmu could not instantiate %s",
+                                           s->identifier);
         free(s);
         return NULL;
     }
@@ -345,7 +611,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         free(s);
         return NULL;
     }
+    s->worst = fmi2OK;
     return s;
+refused:
+    shim_log(s, fmi2Error, "fmi2Instantiate refused: %s", why);
+    free(s);
+    return NULL;
 }
 
 void fmi2FreeInstance(fmi2Component c) {
@@ -359,93 +630,453 @@ void fmi2FreeInstance(fmi2Component c) {
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    CALL(SetupExperiment, (s->real, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime));
+    BEGIN("fmi2SetupExperiment");
+    SEQUENCE("fmi2SetupExperiment", HG_SEQ_SETUP_EXPERIMENT);
+    char b1[40], b2[40];
+    if (!isfinite(startTime)) {
+        shim_log(s, fmi2Error, "fmi2SetupExperiment refused: start time %s is not finite",
+                 hg_repr_double(startTime, b1, sizeof b1));
+        return fmi2Error;
+    }
+    if (stopTimeDefined && !(stopTime >= startTime)) {
+        shim_log(s, fmi2Error, "fmi2SetupExperiment refused: stop time %s is before the start time %s",
+                 hg_repr_double(stopTime, b1, sizeof b1), hg_repr_double(startTime, b2, sizeof b2));
+        return fmi2Error;
+    }
+    fmi2Status st = finish(s, REAL.SetupExperiment(s->real, toleranceDefined, tolerance, startTime, stopTimeDefined,
+                                                   stopTime), fmi2Error);
+    if (st <= fmi2Warning) s->seq.t0 = startTime;
+    return st;
 }
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c) { CALL(EnterInitializationMode, (s->real)); }
-fmi2Status fmi2ExitInitializationMode(fmi2Component c) { CALL(ExitInitializationMode, (s->real)); }
-fmi2Status fmi2Terminate(fmi2Component c) { CALL(Terminate, (s->real)); }
-fmi2Status fmi2Reset(fmi2Component c) { CALL(Reset, (s->real)); }
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    BEGIN("fmi2EnterInitializationMode");
+    SEQUENCE("fmi2EnterInitializationMode", HG_SEQ_ENTER_INITIALIZATION);
+    fmi2Status st = finish(s, REAL.EnterInitializationMode(s->real), fmi2Error);
+    if (!s->dead) s->seq.phase = HG_INITIALIZATION;
+    return st;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    BEGIN("fmi2ExitInitializationMode");
+    SEQUENCE("fmi2ExitInitializationMode", HG_SEQ_EXIT_INITIALIZATION);
+    fmi2Status st = finish(s, REAL.ExitInitializationMode(s->real), fmi2Error);
+    if (!s->dead) {
+        s->seq.phase = HG_STEPPING;    /* as in hg_fmi2.c: refused parameters leave it stepping, refusing steps */
+        s->seq.refused = st >= fmi2Error;
+    }
+    return st;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) {
+    BEGIN("fmi2Terminate");
+    SEQUENCE("fmi2Terminate", HG_SEQ_TERMINATE);
+    fmi2Status st = finish(s, REAL.Terminate(s->real), fmi2Error);
+    if (!s->dead) s->seq.phase = HG_TERMINATED;
+    return st;
+}
+
+fmi2Status fmi2Reset(fmi2Component c) {
+    BEGIN("fmi2Reset");
+    fmi2Status st = finish(s, REAL.Reset(s->real), fmi2Error);   /* pythonfmu makes a new slave */
+    if (!s->dead) s->seq = SEQ_START;
+    return st;
+}
 
 /* ------------------------------------------------------------ value transfer */
 
+#define VALUES(FN, REALFN, PHASES, EXTRA)                                                     \
+    BEGIN(FN);                                                                                \
+    ARRAY(vr, nvr, FN, "the value reference array");                                          \
+    ARRAY(value, nvr, FN, "the value array");                                                 \
+    SEQUENCE(FN, PHASES);                                                                     \
+    EXTRA;                                                                                    \
+    return finish(s, REAL.REALFN(s->real, vr, nvr, value), fmi2Error)
+
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    CALL(GetReal, (s->real, vr, nvr, value));
+    VALUES("fmi2GetReal", GetReal, HG_SEQ_GET_VALUES, (void)0);
 }
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
-    CALL(GetInteger, (s->real, vr, nvr, value));
+    VALUES("fmi2GetInteger", GetInteger, HG_SEQ_GET_VALUES, (void)0);
 }
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
-    CALL(GetBoolean, (s->real, vr, nvr, value));
+    VALUES("fmi2GetBoolean", GetBoolean, HG_SEQ_GET_VALUES, (void)0);
 }
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
-    CALL(GetString, (s->real, vr, nvr, value));
+    VALUES("fmi2GetString", GetString, HG_SEQ_GET_VALUES, (void)0);
 }
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    CALL(SetReal, (s->real, vr, nvr, value));
+    VALUES("fmi2SetReal", SetReal, HG_SEQ_SET_VALUES, (void)0);
 }
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
-    CALL(SetInteger, (s->real, vr, nvr, value));
+    VALUES("fmi2SetInteger", SetInteger, HG_SEQ_SET_VALUES, (void)0);
 }
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
-    CALL(SetBoolean, (s->real, vr, nvr, value));
+    VALUES("fmi2SetBoolean", SetBoolean, HG_SEQ_SET_VALUES, (void)0);
 }
+
+/* A NULL string in the array is refused before pythonfmu reads it, as hg_fmi2.c refuses it. */
+#define NO_NULL_STRING                                                                        \
+    for (size_t i = 0; i < nvr; i++)                                                          \
+        if (!value[i]) {                                                                      \
+            shim_log(s, fmi2Error, "fmi2SetString refused: the value for reference %u is NULL", vr[i]); \
+            return fmi2Error;                                                                 \
+        }
+
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    CALL(SetString, (s->real, vr, nvr, value));
+    VALUES("fmi2SetString", SetString, HG_SEQ_SET_VALUES, NO_NULL_STRING);
 }
 
 /* ------------------------------------------------------------------ stepping */
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    CALL_AS(DoStep, (s->real, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint),
-            fmi2Discard);
+    hg_shim *s = begin(c, "fmi2DoStep");
+    if (!s) return fmi2Error;
+    /* refused parameters: the slave refuses every step with their reason, as hg_fmi2.c does */
+    if (!s->seq.refused && !(HG_SEQ_DO_STEP & (1 << s->seq.phase))) {
+        shim_log(s, fmi2Error, "doStep refused: called in the %s state; call fmi2ExitInitializationMode first",
+                 hg_phase_name(s->seq.phase));
+        return fmi2Discard;
+    }
+    fmi2Status raw = REAL.DoStep(s->real, currentCommunicationPoint, communicationStepSize,
+                                 noSetFMUStatePriorToCurrentPoint);
+    fmi2Status st = finish(s, raw, fmi2Discard);
+    if (raw == fmi2OK && !s->dead) {   /* pythonfmu says OK exactly when the slave did the step */
+        if (s->seq.h == 0.0) s->seq.h = communicationStepSize;
+        s->seq.k++;
+    }
+    return st;
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) { CALL(CancelStep, (s->real)); }
+fmi2Status fmi2CancelStep(fmi2Component c) {
+    BEGIN("fmi2CancelStep");
+    shim_log(s, fmi2Error, "fmi2CancelStep refused: this FMU steps synchronously (canRunAsynchronuously is false)");
+    return fmi2Error;
+}
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status *value) {
-    CALL(GetStatus, (s->real, k, value));
+    BEGIN("fmi2GetStatus");
+    (void)k;
+    (void)value;
+    shim_log(s, fmi2Error, "fmi2GetStatus refused: no asynchronous step is pending (fmi2DoStep never returns "
+             "fmi2Pending)");
+    return fmi2Discard;
 }
+
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real *value) {
-    CALL(GetRealStatus, (s->real, k, value));
+    BEGIN("fmi2GetRealStatus");
+    if (k != fmi2LastSuccessfulTime || !value) {
+        shim_log(s, fmi2Error, "fmi2GetRealStatus refused: %s", value ? "only fmi2LastSuccessfulTime is available"
+                                                                      : "value is NULL");
+        return fmi2Discard;
+    }
+    *value = s->seq.t0 + (double)s->seq.k * s->seq.h;
+    return fmi2OK;
 }
+
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer *value) {
-    CALL(GetIntegerStatus, (s->real, k, value));
+    BEGIN("fmi2GetIntegerStatus");
+    (void)k;
+    (void)value;
+    shim_log(s, fmi2Error, "fmi2GetIntegerStatus refused: no integer status is defined");
+    return fmi2Discard;
 }
+
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean *value) {
-    CALL(GetBooleanStatus, (s->real, k, value));
+    BEGIN("fmi2GetBooleanStatus");
+    if (k != fmi2Terminated || !value) {
+        shim_log(s, fmi2Error, "fmi2GetBooleanStatus refused: %s", value ? "only fmi2Terminated is available"
+                                                                         : "value is NULL");
+        return fmi2Discard;
+    }
+    *value = fmi2False;   /* the FMU never asks to end the simulation */
+    return fmi2OK;
 }
+
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *value) {
-    CALL(GetStringStatus, (s->real, k, value));
+    BEGIN("fmi2GetStringStatus");
+    (void)k;
+    (void)value;
+    shim_log(s, fmi2Error, "fmi2GetStringStatus refused: no asynchronous step is pending");
+    return fmi2Discard;
 }
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[]) {
-    CALL(SetRealInputDerivatives, (s->real, vr, nvr, order, value));
+    BEGIN("fmi2SetRealInputDerivatives");
+    (void)vr;
+    (void)nvr;
+    (void)order;
+    (void)value;
+    shim_log(s, fmi2Error, "fmi2SetRealInputDerivatives refused: this FMU does not interpolate inputs "
+             "(canInterpolateInputs is false)");
+    return fmi2Error;
 }
+
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                         const fmi2Integer order[], fmi2Real value[]) {
-    CALL(GetRealOutputDerivatives, (s->real, vr, nvr, order, value));
+    BEGIN("fmi2GetRealOutputDerivatives");
+    (void)vr;
+    (void)nvr;
+    (void)order;
+    (void)value;
+    shim_log(s, fmi2Error, "fmi2GetRealOutputDerivatives refused: maxOutputDerivativeOrder is 0");
+    return fmi2Error;
 }
+
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
-    CALL(GetDirectionalDerivative, (s->real, vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown, dvUnknown));
+    BEGIN("fmi2GetDirectionalDerivative");
+    (void)vUnknown_ref;
+    (void)nUnknown;
+    (void)vKnown_ref;
+    (void)nKnown;
+    (void)dvKnown;
+    (void)dvUnknown;
+    shim_log(s, fmi2Error, "fmi2GetDirectionalDerivative refused: providesDirectionalDerivative is false");
+    return fmi2Error;
 }
 
 /* ----------------------------------------------------------------- FMU state */
 
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) { CALL(GetFMUstate, (s->real, FMUstate)); }
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) { CALL(SetFMUstate, (s->real, FMUstate)); }
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) { CALL(FreeFMUstate, (s->real, FMUstate)); }
+#define STATE_MAGIC 0x48475053u        /* "HGPS": an FMU state of the shim, alive */
+#define STATE_FREED 0x46524545u        /* "FREE": what a freed one is overwritten with */
+#define SERIAL_MAGIC 0x48475053u
+#define SERIAL_VERSION 1u
+/* The serialized header, little-endian: magic u32, version u32, GUID hash u64, phase u32,
+ * refused u32, t0 f64, h f64, k i64, payload length u64, checksum u64 (FNV-1a over the
+ * header with the checksum zero, then the payload). */
+#define HEADER_SIZE 64
+#define CHECKSUM_AT 56
+
+typedef struct {
+    uint32_t magic;
+    unsigned long long guid_hash;      /* of the FMU that made it */
+    hg_seq seq;                        /* the shim's record at fmi2GetFMUstate */
+    fmi2FMUstate real;                 /* pythonfmu's state */
+} hg_state;
+
+static void put_u32(unsigned char *p, uint32_t v) {
+    for (int i = 0; i < 4; i++) p[i] = (unsigned char)(v >> (8 * i));
+}
+static void put_u64(unsigned char *p, uint64_t v) {
+    for (int i = 0; i < 8; i++) p[i] = (unsigned char)(v >> (8 * i));
+}
+static uint32_t get_u32(const unsigned char *p) {
+    uint32_t v = 0;
+    for (int i = 0; i < 4; i++) v |= (uint32_t)p[i] << (8 * i);
+    return v;
+}
+static uint64_t get_u64(const unsigned char *p) {
+    uint64_t v = 0;
+    for (int i = 0; i < 8; i++) v |= (uint64_t)p[i] << (8 * i);
+    return v;
+}
+static uint64_t bits_of(double d) {
+    uint64_t v;
+    memcpy(&v, &d, sizeof v);
+    return v;
+}
+static double double_of(uint64_t v) {
+    double d;
+    memcpy(&d, &v, sizeof d);
+    return d;
+}
+
+static unsigned long long checksum(const unsigned char *header, const unsigned char *payload, size_t n) {
+    unsigned char h[HEADER_SIZE];
+    memcpy(h, header, HEADER_SIZE);
+    memset(h + CHECKSUM_AT, 0, 8);
+    return hg_fnv1a(hg_fnv1a(HG_FNV_START, h, HEADER_SIZE), payload, n);
+}
+
+/* The shim's state behind an fmi2FMUstate of this FMU, or NULL after logging why not. */
+static hg_state *own_state(hg_shim *s, const char *fn, fmi2FMUstate state) {
+    hg_state *st = (hg_state *)state;
+    if (st->magic != STATE_MAGIC) {
+        shim_log(s, fmi2Error, "%s refused: the bytes are not an hgadapt FMU state of this format", fn);
+        return NULL;
+    }
+    if (st->guid_hash != s->guid_hash) {
+        shim_log(s, fmi2Error, "%s refused: the state belongs to another FMU (GUID differs from %s)", fn, s->guid);
+        return NULL;
+    }
+    return st;
+}
+
+static int seq_valid(const hg_seq *q) {
+    return (unsigned)q->phase <= HG_TERMINATED && (q->refused == 0 || q->refused == 1) && isfinite(q->t0) &&
+           isfinite(q->h) && q->h >= 0.0 && q->k >= 0 && (q->h > 0.0 || q->k == 0);
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    BEGIN("fmi2GetFMUstate");
+    NOT_NULL(FMUstate, "fmi2GetFMUstate", "the state pointer");
+    SEQUENCE("fmi2GetFMUstate", HG_SEQ_GET_FMU_STATE);
+    hg_state *st = NULL;
+    if (*FMUstate && !(st = own_state(s, "fmi2GetFMUstate", *FMUstate))) return fmi2Error;
+    fmi2FMUstate real = NULL;
+    fmi2Status status = finish(s, REAL.GetFMUstate(s->real, &real), fmi2Error);
+    if (status >= fmi2Error) {
+        if (real && !s->dead) REAL.FreeFMUstate(s->real, &real);
+        return status;
+    }
+    if (!st) {
+        st = (hg_state *)calloc(1, sizeof *st);
+        if (!st) {
+            REAL.FreeFMUstate(s->real, &real);
+            shim_log(s, fmi2Error, "fmi2GetFMUstate: out of memory");
+            return fmi2Error;
+        }
+    } else if (st->real) {
+        REAL.FreeFMUstate(s->real, &st->real);   /* the state is overwritten: pythonfmu's old one goes */
+    }
+    st->magic = STATE_MAGIC;
+    st->guid_hash = s->guid_hash;
+    st->seq = s->seq;
+    st->real = real;
+    *FMUstate = st;
+    return status;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
+    BEGIN("fmi2SetFMUstate");
+    NOT_NULL(FMUstate, "fmi2SetFMUstate", "the state");
+    SEQUENCE("fmi2SetFMUstate", HG_SEQ_SET_FMU_STATE);
+    hg_state *st = own_state(s, "fmi2SetFMUstate", FMUstate);
+    if (!st) return fmi2Error;
+    fmi2Status status = finish(s, REAL.SetFMUstate(s->real, st->real), fmi2Error);
+    if (status <= fmi2Warning) s->seq = st->seq;
+    return status;
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
+    BEGIN("fmi2FreeFMUstate");
+    if (!FMUstate || !*FMUstate) return fmi2OK;   /* nothing to free, as in hg_fmi2.c */
+    hg_state *st = (hg_state *)*FMUstate;
+    if (st->magic != STATE_MAGIC) {
+        shim_log(s, fmi2Error, "fmi2FreeFMUstate refused: the state is not an hgadapt FMU state (freed already?)");
+        return fmi2Error;
+    }
+    if (st->real) REAL.FreeFMUstate(s->real, &st->real);   /* any pythonfmu instance frees any of its states */
+    st->magic = STATE_FREED;
+    free(st);
+    *FMUstate = NULL;
+    return fmi2OK;
+}
+
+/* The size of pythonfmu's serialization of st (0 after logging why it failed). */
+static size_t payload_size(hg_shim *s, hg_state *st, fmi2Status *status) {
+    size_t n = 0;
+    *status = finish(s, REAL.SerializedFMUstateSize(s->real, st->real, &n), fmi2Error);
+    return *status <= fmi2Warning ? n : 0;
+}
+
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
-    CALL(SerializedFMUstateSize, (s->real, FMUstate, size));
+    BEGIN("fmi2SerializedFMUstateSize");
+    NOT_NULL(FMUstate, "fmi2SerializedFMUstateSize", "the state");
+    NOT_NULL(size, "fmi2SerializedFMUstateSize", "the size pointer");
+    hg_state *st = own_state(s, "fmi2SerializedFMUstateSize", FMUstate);
+    if (!st) return fmi2Error;
+    fmi2Status status;
+    size_t n = payload_size(s, st, &status);
+    if (status <= fmi2Warning) *size = HEADER_SIZE + n;
+    return status;
 }
+
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
-    CALL(SerializeFMUstate, (s->real, FMUstate, serializedState, size));
+    BEGIN("fmi2SerializeFMUstate");
+    NOT_NULL(FMUstate, "fmi2SerializeFMUstate", "the state");
+    NOT_NULL(serializedState, "fmi2SerializeFMUstate", "the byte array");
+    hg_state *st = own_state(s, "fmi2SerializeFMUstate", FMUstate);
+    if (!st) return fmi2Error;
+    fmi2Status status;
+    size_t n = payload_size(s, st, &status);
+    if (status > fmi2Warning) return status;
+    if (size < HEADER_SIZE + n) {
+        shim_log(s, fmi2Error, "fmi2SerializeFMUstate refused: %lu bytes given, the state needs %lu",
+                 (unsigned long)size, (unsigned long)(HEADER_SIZE + n));
+        return fmi2Error;
+    }
+    unsigned char *out = (unsigned char *)serializedState;
+    fmi2Status status2 = finish(s, REAL.SerializeFMUstate(s->real, st->real, serializedState + HEADER_SIZE, n),
+                                fmi2Error);
+    if (status2 > fmi2Warning) return status2;
+    put_u32(out, SERIAL_MAGIC);
+    put_u32(out + 4, SERIAL_VERSION);
+    put_u64(out + 8, st->guid_hash);
+    put_u32(out + 16, (uint32_t)st->seq.phase);
+    put_u32(out + 20, (uint32_t)st->seq.refused);
+    put_u64(out + 24, bits_of(st->seq.t0));
+    put_u64(out + 32, bits_of(st->seq.h));
+    put_u64(out + 40, (uint64_t)(int64_t)st->seq.k);
+    put_u64(out + 48, (uint64_t)n);
+    put_u64(out + CHECKSUM_AT, checksum(out, out + HEADER_SIZE, n));
+    return status > status2 ? status : status2;
 }
+
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
-    CALL(DeSerializeFMUstate, (s->real, serializedState, size, FMUstate));
+    BEGIN("fmi2DeSerializeFMUstate");
+    NOT_NULL(serializedState, "fmi2DeSerializeFMUstate", "the byte array");
+    NOT_NULL(FMUstate, "fmi2DeSerializeFMUstate", "the state pointer");
+    const unsigned char *in = (const unsigned char *)serializedState;
+    const char *fn = "fmi2DeSerializeFMUstate";
+    if (size < HEADER_SIZE || get_u32(in) != SERIAL_MAGIC || get_u32(in + 4) != SERIAL_VERSION) {
+        shim_log(s, fmi2Error, "%s refused: the bytes are not an hgadapt FMU state of this format", fn);
+        return fmi2Error;
+    }
+    if (get_u64(in + 8) != s->guid_hash) {
+        shim_log(s, fmi2Error, "%s refused: the state belongs to another FMU (GUID differs from %s)", fn, s->guid);
+        return fmi2Error;
+    }
+    uint64_t n = get_u64(in + 48);
+    if (n != size - HEADER_SIZE) {
+        shim_log(s, fmi2Error, "%s refused: the state has %lu bytes, its header says %lu", fn, (unsigned long)size,
+                 (unsigned long)(HEADER_SIZE + n));
+        return fmi2Error;
+    }
+    if (get_u64(in + CHECKSUM_AT) != checksum(in, in + HEADER_SIZE, (size_t)n)) {
+        shim_log(s, fmi2Error, "%s refused: the state is damaged (its checksum does not match)", fn);
+        return fmi2Error;
+    }
+    hg_seq seq;
+    uint32_t phase = get_u32(in + 16), refused = get_u32(in + 20);
+    seq.phase = phase <= HG_TERMINATED ? (hg_phase)phase : HG_INSTANTIATED;
+    seq.refused = (int)(refused & 1u);
+    seq.t0 = double_of(get_u64(in + 24));
+    seq.h = double_of(get_u64(in + 32));
+    int64_t k = (int64_t)get_u64(in + 40);
+    seq.k = (long)k;
+    if (phase > HG_TERMINATED || refused > 1 || k < 0 || (int64_t)seq.k != k || !seq_valid(&seq)) {
+        shim_log(s, fmi2Error, "%s refused: the state is damaged", fn);
+        return fmi2Error;
+    }
+    hg_state *st = NULL;
+    if (*FMUstate && !(st = own_state(s, fn, *FMUstate))) return fmi2Error;
+    fmi2FMUstate real = NULL;
+    fmi2Status status = finish(s, REAL.DeSerializeFMUstate(s->real, serializedState + HEADER_SIZE, (size_t)n, &real),
+                               fmi2Error);
+    if (status > fmi2Warning) {
+        if (real && !s->dead) REAL.FreeFMUstate(s->real, &real);
+        return status;
+    }
+    if (!st) {
+        st = (hg_state *)calloc(1, sizeof *st);
+        if (!st) {
+            REAL.FreeFMUstate(s->real, &real);
+            shim_log(s, fmi2Error, "%s: out of memory", fn);
+            return fmi2Error;
+        }
+    } else if (st->real) {
+        REAL.FreeFMUstate(s->real, &st->real);
+    }
+    st->magic = STATE_MAGIC;
+    st->guid_hash = s->guid_hash;
+    st->seq = seq;
+    st->real = real;
+    *FMUstate = st;
+    return status;
 }
