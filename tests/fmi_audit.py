@@ -528,8 +528,28 @@ def case_refused_parameters(a, run):
     run.start(2)
 
 
+def case_strings(a, run):
+    """A String value longer than the FMUs hold is refused whole (the parameter keeps its value)."""
+    b, c = a.b, a.c
+    string = next((v for v in b.variables.values() if v.type == "String" and v.causality == "parameter"), None)
+    if string is None:
+        return
+    run.setup()
+    run.enter()
+    a.mark()
+    long = (c_char_p * 1)(b"x" * 64)
+    a.expect("SetString of 64 characters", b.fmi2SetString(c, vrs([string.valueReference]), 1, long), ERROR,
+             "SetString")
+    got = (c_char_p * 1)()
+    a.expect("GetString of it", b.fmi2GetString(c, vrs([string.valueReference]), 1, got), OK)
+    if got[0] != (string.start or "").encode():
+        a.problems.append(f"{string.name} became {got[0]!r} after a refused SetString")
+    run.exit()
+    run.step(2)
+
+
 CASES = [case_calling_sequence, case_after_terminate, case_null_pointers, case_buffer_sizes, case_foreign_bytes,
-         case_status_inquiries, case_setup_arguments, case_refused_parameters]
+         case_status_inquiries, case_setup_arguments, case_refused_parameters, case_strings]
 
 
 def run_case(case, binary, other=None):

@@ -731,3 +731,21 @@ def test_every_zig_installation_of_one_version_compiles_with_one_library_folder(
     assert (folder / "lib" / "std" / "std.zig").read_text() == "// std\n"
     monkeypatch.setenv("ZIG_LIB_DIR", str(installs[1]))     # the caller's choice is kept
     assert "ZIG_LIB_DIR" not in compiler.zig_environment()
+
+
+def test_a_string_that_is_not_utf8_is_refused_not_fatal(binaries):
+    """pythonfmu cannot decode such a string and answers fmi2Fatal (the instance is lost); the shim
+    refuses it with fmi2Error and the FMU goes on."""
+    import ctypes
+    b = binaries["python", "controller"]
+    c = b.instantiate(b"utf8")
+    run = fmi_audit.Run(b, c)
+    run.setup()
+    run.enter()
+    vr = fmi_audit.vrs([b.variables["observer_method"].valueReference])
+    assert b.fmi2SetString(c, vr, 1, (ctypes.c_char_p * 1)(b"zoh\xff")) == ERROR
+    assert b.messages[-1][1] == (f"fmi2SetString refused: the value for reference {vr[0]} is not UTF-8")
+    run.exit()
+    run.step(3)
+    assert run.outputs()[0] == OK
+    b.fmi2FreeInstance(c)

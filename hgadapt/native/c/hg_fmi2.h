@@ -27,7 +27,6 @@
 #include "hg_fmi2_rules.h"   /* hg_phase, the calling sequence, the instantiate checks (shared with hg_pyshim.c) */
 
 #define HG_MAX_VARS 160
-#define HG_MAX_STRING 64
 #define HG_MAX_STRINGS 4
 #define HG_MAX_ROLES 48
 #define HG_MSG 640

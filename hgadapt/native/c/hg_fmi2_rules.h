@@ -31,6 +31,9 @@ typedef enum { HG_INSTANTIATED, HG_INITIALIZATION, HG_STEPPING, HG_TERMINATED } 
 #define HG_IN_TERM (1 << HG_TERMINATED)
 #define HG_IN_ANY (HG_IN_INST | HG_IN_INIT | HG_IN_STEP | HG_IN_TERM)
 
+/* A String parameter or input holds at most HG_MAX_STRING - 1 bytes (longer values are refused). */
+#define HG_MAX_STRING 64
+
 /* The states in which each function may be called (the others are allowed in any state). */
 #define HG_SEQ_SETUP_EXPERIMENT HG_IN_INST
 #define HG_SEQ_ENTER_INITIALIZATION HG_IN_INST
@@ -80,6 +83,28 @@ static inline void hg_escape_percent(const char *in, char *out, size_t size) {
         out[j++] = in[i];
     }
     out[j] = '\0';
+}
+
+/* 1 if s is well-formed UTF-8 (FMI 2.0 strings are UTF-8): no overlong forms, surrogates or code
+ * points above U+10FFFF. */
+static inline int hg_utf8_ok(const char *s) {
+    const unsigned char *p = (const unsigned char *)s;
+    while (*p) {
+        unsigned c = *p++;
+        int more;
+        unsigned cp, min;
+        if (c < 0x80) continue;
+        if ((c & 0xE0) == 0xC0) more = 1, cp = c & 0x1F, min = 0x80;
+        else if ((c & 0xF0) == 0xE0) more = 2, cp = c & 0x0F, min = 0x800;
+        else if ((c & 0xF8) == 0xF0) more = 3, cp = c & 0x07, min = 0x10000;
+        else return 0;
+        for (int i = 0; i < more; i++, p++) {
+            if ((*p & 0xC0) != 0x80) return 0;
+            cp = (cp << 6) | (*p & 0x3Fu);
+        }
+        if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return 0;
+    }
+    return 1;
 }
 
 /* A double as Python's repr() writes it (shortest round trip; "1.0", "inf", "nan"). */

@@ -715,16 +715,33 @@ fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
     VALUES("fmi2SetBoolean", SetBoolean, HG_SEQ_SET_VALUES, (void)0);
 }
 
-/* A NULL string in the array is refused before pythonfmu reads it, as hg_fmi2.c refuses it. */
-#define NO_NULL_STRING                                                                        \
-    for (size_t i = 0; i < nvr; i++)                                                          \
-        if (!value[i]) {                                                                      \
-            shim_log(s, fmi2Error, "fmi2SetString refused: the value for reference %u is NULL", vr[i]); \
-            return fmi2Error;                                                                 \
+/* A string pythonfmu cannot take (NULL: it crashes; not UTF-8, as FMI 2.0 strings are: Python cannot
+ * decode it, pythonfmu answers fmi2Fatal and the instance is lost) or hg_fmi2.c refuses (longer than
+ * HG_MAX_STRING - 1 bytes) is refused before pythonfmu sees it. */
+static int strings_ok(hg_shim *s, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
+    for (size_t i = 0; i < nvr; i++) {
+        if (!value[i]) {
+            shim_log(s, fmi2Error, "fmi2SetString refused: the value for reference %u is NULL", vr[i]);
+            return 0;
         }
+        if (strlen(value[i]) >= HG_MAX_STRING) {
+            shim_log(s, fmi2Error, "fmi2SetString refused: the value for reference %u is longer than %d characters",
+                     vr[i], HG_MAX_STRING - 1);
+            return 0;
+        }
+        if (!hg_utf8_ok(value[i])) {
+            shim_log(s, fmi2Error, "fmi2SetString refused: the value for reference %u is not UTF-8", vr[i]);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+#define NO_BAD_STRING                                                                         \
+    if (!strings_ok(s, vr, nvr, value)) return fmi2Error
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    VALUES("fmi2SetString", SetString, HG_SEQ_SET_VALUES, NO_NULL_STRING);
+    VALUES("fmi2SetString", SetString, HG_SEQ_SET_VALUES, NO_BAD_STRING);
 }
 
 /* ------------------------------------------------------------------ stepping */
