@@ -463,6 +463,10 @@ def case_status_inquiries(a, run):
     b, c = a.b, a.c
     run.start(3)
     a.mark()
+    s = c_int(-1)
+    a.expect("GetBooleanStatus(Terminated)", b.fmi2GetBooleanStatus(c, TERMINATED, byref(s)), OK)
+    if s.value != 0:
+        a.problems.append(f"GetBooleanStatus(Terminated) gave {s.value} after steps that were all done")
     t = c_double(-1.0)
     a.expect("GetRealStatus(LastSuccessfulTime)", b.fmi2GetRealStatus(c, LAST_SUCCESSFUL_TIME, byref(t)), OK)
     if t.value != 3 * b.h:
@@ -473,14 +477,10 @@ def case_status_inquiries(a, run):
         a.problems.append(f"LastSuccessfulTime after a refused step is {t.value!r}, not {3 * b.h!r}")
     a.expect("GetRealStatus(DoStepStatus)", b.fmi2GetRealStatus(c, DO_STEP_STATUS, byref(t)), DISCARD,
              "GetRealStatus")
-    s = c_int(-1)
     a.expect("GetStatus", b.fmi2GetStatus(c, DO_STEP_STATUS, byref(s)), DISCARD, "GetStatus")
     a.expect("GetIntegerStatus", b.fmi2GetIntegerStatus(c, DO_STEP_STATUS, byref(s)), DISCARD, "GetIntegerStatus")
     p = c_char_p()
     a.expect("GetStringStatus", b.fmi2GetStringStatus(c, PENDING_STATUS, byref(p)), DISCARD, "GetStringStatus")
-    a.expect("GetBooleanStatus(Terminated)", b.fmi2GetBooleanStatus(c, TERMINATED, byref(s)), OK)
-    if s.value != 0:
-        a.problems.append(f"GetBooleanStatus(Terminated) gave {s.value}")
     a.expect("GetBooleanStatus(DoStepStatus)", b.fmi2GetBooleanStatus(c, DO_STEP_STATUS, byref(s)), DISCARD,
              "GetBooleanStatus")
     a.expect("CancelStep", b.fmi2CancelStep(c), ERROR, "CancelStep")

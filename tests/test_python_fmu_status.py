@@ -33,7 +33,8 @@ from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.fmu.build import build_target
 from hgadapt.native.build import check_exports, fmi_headers_dir
 from hgadapt.native.compiler import FLAGS
-from hgadapt.native.pyshim import REAL_SUFFIX, SHIM_SOURCE, compile_shim, shim_cache_dir, shim_fmu, unshimmed_copy
+from hgadapt.native.pyshim import (GUID_FILE, REAL_SUFFIX, SHIM_SOURCE, compile_shim, shim_cache_dir, shim_fmu,
+                                   unshimmed_copy)
 from hgadapt.sampled import SampledController
 
 import fmi_audit
@@ -148,13 +149,16 @@ def test_the_build_puts_the_shim_in_front_of_pythonfmus_binary_and_validates(fmu
 
 
 def test_the_model_description_and_pythonfmus_binary_are_unchanged(fmus, tmp_path):
-    """The rewrite keeps every entry but the binaries byte for byte; pythonfmu's binary moves, unchanged."""
+    """The rewrite keeps every entry but the binaries byte for byte and adds the GUID file; pythonfmu's
+    binary moves, unchanged."""
     import pythonfmu
     rec = fmus["controller"]
     raw = unshimmed_copy(rec["path"], tmp_path / "raw.fmu")
     with zipfile.ZipFile(rec["path"]) as a, zipfile.ZipFile(raw) as b:
         shimmed = {n: a.read(n) for n in a.namelist() if REAL_SUFFIX not in n and not n.startswith("binaries/")}
         plain = {n: b.read(n) for n in b.namelist() if not n.startswith("binaries/")}
+        guid = ET.fromstring(plain["modelDescription.xml"]).get("guid")
+        assert shimmed.pop(GUID_FILE) == (guid + "\n").encode()
         assert shimmed == plain
         real = a.read(f"binaries/linux64/{rec['model_identifier']}{REAL_SUFFIX}.so")
     shipped = os.path.join(os.path.dirname(pythonfmu.__file__), "resources", "binaries", "linux64",
@@ -571,7 +575,8 @@ def test_a_null_empty_or_missing_resource_location_is_refused_with_the_reason(bi
              (b"http://example.com/x/resources", "the resource location http://example.com/x/resources is not a "
                                                  "file: URI"),
              ((tmp_path / "nowhere").as_uri().encode(), "names no folder"),
-             (empty.as_uri().encode(), "the location must be the resources folder of the unzipped FMU"),
+             (empty.as_uri().encode(), "hgadapt_shim_guid.txt: the resource location " + str(empty) +
+              " is not the resources folder of this FMU"),
              (b"file://otherhost/x/resources", "names the host otherhost; only local folders can be used"),
              (b"file:///tmp/%zz", "has a malformed %-escape"),
              (b"file:relative/resources", "has no absolute path")]
@@ -603,23 +608,34 @@ def test_every_form_of_a_local_file_uri_is_read(binaries, folders, tmp_path):
         b.fmi2FreeInstance(c)
 
 
-def test_the_guid_is_read_from_the_fmus_model_description_when_it_runs(folders, tmp_path):
-    """One shim binary for every FMU: the GUID it checks is the one in the FMU it sits in."""
+def test_the_guid_is_read_from_the_fmus_resources_when_it_runs(folders, tmp_path):
+    """One shim binary for every FMU: the GUID it checks is the one in the FMU it sits in, in
+    resources/ (a host may unzip only binaries/ and resources/, as fmpy's simulate_fmu does)."""
     import shutil
     copy = shutil.copytree(folders["python", "reference"], tmp_path / "edited")
-    md = copy / "modelDescription.xml"
-    old = ET.parse(md).getroot().get("guid")
-    md.write_text(md.read_text().replace(f'guid="{old}"', 'guid="{edited-0001}"'))
+    old = ET.parse(copy / "modelDescription.xml").getroot().get("guid")
+    assert (copy / GUID_FILE).read_text() == old + "\n"
     b = fmi_audit.Binary(copy)
-    assert b.guid == "{edited-0001}"
+    (copy / GUID_FILE).write_text("{edited-0001}\r\n")
+    (copy / "modelDescription.xml").unlink()
     c = b.instantiate(guid=old.encode())
     assert not c and b.messages[-1][1] == (f"fmi2Instantiate refused: GUID {old} is not this FMU's ({{edited-0001}}); "
                                            "use the modelDescription.xml that came with this binary")
-    c = b.instantiate()
+    c = b.instantiate(guid=b"{edited-0001}")
     assert c
     run = fmi_audit.Run(b, c)
     run.start(2)
     b.fmi2FreeInstance(c)
+    (copy / GUID_FILE).unlink()
+    c = b.instantiate(guid=b"{edited-0001}")
+    assert not c and "cannot read " + str(copy / GUID_FILE) in b.messages[-1][1]
+
+
+def test_plain_fmpy_simulate_fmu_runs_a_python_fmu(fmus):
+    """fmpy.simulate_fmu unzips only binaries/ and resources/; the shim finds all it needs there."""
+    from fmpy import simulate_fmu
+    res = simulate_fmu(fmus["reference"]["path"], stop_time=0.01)
+    assert len(res) > 10 and np.all(np.isfinite(res["yr"]))
 
 
 def test_the_shim_is_one_cached_binary_for_every_fmu_and_has_no_guid_in_it(fmus):
@@ -749,3 +765,69 @@ def test_a_string_that_is_not_utf8_is_refused_not_fatal(binaries):
     run.step(3)
     assert run.outputs()[0] == OK
     b.fmi2FreeInstance(c)
+
+
+def test_a_refused_step_asks_the_master_to_end_the_run_until_a_step_is_done(binaries):
+    """A refused fmi2DoStep (fmi2Discard) changed nothing, and the same call would be refused again:
+    fmi2Terminated is true until a step is done, after fmi2Reset or fmi2SetFMUstate false again
+    (the rule of the hardened hg_fmi2.c), so that fmpy ends the run instead of retrying for ever."""
+    import ctypes
+    b = binaries["python", "plant"]
+    c = b.instantiate(b"ends")
+    run = fmi_audit.Run(b, c)
+    run.start(2)
+
+    def terminated():
+        v = ctypes.c_int(-1)
+        assert b.fmi2GetBooleanStatus(c, fmi_audit.TERMINATED, ctypes.byref(v)) == OK
+        return v.value
+    assert terminated() == 0
+    st = ctypes.c_void_p()
+    assert b.fmi2GetFMUstate(c, ctypes.byref(st)) == OK
+    assert b.fmi2DoStep(c, 9 * b.h, b.h, 1) == DISCARD and terminated() == 1
+    assert b.fmi2DoStep(c, 9 * b.h, b.h, 1) == DISCARD and terminated() == 1
+    run.step(1)
+    assert terminated() == 0
+    assert b.fmi2DoStep(c, 0.0, 2 * b.h, 1) == DISCARD and terminated() == 1
+    assert b.fmi2SetFMUstate(c, st) == OK and terminated() == 0
+    assert b.fmi2DoStep(c, 0.0, b.h, 1) == DISCARD and terminated() == 1
+    assert b.fmi2Reset(c) == OK and terminated() == 0
+    assert b.fmi2FreeFMUstate(c, ctypes.byref(st)) == OK
+    b.fmi2FreeInstance(c)
+
+
+def test_an_instance_takes_back_only_the_states_it_made(binaries):
+    """As the hardened hg_fmi2.c: another instance's FMUstate pointer is refused (never read) by every
+    state call; serialized and deserialized, the state moves; a state the host does not free is freed
+    by fmi2FreeInstance (the ASan test's C host leaves one per run, with the leak checker on)."""
+    import ctypes
+    b = binaries["python", "controller"]
+    one, two = b.instantiate(b"one"), b.instantiate(b"two")
+    r1, r2 = fmi_audit.Run(b, one), fmi_audit.Run(b, two)
+    r1.start(3)
+    r2.start(1)
+    st = ctypes.c_void_p()
+    assert b.fmi2GetFMUstate(one, ctypes.byref(st)) == OK
+    said = ("the FMUstate was not made by this instance (by its fmi2GetFMUstate or fmi2DeSerializeFMUstate), "
+            "or was freed; to move a state between instances, serialize it and deserialize it in the other")
+    n = ctypes.c_size_t()
+    for name, call in [("fmi2SetFMUstate", lambda: b.fmi2SetFMUstate(two, st)),
+                       ("fmi2FreeFMUstate", lambda: b.fmi2FreeFMUstate(two, ctypes.byref(st))),
+                       ("fmi2SerializedFMUstateSize", lambda: b.fmi2SerializedFMUstateSize(two, st, ctypes.byref(n))),
+                       ("fmi2SerializeFMUstate", lambda: b.fmi2SerializeFMUstate(two, st, ctypes.create_string_buffer(9),
+                                                                                 9)),
+                       ("fmi2GetFMUstate", lambda: b.fmi2GetFMUstate(two, ctypes.byref(st)))]:
+        assert call() == ERROR and b.messages[-1][1] == f"{name} refused: {said}", name
+    audit = fmi_audit.Audit(b, one)
+    raw = audit.serialize(st)
+    moved = ctypes.c_void_p()
+    assert b.fmi2DeSerializeFMUstate(two, raw, len(raw), ctypes.byref(moved)) == OK
+    assert b.fmi2SetFMUstate(two, moved) == OK
+    r2.k = 3
+    r1.finish()
+    r2.finish()
+    assert r1.outputs() == r2.outputs()                      # two continues from one's state
+    assert b.fmi2FreeFMUstate(one, ctypes.byref(st)) == OK
+    assert b.fmi2FreeFMUstate(one, ctypes.byref(st)) == OK   # *st is NULL now: nothing to free
+    b.fmi2FreeInstance(one)
+    b.fmi2FreeInstance(two)                                  # frees `moved`, which the host left

@@ -9,8 +9,10 @@ it as ``<identifier>_pythonfmu.<ext>``; the shim answers as the native FMUs do (
 file).
 
 The shim is one binary for every FMU: it takes the model identifier from its own file
-name and the GUID from the FMU's ``modelDescription.xml`` at ``fmi2Instantiate``.  So it
-is compiled once per platform, compiler and shim source, and kept in
+name and, at ``fmi2Instantiate``, the GUID from ``resources/hgadapt_shim_guid.txt``, which
+:func:`shim_fmu` writes from ``modelDescription.xml`` (a host need not unzip that file
+beside the resources: fmpy's ``simulate_fmu`` does not).  So the shim is compiled once per
+platform, compiler and shim source, and kept in
 ``<cache>/pyshim/`` (:func:`hgadapt.native.compiler.cache_root`: ``$HGADAPT_CACHE_DIR``,
 ``$XDG_CACHE_HOME/hgadapt`` or ``~/.cache/hgadapt``); an entry is written whole, under a
 temporary name, and renamed into place, so builds running side by side never read half a
@@ -30,7 +32,8 @@ Per platform pythonfmu ships (linux64 and win64):
   does not refuse to build.
 
 The FMU is rewritten into a temporary file beside it and renamed into place;
-``modelDescription.xml`` and every other entry are copied unchanged.
+``modelDescription.xml`` and every other entry are copied unchanged (the GUID file is the
+one entry added).
 """
 
 from __future__ import annotations
@@ -50,11 +53,13 @@ from ..errors import HgadaptError
 from .compiler import FLAGS, PLATFORMS, _zig, cache_root, find_compiler, zig_version
 
 __all__ = ["shim_fmu", "compile_shim", "shim_cache_dir", "unshimmed_copy", "SHIM_SOURCE", "SHIM_HEADERS",
-           "REAL_SUFFIX"]
+           "REAL_SUFFIX", "GUID_FILE"]
 
 SHIM_SOURCE = Path(__file__).parent / "c" / "hg_pyshim.c"
 SHIM_HEADERS = [Path(__file__).parent / "c" / "hg_fmi2_rules.h"]
 REAL_SUFFIX = "_pythonfmu"          # pythonfmu's binary: <identifier>_pythonfmu.<ext>
+GUID_FILE = "resources/hgadapt_shim_guid.txt"   # the GUID, which the shim reads when it runs
+_GUID = re.compile(r"^[^\x00-\x1f]{1,255}$")
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,200}$")
 
 
@@ -157,7 +162,7 @@ def shim_fmu(path, compiler=None):
     """
     path = Path(path)
     with zipfile.ZipFile(path) as zf:
-        _, ident = _read_description(zf)     # the shim reads the GUID from the FMU when it runs
+        guid, ident = _read_description(zf)
         names = zf.namelist()
     present = {}
     for plat, (_, suffix) in PLATFORMS.items():
@@ -168,6 +173,8 @@ def shim_fmu(path, compiler=None):
         raise HgadaptError(f"{path} has no binaries/<platform>/{ident}.* to shim")
     if not _IDENT.match(ident):
         raise HgadaptError(f"the model identifier {ident!r} of {path} is not a C identifier")
+    if not _GUID.match(guid):
+        raise HgadaptError(f"the GUID {guid!r} of {path} is empty, too long or has control characters")
     if any(n.endswith(REAL_SUFFIX + PLATFORMS[p][1]) for p in present for n in names):
         raise HgadaptError(f"{path} is shimmed already")
     missing = None
@@ -199,7 +206,7 @@ def shim_fmu(path, compiler=None):
         with zipfile.ZipFile(path) as src, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as dst:
             for info in src.infolist():
                 plat = next((p for p, e in present.items() if e == info.filename), None)
-                if plat in dropped:
+                if plat in dropped or info.filename == GUID_FILE:
                     continue
                 data = src.read(info.filename)
                 if plat is None:
@@ -212,6 +219,7 @@ def shim_fmu(path, compiler=None):
                 shim = zipfile.ZipInfo(info.filename, info.date_time)
                 shim.compress_type, shim.external_attr = zipfile.ZIP_DEFLATED, info.external_attr
                 dst.writestr(shim, built[plat].read_bytes())
+            dst.writestr(GUID_FILE, guid + "\n")
         os.replace(partial, path)
     finally:
         if partial.exists():
@@ -230,7 +238,7 @@ def unshimmed_copy(path, dest):
         _, ident = _read_description(src)
         for info in src.infolist():
             name = info.filename
-            if any(name == f"binaries/{p}/{ident}{s}" for p, (_, s) in PLATFORMS.items()):
+            if name == GUID_FILE or any(name == f"binaries/{p}/{ident}{s}" for p, (_, s) in PLATFORMS.items()):
                 continue
             for p, (_, s) in PLATFORMS.items():
                 if name == f"binaries/{p}/{ident}{REAL_SUFFIX}{s}":

@@ -21,7 +21,8 @@
  *     -q           quiet: print only the last row of each run
  *     -t           print the time per step (set inputs + doStep + get outputs) to stderr
  *     -s           after every step, take the FMU's state, serialize it, read it back, set it and
- *                  free both states (the state would be the same: the run must not change)
+ *                  free both states (the state would be the same: the run must not change); after
+ *                  the last step of a run one more state is taken and left to fmi2FreeInstance
  *
  * Exit status: 0 when every call returned fmi2OK (or fmi2Warning), 1 on a
  * failed call, 2 on bad usage or a library that does not load.
@@ -206,6 +207,8 @@ int main(int argc, char **argv) {
                 free(bytes);
                 failed |= check(freeState(c, &s1), "fmi2FreeFMUstate");
                 failed |= check(freeState(c, &s2), "fmi2FreeFMUstate");
+                fmi2FMUstate left = NULL;
+                if (k + 1 == nsteps) failed |= check(getState(c, &left), "fmi2GetFMUstate (left unfreed)");
             }
             if (no) failed |= check(getReal(c, ovr, (size_t)no, out), "fmi2GetReal");
             if (quiet && k + 1 < nsteps) continue;

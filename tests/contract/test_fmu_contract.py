@@ -219,7 +219,8 @@ def test_rule6_garbage_state_bytes_decode_to_a_state_that_is_refused(prepared, t
 
 
 def test_rule6_built_fmu_survives_garbage_state_bytes_and_a_foreign_state(built):
-    """Through fmpy: garbage bytes were fmi2Fatal; now the FMU refuses them (fmi2Error), logs why and runs on unchanged."""
+    """Through fmpy: garbage bytes were fmi2Fatal; now the FMU refuses them (fmi2Error, at fmi2DeSerializeFMUstate:
+    the status shim's header does not match), logs why and runs on unchanged."""
     from hgadapt.cosim.fmu import FMUInstance
     c = FMUInstance(built["example3"]["controller"]["path"], "c6")
     p = FMUInstance(built["example3"]["plant"]["path"], "p6")
@@ -239,17 +240,15 @@ def test_rule6_built_fmu_survives_garbage_state_bytes_and_a_foreign_state(built)
     good = c.fmu.getFMUstate()
     tail = run(20, 40)
     c.fmu.setFMUstate(good)
-    bad = c.fmu.deSerializeFMUstate(b"\x00\xffgarbage")          # fmi2Fatal before
-    with pytest.raises(FMICallException) as err:                 # fmi2Error, through the status shim
-        c.fmu.setFMUstate(bad)
+    with pytest.raises(FMICallException) as err:                 # fmi2Fatal before; fmi2Error, through the shim
+        c.fmu.deSerializeFMUstate(b"\x00\xffgarbage")
     assert err.value.status == ERROR
-    assert c.messages[-1] == (ERROR, "fmi2SetFMUstate refused: the serialized state could not be decoded "
-                                     "(UnicodeDecodeError: 'utf-8' codec can't decode byte 0xff in position 1: "
-                                     "invalid start byte); the FMU is unchanged")
+    assert c.messages[-1] == (ERROR, "fmi2DeSerializeFMUstate refused: the bytes are not an hgadapt FMU state "
+                                     "of this format")
     with pytest.raises(FMICallException) as err:
         c.fmu.setFMUstate(p.fmu.getFMUstate())                  # a plant's state: was half merged
     assert err.value.status == ERROR
-    assert "the state belongs to another FMU (kind 'plant'" in c.messages[-1][1]
+    assert "fmi2SetFMUstate refused: the FMUstate was not made by this instance" in c.messages[-1][1]
     assert run(20, 40) == tail                                  # unchanged by either
     c.free()
     p.free()

@@ -25,7 +25,28 @@ void hg_log(hg_instance *inst, fmi2Status status, const char *fmt, ...) {
     inst->cb.logger(inst->cb.componentEnvironment, inst->name, status, hg_status_category(status), esc);
 }
 
-const char *hg_repr(double v, char *buf, size_t size) { return hg_repr_double(v, buf, size); }
+const char *hg_repr(double v, char *buf, size_t size) {
+    if (!buf || size < 8) return "?";
+    if (isnan(v)) {
+        snprintf(buf, size, "nan");
+    } else if (isinf(v)) {
+        snprintf(buf, size, v > 0 ? "inf" : "-inf");
+    } else {
+        for (int prec = 1; prec <= 17; prec++) {
+            snprintf(buf, size, "%.*g", prec, v);
+            if (strtod(buf, NULL) == v) break;
+        }
+        /* Python writes 1e+16 as 1e+16 but 100.0 as 100.0 and 1e-05 as 1e-05. */
+        char *e = strchr(buf, 'e');
+        if (!e && !strchr(buf, '.')) {
+            size_t len = strlen(buf);
+            if (len + 2 < size) memcpy(buf + len, ".0", 3);
+        } else if (e && (e[1] == '+' || e[1] == '-') && e[2] == '0' && e[3] != '\0') {
+            /* C writes e-05 and Python e-05 too: nothing to do. */
+        }
+    }
+    return buf;
+}
 
 /* ----------------------------------------------------------------- values */
 

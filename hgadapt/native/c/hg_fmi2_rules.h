@@ -7,18 +7,16 @@
  * - the FMI 2.0 co-simulation calling sequence (section 4.2.4): the states an instance
  *   goes through, and the states in which each function may be called;
  * - the checks of fmi2Instantiate (instance name, fmuType, GUID);
- * - the escaping of a message for the host's logger, whose message is a format string,
- *   and a double written into a message as Python's repr() writes it.
+ * - the escaping of a message for the host's logger, whose message is a format string;
+ * - the longest String value, and what a String must be (UTF-8).
  *
  * Header only (static inline), C99, no allocation.
  */
 #ifndef HG_FMI2_RULES_H
 #define HG_FMI2_RULES_H
 
-#include <math.h>
 #include <stddef.h>
 #include <stdio.h>
-#include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
@@ -105,27 +103,6 @@ static inline int hg_utf8_ok(const char *s) {
         if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return 0;
     }
     return 1;
-}
-
-/* A double as Python's repr() writes it (shortest round trip; "1.0", "inf", "nan"). */
-static inline const char *hg_repr_double(double v, char *buf, size_t size) {
-    if (!buf || size < 8) return "?";
-    if (isnan(v)) {
-        snprintf(buf, size, "nan");
-    } else if (isinf(v)) {
-        snprintf(buf, size, v > 0 ? "inf" : "-inf");
-    } else {
-        for (int prec = 1; prec <= 17; prec++) {
-            snprintf(buf, size, "%.*g", prec, v);
-            if (strtod(buf, NULL) == v) break;
-        }
-        /* Python writes 100.0 as 100.0 (C as 100), and 1e-05 and 1e+16 as C does. */
-        if (!(strchr)(buf, 'e') && !(strchr)(buf, '.')) {
-            size_t len = strlen(buf);
-            if (len + 2 < size) memcpy(buf + len, ".0", 3);
-        }
-    }
-    return buf;
 }
 
 /* The category of a message of `status` (FMI 2.0 section 2.1.5, the categories hgadapt declares). */

@@ -10,9 +10,10 @@
  * <identifier>_pythonfmu.<ext>) and answers each call as hg_fmi2.c does:
  *
  * - one binary for every FMU: the model identifier is this file's own name
- *   (<identifier>.<ext>), the GUID the one in the FMU's modelDescription.xml, found
- *   through the resource location the host gives fmi2Instantiate (a file: URI of the
- *   FMU's resources folder; a NULL, empty, non-file or missing one is refused);
+ *   (<identifier>.<ext>), the GUID the one pyshim.py copied from modelDescription.xml into
+ *   resources/hgadapt_shim_guid.txt, found through the resource location the host gives
+ *   fmi2Instantiate (a file: URI of the FMU's resources folder; a NULL, empty, non-file or
+ *   missing one is refused);
  * - fmi2Instantiate refuses what hg_fmi2.c refuses (hg_fmi2_rules.h), then loads
  *   pythonfmu's binary (once per process) and instantiates it with loggingOn = true and
  *   a logger of the shim's own;
@@ -31,12 +32,14 @@
  * - the functions pythonfmu does not implement (the status inquiries, derivatives,
  *   fmi2CancelStep) are answered here as hg_fmi2.c answers them; fmi2GetRealStatus
  *   gives t_start + k h, the time of the last step that was done;
+ * - a refused fmi2DoStep (fmi2Discard) makes fmi2GetBooleanStatus(fmi2Terminated) true until
+ *   the next step that is done, so that fmpy ends the run instead of retrying for ever;
  * - an FMU state is the shim's own record (the calling-sequence state and the time)
- *   around pythonfmu's; serialized, it is a fixed header (a tag, this FMU's GUID hash,
- *   the record, the payload's length and a checksum over all of it) before pythonfmu's
- *   bytes, so bytes that are not a state of this FMU are refused by
- *   fmi2DeSerializeFMUstate, and a buffer too small for the state by
- *   fmi2SerializeFMUstate.
+ *   around pythonfmu's, and an instance takes back only the states it made (fmi2FreeInstance
+ *   frees the rest); serialized, it is a fixed header (a tag, this FMU's GUID hash, the
+ *   record, the payload's length and a checksum over all of it) before pythonfmu's bytes,
+ *   so bytes that are not a state of this FMU are refused by fmi2DeSerializeFMUstate, and a
+ *   buffer too small for the state by fmi2SerializeFMUstate.
  *
  * Not thread-safe where pythonfmu is not: one instance is not to be called from two
  * threads at once, and the first fmi2Instantiate of the process loads the library.
@@ -73,7 +76,7 @@
 #define HG_PATH 4096
 #define HG_GUID_MAX 256
 #define HG_IDENT_MAX 256
-#define HG_DESCRIPTION_HEAD 65536 /* the root element of modelDescription.xml lies within this */
+#define HG_GUID_FILE "hgadapt_shim_guid.txt" /* in resources/: the FMU's GUID */
 
 /* ------------------------------------------------------------ pythonfmu's functions */
 
@@ -295,80 +298,28 @@ static int is_folder(const char *path) {
 #endif
 }
 
-/* The value of attribute `name` of the root element <fmiModelDescription ...> in text: 1, or 0. */
-static int root_attribute(const char *text, const char *name, char *out, size_t size) {
-    const char *p = (strstr)(text, "<fmiModelDescription");
-    if (!p) return 0;
-    p += strlen("<fmiModelDescription");
-    size_t nlen = strlen(name);
-    for (;;) {
-        while (*p == ' ' || *p == '\t' || *p == '\r' || *p == '\n') p++;
-        if (!*p || *p == '>' || *p == '/') return 0;
-        const char *a = p;
-        while (*p && *p != '=' && *p != ' ' && *p != '\t' && *p != '\r' && *p != '\n' && *p != '>') p++;
-        size_t alen = (size_t)(p - a);
-        while (*p == ' ' || *p == '\t' || *p == '\r' || *p == '\n') p++;
-        if (*p != '=') return 0;
-        p++;
-        while (*p == ' ' || *p == '\t' || *p == '\r' || *p == '\n') p++;
-        char quote = *p;
-        if (quote != '"' && quote != '\'') return 0;
-        const char *v = ++p;
-        while (*p && *p != quote) p++;
-        if (!*p) return 0;
-        if (alen == nlen && !strncmp(a, name, nlen)) {
-            /* decode the five predefined entities; anything else after '&' is refused */
-            size_t j = 0;
-            for (const char *q = v; q < p; q++) {
-                char c = *q;
-                if (c == '&') {
-                    static const char *const ent[] = {"&amp;", "&lt;", "&gt;", "&quot;", "&apos;"};
-                    static const char chr[] = {'&', '<', '>', '"', '\''};
-                    size_t k = 0;
-                    while (k < 5 && strncmp(q, ent[k], strlen(ent[k])) != 0) k++;
-                    if (k == 5) return 0;
-                    c = chr[k];
-                    q += strlen(ent[k]) - 1;
-                }
-                if (j + 1 >= size) return 0;
-                out[j++] = c;
-            }
-            out[j] = '\0';
-            return 1;
-        }
-        p++;
-    }
-}
-
-/* The GUID in <resources>/../modelDescription.xml: 1, or 0 with why. */
+/* The GUID of the FMU, from <resources>/HG_GUID_FILE (its first line; hgadapt/native/pyshim.py writes
+ * it from modelDescription.xml, which a host need not unzip: fmpy's simulate_fmu does not): 1, or 0
+ * with why. */
 static int read_guid(const char *resources, char *guid, size_t size, char *why, size_t wsize) {
     char path[HG_PATH];
-    const char *slash = (strrchr)(resources, '/');
-    size_t dir = slash ? (size_t)(slash - resources) + 1 : 0;
-    int n = snprintf(path, sizeof path, "%.*smodelDescription.xml", (int)dir, resources);
+    int n = snprintf(path, sizeof path, "%s/%s", resources, HG_GUID_FILE);
     if (n < 0 || (size_t)n >= sizeof path) {
-        snprintf(why, wsize, "the path of modelDescription.xml is too long");
+        snprintf(why, wsize, "the path of %s is too long", HG_GUID_FILE);
         return 0;
     }
     FILE *fh = fopen(path, "rb");
     if (!fh) {
-        snprintf(why, wsize, "cannot read %.900s, the modelDescription.xml beside the resource location %.900s "
-                 "(the location must be the resources folder of the unzipped FMU)", path, resources);
+        snprintf(why, wsize, "cannot read %.900s: the resource location %.900s is not the resources folder of "
+                 "this FMU (or the FMU was unzipped without it)", path, resources);
         return 0;
     }
-    char *text = (char *)malloc(HG_DESCRIPTION_HEAD + 1);
-    if (!text) {
-        fclose(fh);
-        snprintf(why, wsize, "out of memory");
-        return 0;
-    }
-    size_t got = fread(text, 1, HG_DESCRIPTION_HEAD, fh);
+    size_t got = fread(guid, 1, size - 1, fh);
     fclose(fh);
-    text[got] = '\0';
-    int ok = root_attribute(text, "guid", guid, size);
-    free(text);
-    if (!ok || !guid[0]) {
-        snprintf(why, wsize, "%.900s has no guid attribute this binary can read", path);
+    guid[got] = '\0';
+    guid[strcspn(guid, "\r\n")] = '\0';
+    if (!guid[0]) {
+        snprintf(why, wsize, "%.900s holds no GUID", path);
         return 0;
     }
     return 1;
@@ -395,6 +346,9 @@ typedef struct {
     fmi2Status worst;                  /* the worst status logged during the current call */
     int dead;                          /* pythonfmu returned fmi2Fatal */
     hg_seq seq;
+    int step_refused;                  /* the last fmi2DoStep was refused: fmi2Terminated is true */
+    void **states;                     /* the FMUstates this instance handed out and not yet freed */
+    size_t n_states, cap_states;
     char guid[HG_GUID_MAX];
     unsigned long long guid_hash;
     char identifier[HG_IDENT_MAX];
@@ -539,6 +493,14 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
 
 static const hg_seq SEQ_START = {HG_INSTANTIATED, 0, 0.0, 0.0, 0};
 
+/* A double in a message: nan and inf by name (as the native FMUs write them), else all its digits. */
+static const char *number(double v, char *buf, size_t size) {
+    if (isnan(v)) snprintf(buf, size, "nan");
+    else if (isinf(v)) snprintf(buf, size, v > 0 ? "inf" : "-inf");
+    else snprintf(buf, size, "%.17g", v);
+    return buf;
+}
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
@@ -619,10 +581,16 @@ refused:
     return NULL;
 }
 
+typedef struct hg_state_ hg_state;   /* an FMUstate of the shim (below) */
+static void drop_state(hg_shim *s, hg_state *st);
+
 void fmi2FreeInstance(fmi2Component c) {
     hg_shim *s = (hg_shim *)c;
     if (!s) return;
     s->worst = fmi2OK;
+    /* "frees all the allocated memory": the FMUstates the host did not free too (as hg_fmi2.c) */
+    while (s->n_states) drop_state(s, (hg_state *)s->states[s->n_states - 1]);
+    free(s->states);
     if (!s->dead && s->real) REAL.FreeInstance(s->real);
     free_categories(s);
     free(s);
@@ -635,12 +603,12 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     char b1[40], b2[40];
     if (!isfinite(startTime)) {
         shim_log(s, fmi2Error, "fmi2SetupExperiment refused: start time %s is not finite",
-                 hg_repr_double(startTime, b1, sizeof b1));
+                 number(startTime, b1, sizeof b1));
         return fmi2Error;
     }
     if (stopTimeDefined && !(stopTime >= startTime)) {
         shim_log(s, fmi2Error, "fmi2SetupExperiment refused: stop time %s is before the start time %s",
-                 hg_repr_double(stopTime, b1, sizeof b1), hg_repr_double(startTime, b2, sizeof b2));
+                 number(stopTime, b1, sizeof b1), number(startTime, b2, sizeof b2));
         return fmi2Error;
     }
     fmi2Status st = finish(s, REAL.SetupExperiment(s->real, toleranceDefined, tolerance, startTime, stopTimeDefined,
@@ -679,7 +647,10 @@ fmi2Status fmi2Terminate(fmi2Component c) {
 fmi2Status fmi2Reset(fmi2Component c) {
     BEGIN("fmi2Reset");
     fmi2Status st = finish(s, REAL.Reset(s->real), fmi2Error);   /* pythonfmu makes a new slave */
-    if (!s->dead) s->seq = SEQ_START;
+    if (!s->dead) {
+        s->seq = SEQ_START;
+        s->step_refused = 0;
+    }
     return st;
 }
 
@@ -754,6 +725,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     if (!s->seq.refused && !(HG_SEQ_DO_STEP & (1 << s->seq.phase))) {
         shim_log(s, fmi2Error, "doStep refused: called in the %s state; call fmi2ExitInitializationMode first",
                  hg_phase_name(s->seq.phase));
+        s->step_refused = 1;
         return fmi2Discard;
     }
     fmi2Status raw = REAL.DoStep(s->real, currentCommunicationPoint, communicationStepSize,
@@ -763,6 +735,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         if (s->seq.h == 0.0) s->seq.h = communicationStepSize;
         s->seq.k++;
     }
+    /* A refused step changed nothing and an identical retry would be refused again: until the next
+     * step that is done, fmi2Terminated is true, so that a master that asks (fmpy) ends the run
+     * instead of retrying for ever (as hg_fmi2.c). */
+    s->step_refused = st == fmi2Discard;
     return st;
 }
 
@@ -807,7 +783,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boo
                                                                          : "value is NULL");
         return fmi2Discard;
     }
-    *value = fmi2False;   /* the FMU never asks to end the simulation */
+    *value = s->step_refused ? fmi2True : fmi2False;   /* see fmi2DoStep */
     return fmi2OK;
 }
 
@@ -868,12 +844,11 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
 #define HEADER_SIZE 64
 #define CHECKSUM_AT 56
 
-typedef struct {
+struct hg_state_ {
     uint32_t magic;
-    unsigned long long guid_hash;      /* of the FMU that made it */
     hg_seq seq;                        /* the shim's record at fmi2GetFMUstate */
     fmi2FMUstate real;                 /* pythonfmu's state */
-} hg_state;
+};
 
 static void put_u32(unsigned char *p, uint32_t v) {
     for (int i = 0; i < 4; i++) p[i] = (unsigned char)(v >> (8 * i));
@@ -909,18 +884,45 @@ static unsigned long long checksum(const unsigned char *header, const unsigned c
     return hg_fnv1a(hg_fnv1a(HG_FNV_START, h, HEADER_SIZE), payload, n);
 }
 
-/* The shim's state behind an fmi2FMUstate of this FMU, or NULL after logging why not. */
+/* The FMUstates of an instance: it takes back only pointers it handed out (as hg_fmi2.c), so a
+ * pointer it did not make is never read. */
+static int is_own(const hg_shim *s, const void *p) {
+    for (size_t i = 0; i < s->n_states; i++)
+        if (s->states[i] == p) return 1;
+    return 0;
+}
+
 static hg_state *own_state(hg_shim *s, const char *fn, fmi2FMUstate state) {
-    hg_state *st = (hg_state *)state;
-    if (st->magic != STATE_MAGIC) {
-        shim_log(s, fmi2Error, "%s refused: the bytes are not an hgadapt FMU state of this format", fn);
-        return NULL;
+    if (is_own(s, state)) return (hg_state *)state;
+    shim_log(s, fmi2Error, "%s refused: the FMUstate was not made by this instance (by its fmi2GetFMUstate or "
+             "fmi2DeSerializeFMUstate), or was freed; to move a state between instances, serialize it and "
+             "deserialize it in the other", fn);
+    return NULL;
+}
+
+/* A new FMUstate of this instance, remembered (NULL when out of memory). */
+static hg_state *new_state(hg_shim *s) {
+    if (s->n_states == s->cap_states) {
+        size_t cap = s->cap_states ? 2 * s->cap_states : 8;
+        void **grown = (void **)realloc(s->states, cap * sizeof *grown);
+        if (!grown) return NULL;
+        s->states = grown;
+        s->cap_states = cap;
     }
-    if (st->guid_hash != s->guid_hash) {
-        shim_log(s, fmi2Error, "%s refused: the state belongs to another FMU (GUID differs from %s)", fn, s->guid);
-        return NULL;
-    }
+    hg_state *st = (hg_state *)calloc(1, sizeof *st);
+    if (st) s->states[s->n_states++] = st;
     return st;
+}
+
+static void drop_state(hg_shim *s, hg_state *st) {
+    for (size_t i = 0; i < s->n_states; i++)
+        if (s->states[i] == st) {
+            s->states[i] = s->states[--s->n_states];
+            break;
+        }
+    if (st->real && !s->dead) REAL.FreeFMUstate(s->real, &st->real);
+    st->magic = STATE_FREED;
+    free(st);
 }
 
 static int seq_valid(const hg_seq *q) {
@@ -941,7 +943,7 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
         return status;
     }
     if (!st) {
-        st = (hg_state *)calloc(1, sizeof *st);
+        st = new_state(s);
         if (!st) {
             REAL.FreeFMUstate(s->real, &real);
             shim_log(s, fmi2Error, "fmi2GetFMUstate: out of memory");
@@ -951,7 +953,6 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
         REAL.FreeFMUstate(s->real, &st->real);   /* the state is overwritten: pythonfmu's old one goes */
     }
     st->magic = STATE_MAGIC;
-    st->guid_hash = s->guid_hash;
     st->seq = s->seq;
     st->real = real;
     *FMUstate = st;
@@ -965,21 +966,19 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     hg_state *st = own_state(s, "fmi2SetFMUstate", FMUstate);
     if (!st) return fmi2Error;
     fmi2Status status = finish(s, REAL.SetFMUstate(s->real, st->real), fmi2Error);
-    if (status <= fmi2Warning) s->seq = st->seq;
+    if (status <= fmi2Warning) {
+        s->seq = st->seq;
+        s->step_refused = 0;
+    }
     return status;
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     BEGIN("fmi2FreeFMUstate");
     if (!FMUstate || !*FMUstate) return fmi2OK;   /* nothing to free, as in hg_fmi2.c */
-    hg_state *st = (hg_state *)*FMUstate;
-    if (st->magic != STATE_MAGIC) {
-        shim_log(s, fmi2Error, "fmi2FreeFMUstate refused: the state is not an hgadapt FMU state (freed already?)");
-        return fmi2Error;
-    }
-    if (st->real) REAL.FreeFMUstate(s->real, &st->real);   /* any pythonfmu instance frees any of its states */
-    st->magic = STATE_FREED;
-    free(st);
+    hg_state *st = own_state(s, "fmi2FreeFMUstate", *FMUstate);
+    if (!st) return fmi2Error;
+    drop_state(s, st);
     *FMUstate = NULL;
     return fmi2OK;
 }
@@ -1023,7 +1022,7 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
     if (status2 > fmi2Warning) return status2;
     put_u32(out, SERIAL_MAGIC);
     put_u32(out + 4, SERIAL_VERSION);
-    put_u64(out + 8, st->guid_hash);
+    put_u64(out + 8, s->guid_hash);
     put_u32(out + 16, (uint32_t)st->seq.phase);
     put_u32(out + 20, (uint32_t)st->seq.refused);
     put_u64(out + 24, bits_of(st->seq.t0));
@@ -1081,7 +1080,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
         return status;
     }
     if (!st) {
-        st = (hg_state *)calloc(1, sizeof *st);
+        st = new_state(s);
         if (!st) {
             REAL.FreeFMUstate(s->real, &real);
             shim_log(s, fmi2Error, "%s: out of memory", fn);
@@ -1091,7 +1090,6 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
         REAL.FreeFMUstate(s->real, &st->real);
     }
     st->magic = STATE_MAGIC;
-    st->guid_hash = s->guid_hash;
     st->seq = seq;
     st->real = real;
     *FMUstate = st;
