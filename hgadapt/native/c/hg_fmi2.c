@@ -181,16 +181,10 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     CHECK_INSTANCE(c, "fmi2SetupExperiment");
     (void)toleranceDefined;
     (void)tolerance;
-    char b1[40], b2[40];
+    char why[HG_MSG];
     if (!allowed(inst, "fmi2SetupExperiment", HG_SEQ_SETUP_EXPERIMENT)) return fmi2Error;
-    if (!isfinite(startTime)) {
-        hg_log(inst, fmi2Error, "fmi2SetupExperiment refused: start time %s is not finite",
-               hg_repr(startTime, b1, sizeof b1));
-        return fmi2Error;
-    }
-    if (stopTimeDefined && !(stopTime >= startTime)) {
-        hg_log(inst, fmi2Error, "fmi2SetupExperiment refused: stop time %s is before the start time %s",
-               hg_repr(stopTime, b1, sizeof b1), hg_repr(startTime, b2, sizeof b2));
+    if (hg_setup_refusal(startTime, stopTimeDefined, stopTime, hg_repr, why, sizeof why)) {
+        hg_log(inst, fmi2Error, "%s", why);
         return fmi2Error;
     }
     inst->core.t0 = startTime;

@@ -6,7 +6,7 @@
  * words:
  * - the FMI 2.0 co-simulation calling sequence (section 4.2.4): the states an instance
  *   goes through, and the states in which each function may be called;
- * - the checks of fmi2Instantiate (instance name, fmuType, GUID);
+ * - the checks of fmi2Instantiate (instance name, fmuType, GUID) and of fmi2SetupExperiment's times;
  * - the escaping of a message for the host's logger, whose message is a format string;
  * - the longest String value, and what a String must be (UTF-8).
  *
@@ -15,6 +15,7 @@
 #ifndef HG_FMI2_RULES_H
 #define HG_FMI2_RULES_H
 
+#include <math.h>
 #include <stddef.h>
 #include <stdio.h>
 #include <string.h>
@@ -67,6 +68,22 @@ static inline const char *hg_instantiate_refusal(fmi2String instanceName, fmi2Ty
     } else if (!fmuGUID || strcmp(fmuGUID, guid) != 0) {
         snprintf(msg, size, "fmi2Instantiate refused: GUID %s is not this FMU's (%s); use the modelDescription.xml "
                  "that came with this binary", fmuGUID ? fmuGUID : "(NULL)", guid);
+    } else {
+        return NULL;
+    }
+    return msg;
+}
+
+/* NULL when fmi2SetupExperiment's times are acceptable; else the refusal, written into msg (the times
+ * written by `repr`, which takes a buffer of at least 40 bytes). */
+static inline const char *hg_setup_refusal(double startTime, int stopTimeDefined, double stopTime,
+                                           const char *(*repr)(double, char *, size_t), char *msg, size_t size) {
+    char b1[40], b2[40];
+    if (!isfinite(startTime)) {
+        snprintf(msg, size, "fmi2SetupExperiment refused: start time %s is not finite", repr(startTime, b1, sizeof b1));
+    } else if (stopTimeDefined && !(stopTime >= startTime)) {
+        snprintf(msg, size, "fmi2SetupExperiment refused: stop time %s is before the start time %s",
+                 repr(stopTime, b1, sizeof b1), repr(startTime, b2, sizeof b2));
     } else {
         return NULL;
     }

@@ -600,15 +600,9 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
     BEGIN("fmi2SetupExperiment");
     SEQUENCE("fmi2SetupExperiment", HG_SEQ_SETUP_EXPERIMENT);
-    char b1[40], b2[40];
-    if (!isfinite(startTime)) {
-        shim_log(s, fmi2Error, "fmi2SetupExperiment refused: start time %s is not finite",
-                 number(startTime, b1, sizeof b1));
-        return fmi2Error;
-    }
-    if (stopTimeDefined && !(stopTime >= startTime)) {
-        shim_log(s, fmi2Error, "fmi2SetupExperiment refused: stop time %s is before the start time %s",
-                 number(stopTime, b1, sizeof b1), number(startTime, b2, sizeof b2));
+    char why[HG_MSG];
+    if (hg_setup_refusal(startTime, stopTimeDefined, stopTime, number, why, sizeof why)) {
+        shim_log(s, fmi2Error, "%s", why);
         return fmi2Error;
     }
     fmi2Status st = finish(s, REAL.SetupExperiment(s->real, toleranceDefined, tolerance, startTime, stopTimeDefined,
