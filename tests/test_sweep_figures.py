@@ -8,7 +8,8 @@ import pytest
 
 from conftest import assert_picture
 from hgadapt.cosim import sweep_figures as F
-from hgadapt.cosim.sweep import SweepSpec, _ok
+from hgadapt.cosim.sweep import SweepSpec
+from hgadapt.cosim.verdicts import passes
 
 EPS = [0.01, 0.02, 0.04]
 TS = [1e-4, 1e-3, 1e-2]
@@ -57,7 +58,7 @@ def the_ax(fig, gid="map"):
 
 def test_the_outline_is_exactly_the_edges_between_passing_and_other_cells():
     rows, s = pattern_rows(), spec()
-    assert [[_ok(r, "rms_e", 0.01, 0.01) for r in rows[3 * i:3 * i + 3]] for i in range(3)] == \
+    assert [[passes(r, "rms_e", 0.01, 0.01) for r in rows[3 * i:3 * i + 3]] for i in range(3)] == \
         [[c == "P" for c in line] for line in PATTERN]
     xe, ye = F._edges(EPS), F._edges(TS)
     # By hand: vertical edges (row i, at xe[j]) and horizontal ones (at ye[i], column j); outside counts as failing.
@@ -192,7 +193,7 @@ def test_pass_fail_categories_follow_the_criterion():
     for k, r in enumerate(rows):
         cat = F.cell_category(r, s.metric, s.tolerance, s.max_saturated)
         assert cat == names[PATTERN[k // 3][k % 3]]
-        assert (cat == "pass") == _ok(r, s.metric, s.tolerance, s.max_saturated)
+        assert (cat == "pass") == passes(r, s.metric, s.tolerance, s.max_saturated)
     # Saturated and above the tolerance: the saturation is named; an unknown saturation with a good metric too.
     assert F.cell_category(row(0.01, 1e-3, rms_e=0.5, sat=0.3), "rms_e", 0.01, 0.01) == "fail: saturation"
     assert F.cell_category(row(0.01, 1e-3, rms_e=1e-3, sat=None), "rms_e", 0.01, 0.01) == "fail: saturation"

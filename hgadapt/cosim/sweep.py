@@ -107,6 +107,7 @@ import os
 import time
 
 from ..errors import HgadaptError
+from .verdicts import diverged, group_key, number, panel_measure, panels, passes, shown_metric
 
 __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS",
            "DEFAULT_METRIC", "EXTRA_METRICS", "benchmark_metrics", "sf_rms_distance", "predicted_vs_measured",
@@ -626,33 +627,12 @@ def _parse(row):
     return out
 
 
-def _num(v):
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _diverged(row):
-    return str(row.get("diverged")) in ("True", "1", "true")
-
-
-def _ok(row, metric, tol, max_saturated=0.01):
-    """The criterion: not diverged, metric <= tol, and v saturated at most ``max_saturated`` of the time."""
-    sat = _num(row.get("saturated_fraction"))
-    return not _diverged(row) and _num(row.get(metric)) <= tol and not sat > max_saturated and sat == sat
-
-
 def _counts(rows, metric, tol, max_saturated):
     """runs, failed (stopped early), diverged (ran to the end but diverged), passed (met the criterion)."""
     failed = sum(1 for r in rows if r.get("status") != "ok")
-    diverged = sum(1 for r in rows if r.get("status") == "ok" and _diverged(r))
-    passed = sum(1 for r in rows if _ok(r, metric, tol, max_saturated))
-    return {"runs": len(rows), "failed": failed, "diverged": diverged, "passed": passed}
-
-
-def _group_key(row, names):
-    return tuple((k, row.get(k)) for k in ["method", "noise", "delay", "y0"] + [f"param_{n}" for n in names])
+    n_diverged = sum(1 for r in rows if r.get("status") == "ok" and diverged(r))
+    passed = sum(1 for r in rows if passes(r, metric, tol, max_saturated))
+    return {"runs": len(rows), "failed": failed, "diverged": n_diverged, "passed": passed}
 
 
 def summarize(rows, spec):
@@ -665,45 +645,45 @@ def summarize(rows, spec):
     names = sorted(spec.params)
     groups = {}
     for r in rows:
-        groups.setdefault(_group_key(r, names), []).append(r)
+        groups.setdefault(group_key(r, names), []).append(r)
     out_groups = []
     metric, tol, msat = spec.metric, spec.tolerance, spec.max_saturated
     for key, rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
         by_T, by_eps = {}, {}
         for r in rs:
-            by_T.setdefault(_num(r["T"]), []).append(r)
-            by_eps.setdefault(_num(r["epsilon"]), []).append(r)
+            by_T.setdefault(number(r["T"]), []).append(r)
+            by_eps.setdefault(number(r["epsilon"]), []).append(r)
         window = {}
         for T, rr in sorted(by_T.items()):
-            good = sorted(_num(r["epsilon"]) for r in rr if _ok(r, metric, tol, msat))
+            good = sorted(number(r["epsilon"]) for r in rr if passes(r, metric, tol, msat))
             window[f"{T:.6g}"] = {"eps_ok": good, "eps_min": good[0] if good else None,
                                   "eps_max": good[-1] if good else None}
         largest = {}
         for eps, rr in sorted(by_eps.items()):
-            good = sorted(_num(r["T"]) for r in rr if _ok(r, metric, tol, msat))
+            good = sorted(number(r["T"]) for r in rr if passes(r, metric, tol, msat))
             largest[f"{eps:.6g}"] = good[-1] if good else None
         group = {"group": dict(key), **_counts(rs, metric, tol, msat),
                  "eps_window_by_T": window, "largest_T_by_eps": largest}
         if spec.alpha is not None:        # T = alpha epsilon: the windows that mean something are per alpha
             by_alpha = {}
             for r in rs:
-                by_alpha.setdefault(f"{_num(r['alpha']):.6g}", []).append(r)
+                by_alpha.setdefault(f"{number(r['alpha']):.6g}", []).append(r)
             group["eps_window_by_alpha"] = {}
             for a, rr in sorted(by_alpha.items(), key=lambda kv: float(kv[0])):
-                good = sorted(_num(r["epsilon"]) for r in rr if _ok(r, metric, tol, msat))
+                good = sorted(number(r["epsilon"]) for r in rr if passes(r, metric, tol, msat))
                 group["eps_window_by_alpha"][a] = {"eps_ok": good, "eps_min": good[0] if good else None,
                                                    "eps_max": good[-1] if good else None}
             group["largest_alpha_by_eps"] = {}
             for eps, rr in sorted(by_eps.items()):
-                good = sorted(float(f"{_num(r['alpha']):.6g}") for r in rr if _ok(r, metric, tol, msat))
+                good = sorted(float(f"{number(r['alpha']):.6g}") for r in rr if passes(r, metric, tol, msat))
                 group["largest_alpha_by_eps"][f"{eps:.6g}"] = good[-1] if good else None
         out_groups.append(group)
     smallest = {}
     for r in rows:
-        if _ok(r, metric, tol, msat):
-            nz = f"{_num(r['noise']):.6g}"
-            smallest[nz] = min(smallest.get(nz, math.inf), _num(r["epsilon"]))
-    for nz in {f"{_num(r['noise']):.6g}" for r in rows}:
+        if passes(r, metric, tol, msat):
+            nz = f"{number(r['noise']):.6g}"
+            smallest[nz] = min(smallest.get(nz, math.inf), number(r["epsilon"]))
+    for nz in {f"{number(r['noise']):.6g}" for r in rows}:
         smallest.setdefault(nz, None)
     return {"axes": spec.to_dict(), "metric": metric, "tolerance": tol, "max_saturated": msat,
             "forward_euler_alpha_star": alpha_star, "counts": _counts(rows, metric, tol, msat), "groups": out_groups,
@@ -711,48 +691,6 @@ def summarize(rows, spec):
 
 
 # ------------------------------------------------------- predicted beside measured
-def _noise_free_key(row, names):
-    return tuple((k, row.get(k)) for k in ["method", "delay", "y0"] + [f"param_{n}" for n in names])
-
-
-def _panels(rows, spec):
-    """{(group without noise, sampling value): [rows]}, sampling by T or (with --alpha) alpha."""
-    names = sorted(spec.params)
-    col = "alpha" if spec.T is None else "T"
-    out = {}
-    for r in rows:
-        s = round(_num(r[col]), 12)
-        out.setdefault((_noise_free_key(r, names), s), []).append(r)
-    return col, out
-
-
-def _panel_measure(rs, metric, n):
-    from .. import limits as L
-    eps = sorted({_num(r["epsilon"]) for r in rs})
-    levels = sorted({_num(r["noise"]) for r in rs})
-    val = {(_num(r["noise"]), _num(r["epsilon"])): (None if _diverged(r) else _num(r.get(metric))) for r in rs}
-    fe, fn, fv = [], [], []
-    for (nz, e), v in val.items():
-        if v is not None and math.isfinite(v) and v > 0:
-            fe.append(e), fn.append(nz), fv.append(v)
-    fit = L.fit_bound(fe, fn, fv, n, floor=True)
-    stars, inside = {}, {}
-    for nz in levels:
-        if nz <= 0:
-            continue
-        ys = [val.get((nz, e)) for e in eps]
-        s, ok = L.argmin_loglog(eps, [math.nan if v is None else v for v in ys])
-        stars[f"{nz:.6g}"], inside[f"{nz:.6g}"] = s, ok
-    used = [(float(k), v) for k, v in stars.items() if v is not None and inside[k]]
-    slope = L.loglog_slope([a for a, _ in used], [b for _, b in used]) if len(used) >= 2 else None
-    return eps, levels, val, fit, stars, inside, slope
-
-
-def _shown(metric):
-    """The metric the error-vs-epsilon figure and the fits use (rms_e for the signed rms_e_excess)."""
-    return "rms_e" if metric == "rms_e_excess" else metric
-
-
 def predicted_vs_measured(rows, spec):
     """``predicted`` and ``measured`` for summary.json (keys in the module docstring)."""
     from .. import limits as L
@@ -764,13 +702,13 @@ def predicted_vs_measured(rows, spec):
     predicted = {"forward_euler_r_star": p["forward_euler_r_star"], "limit_by_method": p["limit_by_method"],
                  "peaking_exponents": p["peaking_exponents"], "eps_star_exponent": 1.0 / n,
                  "eps_star_exponent_fixed_T": 2.0 / (2 * n + 1)}
-    col, panels = _panels(rows, spec)
+    col, by_panel = panels(rows, spec)
 
     def limit(rs, method):
-        quiet = min(_num(r["noise"]) for r in rs)          # the limit from the least noisy runs only
-        rq = [r for r in rs if _num(r["noise"]) == quiet]
-        ratios_ok = [_num(r["T"]) / _num(r["epsilon"]) for r in rq if not _diverged(r)]
-        ratios_bad = [_num(r["T"]) / _num(r["epsilon"]) for r in rq if _diverged(r)]
+        quiet = min(number(r["noise"]) for r in rs)          # the limit from the least noisy runs only
+        rq = [r for r in rs if number(r["noise"]) == quiet]
+        ratios_ok = [number(r["T"]) / number(r["epsilon"]) for r in rq if not diverged(r)]
+        ratios_bad = [number(r["T"]) / number(r["epsilon"]) for r in rq if diverged(r)]
         r_pred = p["limit_by_method"].get(method)
         lo = max(ratios_ok) if ratios_ok else None
         hi = min(ratios_bad) if ratios_bad else None
@@ -783,7 +721,7 @@ def predicted_vs_measured(rows, spec):
         return quiet, lo, hi, consistent
 
     by_group = {}
-    for (key, s), rs in panels.items():
+    for (key, s), rs in by_panel.items():
         by_group.setdefault(key, []).extend(rs)
     measured_limit = []
     for key, rs in sorted(by_group.items(), key=lambda kv: str(kv[0])):
@@ -791,10 +729,10 @@ def predicted_vs_measured(rows, spec):
         measured_limit.append({"group": dict(key), "limit_noise": quiet, "largest_stable_ratio": lo,
                                "smallest_diverged_ratio": hi, "limit_consistent": consistent})
     measured = []
-    for (key, s), rs in sorted(panels.items(), key=lambda kv: str(kv[0])):
+    for (key, s), rs in sorted(by_panel.items(), key=lambda kv: str(kv[0])):
         quiet, lo, hi, consistent = limit(rs, dict(key).get("method"))
-        _, _, _, fit, stars, inside, slope = _panel_measure(rs, _shown(spec.metric), n)
-        measured.append({"group": dict(key), "sampling": {col: s}, "metric": _shown(spec.metric), "limit_noise": quiet,
+        _, _, _, fit, stars, inside, slope = panel_measure(rs, shown_metric(spec.metric), n)
+        measured.append({"group": dict(key), "sampling": {col: s}, "metric": shown_metric(spec.metric), "limit_noise": quiet,
                          "largest_stable_ratio": lo, "smallest_diverged_ratio": hi, "limit_consistent": consistent,
                          "fit": fit, "eps_star_by_noise": stars, "eps_star_interior": inside,
                          "eps_star_slope": slope})

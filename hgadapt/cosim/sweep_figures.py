@@ -37,7 +37,7 @@ import re
 
 from ..physical import derivative_unit
 from ..targets import example_of
-from .sweep import _diverged, _group_key, _num, _ok, _panel_measure, _panels, _shown
+from .verdicts import diverged, group_key, number, panel_measure, panels, passes, shown_metric
 
 __all__ = ["HEATMAP_METRICS", "CATEGORIES", "MAX_ANNOTATED", "metric_units", "metric_label", "cell_category",
            "group_tag", "pass_boundary", "log_ticks", "format_value", "metric_map", "pass_fail_map",
@@ -119,12 +119,12 @@ def cell_category(row, metric, tol, max_saturated):
     """
     if row.get("status") != "ok":
         return "failed run"
-    if _diverged(row):
+    if diverged(row):
         return "diverged"
-    if _ok(row, metric, tol, max_saturated):
+    if passes(row, metric, tol, max_saturated):
         return "pass"
-    sat = _num(row.get("saturated_fraction"))
-    if sat > max_saturated or _num(row.get(metric)) <= tol:
+    sat = number(row.get("saturated_fraction"))
+    if sat > max_saturated or number(row.get(metric)) <= tol:
         return "fail: saturation"
     return "fail: tolerance"
 
@@ -229,7 +229,7 @@ class _Grid:
         import numpy as np
         self.use_alpha = spec.T is None
         self.ycol = "alpha" if self.use_alpha else "T"
-        coord = lambda v: float(f"{_num(v):.6g}")  # noqa: E731  (alpha = T / eps carries rounding)
+        coord = lambda v: float(f"{number(v):.6g}")  # noqa: E731  (alpha = T / eps carries rounding)
         self.eps = sorted({coord(r["epsilon"]) for r in rows})
         self.ys = sorted({coord(r[self.ycol]) for r in rows})
         self.cells = {}
@@ -240,14 +240,14 @@ class _Grid:
         self.passed = np.zeros(self.shape, dtype=bool)
         self.diverged = np.zeros(self.shape, dtype=bool)
         for (i, j), r in self.cells.items():
-            self.passed[i, j] = _ok(r, spec.metric, spec.tolerance, spec.max_saturated)
-            self.diverged[i, j] = _diverged(r)
+            self.passed[i, j] = passes(r, spec.metric, spec.tolerance, spec.max_saturated)
+            self.diverged[i, j] = diverged(r)
 
     def values(self, metric):
         import numpy as np
         Z = np.full(self.shape, np.nan)
         for (i, j), r in self.cells.items():
-            Z[i, j] = _num(r.get(metric))
+            Z[i, j] = number(r.get(metric))
         return Z
 
     def annotate(self):
@@ -509,7 +509,7 @@ def _groups(rows, spec):
     names = sorted(spec.params)
     groups = {}
     for r in rows:
-        groups.setdefault(_group_key(r, names), []).append(r)
+        groups.setdefault(group_key(r, names), []).append(r)
     return sorted(groups.items(), key=lambda kv: str(kv[0]))
 
 
@@ -531,7 +531,7 @@ def heatmaps(rows, spec, out, alpha_star, metrics=HEATMAP_METRICS):
     for key, rs in _groups(rows, spec):
         tag = group_tag(key)
         for metric in metrics:
-            if not any(math.isfinite(_num(r.get(metric))) for r in rs):
+            if not any(math.isfinite(number(r.get(metric))) for r in rs):
                 continue        # nothing to draw (the benchmark metrics of a third-party plant)
             fig = metric_map(rs, spec, metric, alpha_star, key=key, unit=units.get(metric, "1"))
             paths.append(_save(fig, os.path.join(out, f"heatmap_{metric}_{tag}.png")))
@@ -572,7 +572,7 @@ def error_vs_epsilon_figure(key, items, spec, n, col="T"):
     from matplotlib.figure import Figure
 
     from .. import limits as L
-    metric = _shown(spec.metric)
+    metric = shown_metric(spec.metric)
     items = sorted(items, key=lambda it: it[0])
     k = len(items)
     cols = min(k, 3)
@@ -583,7 +583,7 @@ def error_vs_epsilon_figure(key, items, spec, n, col="T"):
     for ax in axs.ravel()[k:]:
         ax.axis("off")
     for ax, (s, rs) in zip(axs.ravel(), items):
-        eps, levels, val, fit, stars, inside, slope = _panel_measure(rs, metric, n)
+        eps, levels, val, fit, stars, inside, slope = panel_measure(rs, metric, n)
         ee = np.geomspace(eps[0], eps[-1], 100) if eps else []
         positive = False
         for nz in levels:
@@ -618,10 +618,10 @@ def error_vs_epsilon(rows, spec, out, summary=None):
     Files ``error_vs_eps_<metric>_<group>.png``, written atomically.
     """
     n = example_of(spec.target).plant.n
-    metric = _shown(spec.metric)
-    col, panels = _panels(rows, spec)
+    metric = shown_metric(spec.metric)
+    col, by_panel = panels(rows, spec)
     groups = {}
-    for (key, s), rs in panels.items():
+    for (key, s), rs in by_panel.items():
         groups.setdefault(key, []).append((s, rs))
     paths = []
     for key, items in sorted(groups.items(), key=lambda kv: str(kv[0])):
