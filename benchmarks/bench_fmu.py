@@ -104,7 +104,7 @@ def main(argv=None):
     from pythonfmu.builder import FmuBuilder
 
     from hgadapt.cosim.fmu import FMUInstance
-    from hgadapt.fmu.build import build
+    from hgadapt.build import build
 
     tmp = tempfile.mkdtemp(prefix="hgadapt_bench_")
     folder = args.fmus

@@ -116,7 +116,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--no-sweep", action="store_true")
     args = ap.parse_args(argv)
-    from hgadapt.fmu.build import build
+    from hgadapt.build import build
     tmp = tempfile.mkdtemp(prefix="hgadapt_bench_native_")
     fmu_dir = os.path.join(tmp, "fmus")
     build(["example3"], fmu_dir, validate=False, runtime="python")

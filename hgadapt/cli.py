@@ -97,7 +97,7 @@ def cmd_reproduce(args):
 
 
 def cmd_build(args):
-    from .fmu.build import build
+    from .build import build
     out_dir(args.out)
     if args.epsilon is not None:
         _positive(args.epsilon, "--epsilon")
@@ -379,7 +379,7 @@ def cmd_cosim(args):
 
 def _runtime(choice):
     """The runtime of build, cosim and sweep: native when a C compiler is available, unless told."""
-    from .fmu.build import resolve_runtime
+    from .build import resolve_runtime
     runtime, note = resolve_runtime(choice)
     if note:
         print(f"hgadapt: note: {note}", file=sys.stderr)

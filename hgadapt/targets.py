@@ -1,6 +1,6 @@
 """Targets: a catalogue name or a design file, resolved to its Example, its FMU names and what its FMUs carry.
 
-One module for what the builder (:mod:`hgadapt.fmu.build`), the co-simulation
+One module for what the builders (:mod:`hgadapt.build`), the co-simulation
 (:mod:`hgadapt.cosim`) and the command line all need to know about a target, below
 all of them (it imports none of them):
 

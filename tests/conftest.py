@@ -50,8 +50,8 @@ TARGETS = {"example1": "example1", "example2": "example2", "example3": "example3
 
 @pytest.fixture(scope="session")
 def prepared():
-    """Each target designed once: name -> hgadapt.fmu.build.Prepared."""
-    from hgadapt.fmu.build import Prepared
+    """Each target designed once: name -> hgadapt.staging.Prepared."""
+    from hgadapt.staging import Prepared
     return {key: Prepared(target) for key, target in TARGETS.items()}
 
 
@@ -61,7 +61,7 @@ def built(tmp_path_factory):
 
     name -> {kind: path}; built once per test session into a temporary folder.
     """
-    from hgadapt.fmu.build import build
+    from hgadapt.build import build
     out = tmp_path_factory.mktemp("fmus")
     results = build(list(TARGETS.values()), str(out))
     table = {}

@@ -235,7 +235,7 @@ class Harness:
 @pytest.fixture(scope="module")
 def harnesses(prepared, tmp_path_factory):
     """design key -> Harness: the staged sources of each design compiled with harness.c."""
-    from hgadapt.fmu.build import Prepared
+    from hgadapt.staging import Prepared
     preps = dict(prepared)
     preps["ball"] = Prepared(str(BALL_DESIGN))
     cc = find_compiler()

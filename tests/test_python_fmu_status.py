@@ -24,7 +24,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from hgadapt.cosim.fmu import FMUInstance
-from hgadapt.fmu.build import build_target
+from hgadapt.build import build_target
 from hgadapt.native.build import check_exports, fmi_headers_dir
 from hgadapt.native.compiler import FLAGS
 from hgadapt.native.pyshim import REAL_SUFFIX, SHIM_SOURCE, shim_fmu, unshimmed_copy
@@ -347,7 +347,7 @@ def test_a_normal_run_gives_the_same_outputs_with_and_without_the_shim(fmus, tmp
     ua, ub = _step(a, 0, 400), _step(b, 0, 400)
     assert ua == ub and a.messages == [] and b.messages == []
     # and the in-process controller's numbers
-    from hgadapt.fmu.build import Prepared
+    from hgadapt.staging import Prepared
     twin = SampledController(Prepared("example3").design.data(), H, epsilon=0.02)
     expect = []
     for k in range(400):

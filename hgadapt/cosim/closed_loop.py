@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 
+from .._moved import moved
 from ..errors import HgadaptError
 from ..targets import example_of
 from .loop_spec import check_times
@@ -27,6 +28,18 @@ from .master import Connection, Master
 from .provision import FMUPool, ensure_fmus
 
 __all__ = ["run_loop"]
+
+# What this module held before it was split into loop_spec, provision, closed_loop and metrics
+# (and the build front end moved to hgadapt.build): served with a DeprecationWarning (hgadapt._moved).
+_MOVED = {"LoopSpec": "hgadapt.cosim.loop_spec", "MAX_STEPS": "hgadapt.cosim.loop_spec",
+          "loop_metrics": "hgadapt.cosim.metrics", "METRIC_KEYS": "hgadapt.cosim.metrics",
+          "SATURATED_DIVERGED": "hgadapt.cosim.metrics", "SF_TIME_LIMIT": "hgadapt.cosim.metrics",
+          "state_feedback_solution": "hgadapt.cosim.metrics", "true_theta": "hgadapt.cosim.metrics",
+          "spec_metrics": "hgadapt.cosim.metrics", "FMUInstance": "hgadapt.cosim.fmu",
+          "build_target": "hgadapt.build", "NATIVE_KINDS": "hgadapt.build", "KINDS": "hgadapt.targets",
+          "RUNTIMES": "hgadapt.targets", "carried_code_id": "hgadapt.targets", "current_code_id": "hgadapt.targets",
+          "fmu_file_name": "hgadapt.targets", "is_design_file": "hgadapt.targets", "resolve": "hgadapt.targets"}
+__getattr__ = moved(__name__, _MOVED)
 
 
 def _controller_params(spec, n):

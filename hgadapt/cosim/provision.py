@@ -2,7 +2,7 @@
 
 An FMU is stale when it carries other code than this process runs (its code id,
 :func:`hgadapt.targets.carried_code_id`); :func:`ensure_fmus` rebuilds it with
-:func:`hgadapt.fmu.build.build_target`.  :class:`FMUPool` keeps instances for reuse
+:func:`hgadapt.build.build_target`.  :class:`FMUPool` keeps instances for reuse
 with ``fmi2Reset`` (fmpy's advice for sweeps).
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 
 from ..errors import HgadaptError
-from ..fmu.build import NATIVE_KINDS, build_target
+from ..build import NATIVE_KINDS, build_target
 from ..targets import (
     KINDS,
     RUNTIMES,

@@ -106,12 +106,17 @@ import math
 import os
 import time
 
+from .._moved import moved
 from ..errors import HgadaptError
 from .verdicts import diverged, group_key, number, panel_measure, panels, passes, shown_metric
 
 __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS",
            "DEFAULT_METRIC", "EXTRA_METRICS", "benchmark_metrics", "sf_rms_distance", "predicted_vs_measured",
            "done_count"]
+
+# The figures moved to hgadapt.cosim.sweep_figures: served with a DeprecationWarning (hgadapt._moved).
+_MOVED = {"heatmaps": "hgadapt.cosim.sweep_figures", "error_vs_epsilon": "hgadapt.cosim.sweep_figures"}
+__getattr__ = moved(__name__, _MOVED)
 
 #: The default pass metric: rms_e less the rms_e of the state-feedback benchmark over the same window
 #: (see the module docstring for when to use rms_e or sf_distance_y instead).
@@ -218,7 +223,7 @@ class SweepSpec:
         if observer_start not in ("zero", "consistent"):
             raise HgadaptError(f"observer_start must be 'zero' or 'consistent', got {observer_start!r}")
         self.observer_start = observer_start
-        from ..fmu.build import RUNTIMES
+        from ..targets import RUNTIMES
         if runtime not in RUNTIMES:
             raise HgadaptError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
         self.runtime = runtime

@@ -10,50 +10,10 @@ and the design choices of the paper, each overridable::
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 from ..errors import DesignError
+from .entry import Example
 
 __all__ = ["Example", "get_example", "EXAMPLES"]
-
-
-@dataclass
-class Example:
-    """One catalogue entry.
-
-    Attributes
-    ----------
-    name : str
-    title : str
-    citation : str
-    plant : IOPlant
-    physical : PhysicalPlant
-    theta : list of float
-        True parameters (input-output form).
-    reference : Sinusoid or ReferenceModel
-    design_defaults : dict
-        Keyword arguments of :func:`hgadapt.design.design`.
-    cases : dict
-        Named runs (initial conditions, adaptation switches) of the paper's figures.
-    """
-
-    name: str
-    title: str
-    citation: str
-    plant: object
-    physical: object
-    theta: list
-    reference: object
-    design_defaults: dict
-    cases: dict = field(default_factory=dict)
-    notes: str = ""
-
-    def design(self, **overrides):
-        """:func:`hgadapt.design.design` with the example's defaults, ``overrides`` winning."""
-        from ..design import design as _design  # numpy and scipy: design time only
-        kw = dict(self.design_defaults)
-        kw.update(overrides)
-        return _design(self.plant, **kw)
 
 
 def _registry():

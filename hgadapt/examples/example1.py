@@ -90,7 +90,7 @@ def rest_state(y0, k, MgL):
 
 def make(I=PHYSICAL["I"], J=PHYSICAL["J"], k=PHYSICAL["k"], MgL=PHYSICAL["MgL"], amplitude=0.2,
          omega=1.0):
-    from . import Example
+    from .entry import Example
     plant = IOPlant(n=4, m=0, f0=f0, f=f, g0=0.0, g=[0.0, 0.0, 0.0, NOMINAL[3]],
                     omega=Hypercube([0.8] * 4, [1.2] * 4, 0.02), name="example1",
                     param_names=("th1_rel", "th2_rel", "th3_rel", "th4_rel"),

@@ -50,7 +50,7 @@ def initial_state(y0):
 
 
 def make(a=1.0, c=2.0, zeta=0.7, omega=1.0, amplitude=1.0, period=20.0):
-    from . import Example
+    from .entry import Example
     plant = IOPlant(n=2, m=0, f0=f0, f=f, g0=0.0, g=[0.0, 1.0],
                     omega=Hypercube([-1.9, 1.1], [1.9, 2.9], 0.1), name="example2",
                     param_names=("a", "c"), source={"example": "example2"})

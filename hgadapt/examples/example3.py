@@ -53,7 +53,7 @@ def initial_state(y0):
 
 
 def make(theta=1.0, amplitude=0.1, omega=1.0):
-    from . import Example
+    from .entry import Example
     plant = IOPlant(n=3, m=1, f0=f0, f=f, g0=1.0, g=[0.0], omega=Hypercube([0.0], [2.0], 0.1),
                     name="example3", param_names=("theta",), source={"example": "example3"})
     physical = PhysicalPlant(name="example3", state_names=("xi1", "xi2", "xi3"), rhs=rhs,

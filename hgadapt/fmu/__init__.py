@@ -7,7 +7,9 @@
   :mod:`hgadapt.fmu.reference`: the three kinds of FMU, thin over
   :class:`~hgadapt.sampled.SampledController`, :class:`~hgadapt.physical.PhysicalPlant`
   and the reference generators.
-- :mod:`hgadapt.fmu.build`: ``hgadapt build``, which turns designs into FMUs.
+- :mod:`hgadapt.fmu.build`: the pythonfmu FMU of a prepared target (``hgadapt build
+  --runtime python``; the front end :mod:`hgadapt.build` dispatches by runtime to it and
+  to its C peer :mod:`hgadapt.native.build`).
 
 Everything an FMU runs (this package but :mod:`~hgadapt.fmu.build`) imports
 neither numpy nor scipy: a C or C++ host that loads the FMU would crash at exit

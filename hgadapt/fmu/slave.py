@@ -61,9 +61,14 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
+from .._moved import moved
 from .source import read_data
 
 __all__ = ["HgadaptSlave"]
+
+# derivative_unit moved to hgadapt.physical: served with a DeprecationWarning (hgadapt._moved).
+_MOVED = {"derivative_unit": "hgadapt.physical"}
+__getattr__ = moved(__name__, _MOVED)
 
 _KINDS = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,

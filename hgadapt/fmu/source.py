@@ -1,7 +1,7 @@
 """Where an FMU finds its model at run time: the data file in its resources and the plant it names.
 
 Every hgadapt FMU carries, in ``resources/``, the ``hgadapt`` package and one JSON
-data file (written by :mod:`hgadapt.fmu.build`).  The data's ``source`` names the
+data file (written by :mod:`hgadapt.staging`).  The data's ``source`` names the
 plant: a catalogue example (``{"kind": "example", "name": "example3"}``) or a
 user's design file copied into the resources under a module name of its own
 (``{"kind": "file", "file": "...py", "module": "..."}``), whose ``make()``

@@ -6,7 +6,8 @@
   design numbers, variables);
 - :mod:`~hgadapt.native.compiler`: finding a C compiler (the machine's ``cc`` or the
   ``ziglang`` package) and compiling, also for Windows and macOS;
-- :mod:`~hgadapt.native.build`: ``hgadapt build --runtime native``.
+- :mod:`~hgadapt.native.build`: ``hgadapt build --runtime native`` (the peer of
+  :mod:`hgadapt.fmu.build` under the front end :mod:`hgadapt.build`).
 
 The generic C (FMI glue, observer, laws, projection) is in ``hgadapt/native/c/``,
 written once and held to the Python by the back-to-back tests.

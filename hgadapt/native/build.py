@@ -1,5 +1,8 @@
 """``hgadapt build --runtime native``: FMI 2.0 co-simulation FMUs compiled from C.
 
+The C peer of :mod:`hgadapt.fmu.build` (pythonfmu) under the front end :mod:`hgadapt.build`;
+both build from a :class:`hgadapt.staging.Prepared` target.
+
 A native FMU holds::
 
     modelDescription.xml          the same variables, units, descriptions, start values,
@@ -18,7 +21,6 @@ from a table generated from that same description.
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 import tempfile
 import uuid
@@ -27,7 +29,9 @@ from pathlib import Path
 from xml.dom import minidom
 from xml.etree import ElementTree as ET
 
+from .._files import atomic_path
 from ..errors import HgadaptError
+from ..staging import validation_problems
 from . import codegen
 from .compiler import PLATFORMS, find_compiler
 
@@ -214,7 +218,7 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
 
     Parameters
     ----------
-    prep : hgadapt.fmu.build.Prepared
+    prep : hgadapt.staging.Prepared
     kind : {"controller"}
     out : path
     platforms : sequence of {"linux64", "win64", "darwin64"}
@@ -261,17 +265,11 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
                 if missing:
                     raise HgadaptError(f"the {plat} binary of {identifier} does not export {', '.join(missing)}")
             binaries[plat] = str(binary.relative_to(fmu))
-        partial = dest.with_name(dest.name + ".part")
-        try:
+        with atomic_path(dest) as partial:
             with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as zf:
                 for path in sorted(fmu.rglob("*")):
                     if path.is_file():
                         zf.write(path, path.relative_to(fmu).as_posix())
-            os.replace(partial, dest)
-        finally:
-            if partial.exists():
-                partial.unlink()
-    from ..fmu.build import validation_problems
     return {"path": str(dest), "kind": kind, "model_identifier": identifier,
             "problems": validation_problems(dest) if validate else None,
             "runtime": "native", "platforms": list(platforms), "compiler": cc.name, "guid": guid,

@@ -16,7 +16,7 @@ import pytest
 
 from hgadapt.cli import main
 from hgadapt.errors import HgadaptError
-from hgadapt.fmu.build import resolve_runtime
+from hgadapt.build import resolve_runtime
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 USER_DESIGN = os.path.join(REPO, "examples", "my_plant.py")

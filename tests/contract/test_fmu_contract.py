@@ -294,7 +294,7 @@ def _variant(src, dest, old, new):
     """A copy of the FMU ``src`` whose carried hgadapt differs (``old`` replaced by ``new`` in slave.py)."""
     import hashlib
     import zipfile
-    from hgadapt.fmu.build import code_id
+    from hgadapt.targets import code_id
     folder = dest.with_suffix("")
     with zipfile.ZipFile(src) as z:
         z.extractall(folder)
@@ -477,7 +477,7 @@ def test_rule9_a_steep_or_peaked_but_bounded_plant_function_is_accepted(f):
 
 def test_rule7_an_fmu_says_which_code_it_carries(built, tmp_path):
     """A tool can tell an FMU built from this very hgadapt from an older build of the same version."""
-    from hgadapt.fmu.build import carried_code_id, current_code_id
+    from hgadapt.targets import carried_code_id, current_code_id
     ids = {carried_code_id(built[name][kind]["path"]) for name in built for kind in built[name]}
     assert ids == {current_code_id()}
     assert carried_code_id(tmp_path / "missing.fmu") is None
