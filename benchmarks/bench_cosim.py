@@ -153,7 +153,7 @@ def main(argv=None):
     tmp = tempfile.mkdtemp(prefix="hgadapt_bench_cosim_")
     fmus = args.fmus or os.path.join(tmp, "fmus")
     t0 = time.perf_counter()
-    ensure_fmus("example3", fmus)
+    ensure_fmus("example3", fmus, runtime="python")
     print(f"building the Example 3 FMUs: {time.perf_counter() - t0:.1f} s")
     cheap = os.path.join(tmp, "cheap")
     cheap_loop_fmus(fmus, cheap)
@@ -173,7 +173,8 @@ def main(argv=None):
     pool = FMUPool()
     for record in ("minimal", "full"):
         def spec(stop, record=record):
-            return LoopSpec(target="example3", fmu_dir=cheap, T=1e-3, stop=stop, y0=0.45, record=record)
+            return LoopSpec(target="example3", fmu_dir=cheap, T=1e-3, stop=stop, y0=0.45, record=record,
+                            runtime="python")
         burst, n_calls = bare_calls(spec(1.0))
         figures = {label: v * 1e6 for label, v in
                    per_step(spec, pool, masters, args.repeats, extra={"calls": burst}).items()}
@@ -188,13 +189,15 @@ def main(argv=None):
         assert ident.startswith("Cheap"), f"{f} was replaced by {ident}: the cheap figures above are not the master's"
 
     print("\nthe same loop through the pythonfmu FMUs, us/step (CPU):")
-    run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=1.0), pool)       # warm up
+    run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=1.0, runtime="python"), pool)       # warm up
     for record in ("minimal", "full"):
         def spec(stop, record=record):
-            return LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=stop, y0=0.45, record=record)
+            return LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=stop, y0=0.45, record=record,
+                            runtime="python")
         figures = {label: v * 1e6 for label, v in per_step(spec, pool, masters, args.repeats).items()}
         print(f"  record={record:7s} " + "   ".join(f"{label}: {v:5.1f}" for label, v in figures.items()))
-        run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=15.0, y0=0.45, record=record),
+        run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=1e-3, stop=15.0, y0=0.45, record=record,
+                                   runtime="python"),
                           pool, timing=True)
         tm = run.report["timing"]
         steps = run.report["steps"]
@@ -211,7 +214,8 @@ def main(argv=None):
     print()
     for T in (1e-3, 1e-4):
         t0 = time.perf_counter()
-        run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=T, stop=15.0, y0=0.45, record="minimal"), pool)
+        run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmus, T=T, stop=15.0, y0=0.45, record="minimal",
+                                   runtime="python"), pool)
         print(f"15 s run at T = {T:g}: {time.perf_counter() - t0:.2f} s wall ({run.report['steps']} steps, "
               f"{run.report['status']})")
     if not args.no_sweep:
@@ -219,7 +223,8 @@ def main(argv=None):
             eps, Ts, stop = parse_axis("0.01:0.2:4"), parse_axis("1e-4:1e-2:4"), 6.0
         else:
             eps, Ts, stop = parse_axis("0.01:0.2:10"), parse_axis("1e-4:1e-2:10"), 15.0
-        spec = SweepSpec("example3", epsilon=eps, T=Ts, stop=stop, transient=min(5.0, stop / 3), fmu_dir=fmus)
+        spec = SweepSpec("example3", epsilon=eps, T=Ts, stop=stop, transient=min(5.0, stop / 3), fmu_dir=fmus,
+                         runtime="python")
         out = os.path.join(tmp, "sweep")
         t0 = time.perf_counter()
         rows = sweep(spec, out, workers=2, progress=False)

@@ -103,14 +103,14 @@ def main(argv=None):
     args = ap.parse_args(argv)
     from pythonfmu.builder import FmuBuilder
 
-    from hgadapt.cosim.fmu import FMUInstance
     from hgadapt.build import build
+    from hgadapt.cosim.fmu import FMUInstance
 
     tmp = tempfile.mkdtemp(prefix="hgadapt_bench_")
     folder = args.fmus
     if folder is None:
         folder = os.path.join(tmp, "fmus")
-        build(["example1", "example2", "example3"], folder, validate=False)
+        build(["example1", "example2", "example3"], folder, validate=False, runtime="python")
         build(["example1", "example2", "example3"], folder, validate=False, runtime="native")
     script = os.path.join(tmp, "trivial_bench.py")
     with open(script, "w") as fh:

@@ -57,13 +57,13 @@ def prepared():
 
 @pytest.fixture(scope="session")
 def built(tmp_path_factory):
-    """Every FMU `hgadapt build` writes for the three examples and the worked user design.
+    """Every FMU `hgadapt build --runtime python` writes for the three examples and the worked user design.
 
     name -> {kind: path}; built once per test session into a temporary folder.
     """
     from hgadapt.build import build
     out = tmp_path_factory.mktemp("fmus")
-    results = build(list(TARGETS.values()), str(out))
+    results = build(list(TARGETS.values()), str(out), runtime="python")
     table = {}
     for r in results:
         stem = os.path.basename(r["path"])[:-4]

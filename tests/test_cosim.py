@@ -20,7 +20,7 @@ from hgadapt.simulate import simulate
 def test_zero_delay_loop_equals_the_in_process_sampled_loop(fmu_dir, prepared):
     for name, y0, T in (("example3", 0.45, 1e-3), ("example2", 1.0, 2e-3)):
         ex = prepared[name].example
-        run, info = run_loop(LoopSpec(target=name, fmu_dir=fmu_dir, T=T, stop=3.0, y0=y0))
+        run, info = run_loop(LoopSpec(target=name, fmu_dir=fmu_dir, T=T, stop=3.0, y0=y0, runtime="python"))
         assert not run.failed
         ref = simulate_sampled(prepared[name].design, ex.physical, ex.theta, ex.reference, T=T, t_end=3.0,
                                y0=y0, substeps=max(1, math.ceil(T / 1e-3 - 1e-9)))
@@ -79,14 +79,16 @@ def _jacobi(fmu_dir, name, n, T, steps, y0):
 
 def test_delay_of_one_step_and_what_a_jacobi_master_does(fmu_dir, prepared):
     T, stop = 1e-3, 2.0
-    delayed, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=T, stop=stop, y0=0.3, delay=1))
+    delayed, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=T, stop=stop, y0=0.3, delay=1,
+                                   runtime="python"))
     np.testing.assert_allclose(delayed.result["y"], _manual_loop(prepared["example3"], T, 2000, 0.3, 1),
                                rtol=0, atol=1e-12)
-    zero3, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=T, stop=stop, y0=0.3))
+    zero3, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=T, stop=stop, y0=0.3, runtime="python"))
     assert np.max(np.abs(zero3.result["y"] - delayed.result["y"])) > 1e-6   # the delay changes the loop
     # m = 0 (Example 2): u = v(y(t_k)) depends on y, and a Jacobi master sees it one step late.
     jac2 = _jacobi(fmu_dir, "example2", 2, T, 2000, 0.5)
-    delayed2, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=T, stop=stop, y0=0.5, delay=1))
+    delayed2, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=T, stop=stop, y0=0.5, delay=1,
+                                    runtime="python"))
     np.testing.assert_allclose(jac2, delayed2.result["y"], rtol=0, atol=1e-12)
     # m = 1 (Example 3): u = z_1 is a state (no input dependency), so a Jacobi master loses nothing.
     jac3 = _jacobi(fmu_dir, "example3", 3, T, 2000, 0.3)
@@ -107,7 +109,8 @@ def test_algebraic_loop_is_refused_and_a_delay_breaks_it(fmu_dir):
 
 def test_failure_stops_cleanly_keeps_the_rows_and_says_who(fmu_dir):
     """Forward Euler beyond its limit (T / eps = 1 > 1/3): the loop diverges and the plant refuses a step."""
-    run, info = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, epsilon=0.01, T=0.01, stop=15.0))
+    run, info = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, epsilon=0.01, T=0.01, stop=15.0,
+                                  runtime="python"))
     assert run.failed
     f = run.report["failure"]
     assert f["fmu"] == "plant" and f["status"] == "Discard" and f["function"] == "fmi2DoStep"
@@ -123,21 +126,24 @@ def test_third_party_plant_by_mapping_and_a_non_finite_output(fmu_dir, prepared,
     mapping = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"],
                "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5}}
     with pytest.raises(AlgebraicLoopError):       # it declares no dependencies: y might depend on u
-        run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=1.0, plant_fmu=mapping))
+        run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=1.0, plant_fmu=mapping, runtime="python"))
     mapping["y_depends_on_u"] = False
-    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, plant_fmu=mapping))
-    ours, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, y0=0.5))
+    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, plant_fmu=mapping,
+                               runtime="python"))
+    ours, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, y0=0.5, runtime="python"))
     assert not run.failed
     assert np.max(np.abs(run.result["y"] - ours.result["y"])) < 1e-8     # RK4 with 10 vs 1 internal steps
     mapping["parameters"]["nan_after"] = 0.5
-    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, plant_fmu=mapping))
+    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, plant_fmu=mapping,
+                               runtime="python"))
     f = run.report["failure"]
     assert run.failed and f["fmu"] == "plant" and f["status"] == "non-finite output"
     assert "plant.position turned non-finite" in f["message"]
     assert len(run.result) == 500 and np.all(np.isfinite(run.result["y"]))
     # Fatal: the master stops, calls nothing more on that FMU, and frees the others.
     mapping["parameters"].update({"nan_after": 1e300, "fatal_after": 0.2})
-    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, plant_fmu=mapping))
+    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=5.0, plant_fmu=mapping,
+                               runtime="python"))
     f = run.report["failure"]
     assert run.failed and f["fmu"] == "plant" and f["status"] == "Fatal"
     assert any("gave up" in line for line in f["log"])
@@ -146,9 +152,9 @@ def test_third_party_plant_by_mapping_and_a_non_finite_output(fmu_dir, prepared,
 
 def test_noise_is_seeded_and_reaches_only_the_measurement(fmu_dir):
     spec = dict(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=1.0, y0=0.2, noise=1e-3)
-    a, _ = run_loop(LoopSpec(seed=1, **spec))
-    b, _ = run_loop(LoopSpec(seed=1, **spec))
-    c, _ = run_loop(LoopSpec(seed=2, **spec))
+    a, _ = run_loop(LoopSpec(seed=1, **spec, runtime="python"))
+    b, _ = run_loop(LoopSpec(seed=1, **spec, runtime="python"))
+    c, _ = run_loop(LoopSpec(seed=2, **spec, runtime="python"))
     np.testing.assert_array_equal(a.result["u"], b.result["u"])
     assert np.max(np.abs(a.result["u"] - c.result["u"])) > 0
     d = a.result["y_measured"] - a.result["y"]
@@ -166,7 +172,7 @@ def test_cosim_converges_to_the_continuous_output_feedback_solution(fmu_dir, pre
     errs = []
     for T in (4e-3, 2e-3, 1e-3):
         run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, epsilon=0.05, T=T, stop=stop,
-                                   method=method, record="minimal"))
+                                   method=method, record="minimal", runtime="python"))
         y_c = np.interp(run.result.time, cont.time, cont["y"])
         errs.append(np.max(np.abs(run.result["y"] - y_c)))
     assert errs[0] > errs[1] > errs[2]
@@ -175,7 +181,7 @@ def test_cosim_converges_to_the_continuous_output_feedback_solution(fmu_dir, pre
 
 def test_loop_metrics(fmu_dir, prepared):
     ex = prepared["example3"].example
-    run, info = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=6.0, y0=0.45))
+    run, info = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=6.0, y0=0.45, runtime="python"))
     sf = simulate(prepared["example3"].design, ex.physical, ex.theta, ex.reference, t_end=6.0, mode="state", y0=0.45)
     m = loop_metrics(run.result, ex.theta, 1e-3, 3.0, sf)
     late = run.result.time >= 3.0
@@ -194,10 +200,10 @@ def test_observer_started_at_the_true_error_removes_the_kick(fmu_dir, prepared, 
     for start in ("zero", "consistent"):
         for eps in (0.02, 0.01):
             run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, epsilon=eps, T=2e-4, stop=4.0,
-                                       observer_start=start, record="minimal"))
+                                       observer_start=start, record="minimal", runtime="python"))
             dist[(start, eps)] = loop_metrics(run.result, ex.theta, 2e-4, 2.0, sf)["sf_distance_y"]
     assert dist[("zero", 0.01)] > 0.03 and dist[("zero", 0.02)] > 0.03
     assert dist[("consistent", 0.01)] < 0.6 * dist[("consistent", 0.02)] < 0.01
     with pytest.raises(Exception, match="needs hgadapt's own plant FMU"):
         run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, observer_start="consistent",
-                          plant_fmu={"path": third_party, "y": "position", "u": "force"}))
+                          plant_fmu={"path": third_party, "y": "position", "u": "force"}, runtime="python"))

@@ -201,7 +201,7 @@ def test_sweeps_consistent_start_recovers_state_feedback(built):
 
     def distance(eps, start):
         run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, epsilon=eps, T=2e-4, stop=4.0,
-                                   observer_start=start, record="minimal"))
+                                   observer_start=start, record="minimal", runtime="python"))
         return loop_metrics(run.result, ex.theta, 2e-4, 2.0, sf)["sf_distance_y"]
     for eps, text in zip((0.04, 0.02, 0.01, 0.005), ("0.00205", "0.00101", "0.00050", "0.00025")):
         claim(S, text, distance(eps, "consistent"))
@@ -216,7 +216,7 @@ def test_cosim_example1_consistent_start(built):
     from hgadapt.cosim.loop_spec import LoopSpec
     C = "docs/cosim.md"
     fmu_dir = os.path.dirname(built["example1"]["controller"]["path"])
-    run, _ = run_loop(LoopSpec(target="example1", fmu_dir=fmu_dir, observer_start="consistent"))
+    run, _ = run_loop(LoopSpec(target="example1", fmu_dir=fmu_dir, observer_start="consistent", runtime="python"))
     r = run.result
     t = r["time"]
     assert t[-1] == pytest.approx(30.0)                             # what `hgadapt cosim example1` runs

@@ -256,7 +256,7 @@ def test_default_sweep_criterion_is_not_failed_by_the_adaptation_floor(built, tm
     from hgadapt.cosim.sweep import DEFAULT_METRIC, SweepSpec, sweep
     fmu_dir = os.path.dirname(built["example3"]["controller"]["path"])
     spec = SweepSpec("example3", epsilon=[0.02], T=[1e-3], noise=[0.0, 1e-3], stop=8.0, transient=3.0,
-                     tolerance=0.005, observer_start="consistent", fmu_dir=fmu_dir)
+                     tolerance=0.005, observer_start="consistent", fmu_dir=fmu_dir, runtime="python")
     assert spec.metric == DEFAULT_METRIC == "rms_e_excess"
     out = tmp_path / "sw"
     rows = sweep(spec, str(out), workers=1, progress=False)

@@ -111,10 +111,11 @@ def _same(a, b):
 
 
 def test_a_recording_longer_than_one_chunk_is_the_same_recording(fmu_dir, third_party, monkeypatch):
-    spec = LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.5, y0=0.3, delay=1, noise=1e-3, seed=3)
+    spec = LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.5, y0=0.3, delay=1, noise=1e-3, seed=3,
+                    runtime="python")
     failing = LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=1.0, plant_fmu={
         "path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
-        "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "nan_after": 0.2005}})
+        "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "nan_after": 0.2005}}, runtime="python")
     one = [run_loop(s)[0] for s in (spec, failing)]
     monkeypatch.setattr(closed_loop, "Master", _SmallChunks)
     many = [run_loop(s)[0] for s in (spec, failing)]
@@ -129,7 +130,8 @@ def test_a_recording_longer_than_one_chunk_is_the_same_recording(fmu_dir, third_
 def test_noise_is_python_random_gauss_in_step_order_across_draw_blocks(fmu_dir):
     """The noise stream is what the master always drew, one random.Random(seed).gauss(0, sigma) per
     step and noisy connection in the order of the plan, now drawn in blocks of 1024 steps."""
-    run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=2.5, y0=0.2, noise=1e-3, seed=7))
+    run, _ = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=2.5, y0=0.2, noise=1e-3, seed=7,
+                               runtime="python"))
     rng = random.Random(7)
     draws = np.array([rng.gauss(0.0, 1e-3) for _ in range(len(run.result))])
     assert len(run.result) == 2501                                            # three blocks
@@ -180,7 +182,8 @@ def test_a_non_finite_output_is_caught_whether_read_alone_or_with_others(fmu_dir
     stops at the first non-finite value, before anything is set from it."""
     plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
              "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "nan_after": 0.5}}
-    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=2.0, plant_fmu=plant, record=record))
+    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=2.0, plant_fmu=plant, record=record,
+                               runtime="python"))
     f = run.report["failure"]
     assert f["status"] == "non-finite output" and f["time"] == 0.5
     assert f["message"] == "output plant.position turned non-finite (nan) at t = 0.5"

@@ -40,7 +40,7 @@ def _rows(out):
 def test_sweep_writes_rows_resumes_and_summarizes(fmu_dir, tmp_path):
     out = str(tmp_path / "sw")
     spec = SweepSpec("example3", epsilon=[0.01, 0.05], T=[1e-3, 1e-2], stop=6.0, transient=3.0,
-                     tolerance=0.005, fmu_dir=fmu_dir)
+                     tolerance=0.005, fmu_dir=fmu_dir, runtime="python")
     rows = sweep(spec, out, workers=2, progress=False)
     assert len(rows) == 4
     by = {(float(r["epsilon"]), float(r["T"])): r for r in rows}
@@ -77,7 +77,7 @@ def test_sweep_writes_rows_resumes_and_summarizes(fmu_dir, tmp_path):
 def test_noise_sets_a_lower_limit_on_epsilon(fmu_dir, tmp_path):
     """Measurement noise is amplified like 1/eps^(n-1): small epsilon stops meeting the tolerance."""
     spec = SweepSpec("example3", epsilon=[0.005, 0.05], T=[5e-4], noise=[0.0, 1e-3], stop=6.0, transient=3.0,
-                     tolerance=0.01, fmu_dir=fmu_dir)
+                     tolerance=0.01, fmu_dir=fmu_dir, runtime="python")
     rows = sweep(spec, str(tmp_path / "noise"), workers=2, progress=False)
     summary = summarize(rows, spec)
     by = {(r["epsilon"], r["noise"]): r for r in rows}
@@ -89,14 +89,15 @@ def test_noise_sets_a_lower_limit_on_epsilon(fmu_dir, tmp_path):
 def test_a_run_that_raises_is_recorded_not_fatal(fmu_dir):
     run = {"epsilon": 0.01, "T": 1e-3, "alpha": 0.1, "method": "forward_euler", "noise": 0.0, "delay": 0,
            "y0": 0.0, "params": {"no_such_parameter": 1.0}, "run_id": "x"}
-    common = {"target": "example3", "fmu_dir": fmu_dir, "stop": 1.0, "transient": 0.5, "seed": 0}
+    common = {"target": "example3", "fmu_dir": fmu_dir, "stop": 1.0, "transient": 0.5, "seed": 0, "runtime": "python"}
     row = run_one(run, common)
     assert row["status"] == "failed" and row["diverged"] is True and "no_such_parameter" in row["error"]
 
 
 def test_sweep_on_a_dask_cluster_gives_the_local_answer(fmu_dir, tmp_path):
     from distributed import LocalCluster
-    spec = SweepSpec("example3", epsilon=[0.02, 0.05], T=[2e-3], stop=4.0, transient=2.0, fmu_dir=fmu_dir)
+    spec = SweepSpec("example3", epsilon=[0.02, 0.05], T=[2e-3], stop=4.0, transient=2.0, fmu_dir=fmu_dir,
+                     runtime="python")
     local = sweep(spec, str(tmp_path / "local"), workers=1, progress=False)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         remote = sweep(spec, str(tmp_path / "dask"), scheduler=cluster.scheduler_address, progress=False)

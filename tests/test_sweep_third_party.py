@@ -33,7 +33,7 @@ def test_the_third_party_plant_sweep_gives_the_numbers_of_our_own_plant(fmu_dir,
     """Example 2's plant under other names, x0 swept as its parameter against y0 on ours: rms_e and
     peak_u agree within 1e-7 (RK4 with 10 internal steps against 1), and the run ids differ."""
     common = dict(epsilon=[0.02, 0.05], T=[2e-3], stop=4.0, transient=2.0, fmu_dir=fmu_dir, metric="rms_e",
-                  tolerance=0.05)
+                  tolerance=0.05, runtime="python")
     theirs = sweep(SweepSpec("example2", plant_fmu=_mapping(third_party), params={"x0": [0.0, 0.5]}, **common),
                    str(tmp_path / "theirs"), workers=1, progress=False)
     ours = sweep(SweepSpec("example2", y0=[0.0, 0.5], **common), str(tmp_path / "ours"), workers=1, progress=False)

@@ -145,14 +145,15 @@ class LimitsSpec:
     fmu_dir : str
     workers : int
     seed : int
-    runtime : {"python", "native"}
-        Which FMUs the ``fmu`` backend runs (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
+    runtime : {"python", "native"} or None
+        Which FMUs the ``fmu`` backend runs (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`);
+        None (the default): :func:`hgadapt.build.resolve_runtime`'s choice.
     """
 
     def __init__(self, target="example3", T=None, methods=("forward_euler", "backward_euler", "bilinear", "zoh"),
                  noise=None, ratio=None, noise_method="forward_euler", noise_eps=None, peaking_eps=None,
                  peaking_y0=None, stop_limit=3.0, stop_noise=4.0, transient=1.0, design=None, backend="fmu",
-                 fmu_dir="build", workers=2, seed=0, runtime="python"):
+                 fmu_dir="build", workers=2, seed=0, runtime=None):
         from ..observer import METHODS
         if backend not in ("fmu", "inprocess"):
             raise HgadaptError(f"backend must be 'fmu' or 'inprocess', got {backend!r}")
@@ -177,6 +178,9 @@ class LimitsSpec:
         self.peaking_y0 = peaking_y0
         self.stop_limit, self.stop_noise, self.transient = float(stop_limit), float(stop_noise), float(transient)
         self.workers, self.seed = int(workers), int(seed)
+        if runtime is None:
+            from ..build import resolve_runtime
+            runtime = resolve_runtime(None)[0]
         self.runtime = runtime
         for name, vals in (("T", self.T), ("noise_eps", self.noise_eps), ("peaking_eps", self.peaking_eps)):
             if not vals or any(not (math.isfinite(v) and v > 0) for v in vals):
@@ -255,7 +259,7 @@ def run_job(job):
             spec = LoopSpec(target=job["target"], fmu_dir=job["fmu_dir"], epsilon=job["epsilon"], T=job["T"],
                             stop=job["stop"], method=job["method"], noise=job["noise"], seed=job["seed"],
                             y0=job["y0"], record="full", observer_start=job["start"],
-                            runtime=job.get("runtime", "python"))
+                            runtime=job.get("runtime"))
             run, info = run_loop(spec, _POOL)
             res = run.result
             if run.failed:

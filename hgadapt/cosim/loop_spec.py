@@ -87,9 +87,11 @@ class LoopSpec:
         ``consistent``: at the true initial error of our plant FMU started at rest at
         y0 (:func:`hgadapt.simulate.consistent_q0`), which removes the peaking.  Not
         for a third-party plant (its initial state is not known here).
-    runtime : {"python", "native"}
+    runtime : {"python", "native"} or None
         Which FMUs run: the pythonfmu ones or the native C ones (``*_native.fmu``; a kind
-        with no native FMU yet runs its Python one).
+        with no native FMU yet runs its Python one).  None (the default) is resolved when
+        the LoopSpec is made, by :func:`hgadapt.build.resolve_runtime` (the command line's
+        choice too): native when a C compiler is available, else python.
     record : {"full", "minimal"}
         ``full``: every signal, the true errors e_2.. and all flags; ``minimal`` (what a
         sweep's metrics need, and faster: no Boolean reads): y, yr, u, v, theta_hat;
@@ -114,7 +116,12 @@ class LoopSpec:
     reference_fmu: dict = None
     record: str = "full"
     observer_start: str = "zero"
-    runtime: str = "python"
+    runtime: str = None
+
+    def __post_init__(self):
+        if self.runtime is None:
+            from ..build import resolve_runtime
+            self.runtime = resolve_runtime(None)[0]
 
     def to_dict(self):
         return asdict(self)

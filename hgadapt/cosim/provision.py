@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 
 from ..errors import HgadaptError
-from ..build import NATIVE_KINDS, build_target
+from ..build import NATIVE_KINDS, build_target, resolve_runtime
 from ..targets import (
     KINDS,
     RUNTIMES,
@@ -36,13 +36,16 @@ def _built_by_this_version(path):
     return carried_code_id(path) == current_code_id()
 
 
-def ensure_fmus(target, fmu_dir="build", runtime="python"):
+def ensure_fmus(target, fmu_dir="build", runtime=None):
     """Paths of the controller, plant and reference FMUs of ``target``, built when missing or stale.
 
     An FMU counts as stale when it carries other code than this process runs (its
     code id: a hash of the hgadapt package it was built from).  With
-    ``runtime = "native"`` the kinds that have a native FMU use it.
+    ``runtime = "native"`` the kinds that have a native FMU use it; None (the default):
+    :func:`hgadapt.build.resolve_runtime`'s choice, native when a C compiler is available.
     """
+    if runtime is None:
+        runtime = resolve_runtime(None)[0]
     if runtime not in RUNTIMES:
         raise HgadaptError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
     name = _names(target)

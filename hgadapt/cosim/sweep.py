@@ -180,8 +180,10 @@ class SweepSpec:
     max_saturated : float
         The criterion also needs ``saturated_fraction`` (v saturated after the
         transient) <= this (default 0.01).
-    runtime : {"python", "native"}
-        Which FMUs the runs use (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
+    runtime : {"python", "native"} or None
+        Which FMUs the runs use (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`); None
+        (the default): :func:`hgadapt.build.resolve_runtime`'s choice, native when a C
+        compiler is available.
     plant_fmu, reference_fmu : dict or None
         A third-party plant or reference (as in :class:`~hgadapt.cosim.loop_spec.LoopSpec`);
         the controller is the target's.  Its initial state is its own, so ``y0`` stays
@@ -192,7 +194,7 @@ class SweepSpec:
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
                  metric=None, tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero", max_saturated=0.01,
-                 runtime="python", plant_fmu=None, reference_fmu=None):
+                 runtime=None, plant_fmu=None, reference_fmu=None):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
         self.plant_fmu = None if plant_fmu is None else dict(plant_fmu)
@@ -224,6 +226,9 @@ class SweepSpec:
             raise HgadaptError(f"observer_start must be 'zero' or 'consistent', got {observer_start!r}")
         self.observer_start = observer_start
         from ..targets import RUNTIMES
+        if runtime is None:
+            from ..build import resolve_runtime
+            runtime = resolve_runtime(None)[0]
         if runtime not in RUNTIMES:
             raise HgadaptError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
         self.runtime = runtime
@@ -345,7 +350,7 @@ def run_one(run, common):
         spec = LoopSpec(target=common["target"], fmu_dir=common["fmu_dir"], epsilon=run["epsilon"], T=run["T"],
                         stop=common["stop"], method=run["method"], delay=run["delay"], noise=run["noise"],
                         seed=common["seed"], y0=run["y0"], plant=plant, record="minimal",
-                        observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime", "python"),
+                        observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime"),
                         plant_fmu=plant_fmu, reference_fmu=common.get("reference_fmu"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
