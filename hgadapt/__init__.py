@@ -10,9 +10,9 @@ FMUs run (the plant, the parameter set, the control law, the observer's
 discretization, the sampled controller) import without numpy or scipy.
 """
 
-import importlib
 import sys
-import types
+
+from ._exports import ExportingPackage, lazy_exports
 
 __version__ = "0.1.0"
 
@@ -32,36 +32,10 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS) + ["__version__"]
 
 
-def __getattr__(name):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'hgadapt' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, __all__)
 
-
-def __dir__():
-    return __all__
-
-
-class _Package(types.ModuleType):
-    """Keeps ``hgadapt.design`` and ``hgadapt.simulate`` the exported functions.
-
-    Importing the submodule ``hgadapt.design`` (``get_example(...).design()`` does)
-    makes the import system bind the submodule as the package's attribute
-    ``design``, over the function of the same name.  The export wins here, so
-    ``from hgadapt import design`` is the function whatever ran before; the
-    submodules stay importable as ``from hgadapt.design import Design``.
-    """
-
-    def __setattr__(self, name, value):
-        if (isinstance(value, types.ModuleType) and _EXPORTS.get(name) == name
-                and value.__name__ == f"{__name__}.{name}"):
-            if not hasattr(value, name):       # the submodule is still loading: resolve on first use
-                return
-            value = getattr(value, name)
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
+# Importing the submodule hgadapt.design (get_example(...).design() does) binds it as the package's
+# attribute design, over the function of the same name: the export wins (see hgadapt._exports), so
+# ``from hgadapt import design`` is the function whatever ran before; the submodules stay importable
+# as ``from hgadapt.design import Design``.
+sys.modules[__name__].__class__ = ExportingPackage

@@ -29,6 +29,9 @@ def moved(module, table):
             raise AttributeError(f"module {module!r} has no attribute {name!r}")
         where, _, new = target.partition(":")
         new = new or name
+        top = module.split(".")[0]             # an FMU's own copy of the package has a name of its own
+        if where.split(".")[0] == "hgadapt" and top != "hgadapt":
+            where = top + where[len("hgadapt"):]
         warnings.warn(f"{module}.{name} has moved to {where}.{new}: import it from there "
                       f"({module}.{name} will go in a later release)", DeprecationWarning, stacklevel=2)
         return getattr(importlib.import_module(where), new)
