@@ -175,7 +175,7 @@ def third_party_reference(tmp_path_factory):
 
 def test_a_third_party_reference_fmu_by_its_variables(fmu_dir, third_party_reference, tmp_path, capsys):
     """[reference_fmu] in the cosim TOML: a reference FMU that is not hgadapt's, named by its variables."""
-    from hgadapt.cli import load_config
+    from hgadapt.cosim.config import load_config
     cfg = tmp_path / "loop.toml"
     cfg.write_text(f'design_file = "{TWO_TONE}"\nfmu_dir = "{fmu_dir}"\nT = 1e-3\nstop = 10.0\n'
                    f'runtime = "native"\n[reference_fmu]\npath = "{third_party_reference}"\n'
