@@ -28,11 +28,17 @@ import shlex
 import sys
 
 from ._files import atomic_path, out_dir, out_file, write_json
+from ._moved import moved
 from .cosim.config import SWEEP_SCHEMA, load_config
 from .errors import HgadaptError
 from .targets import is_design_file, load_example
 
 __all__ = ["main", "load_example", "is_design_file"]
+
+# The configuration's schemas moved to hgadapt.cosim.config: served with a DeprecationWarning (hgadapt._moved).
+_MOVED = {"COSIM_SCHEMA": "hgadapt.cosim.config", "PLANT_FMU_SCHEMA": "hgadapt.cosim.config",
+          "REFERENCE_FMU_SCHEMA": "hgadapt.cosim.config", "COSIM_KEYS": "hgadapt.cosim.config"}
+__getattr__ = moved(__name__, _MOVED)
 
 
 def _fmt_level(name, value, prov, search, idx):
