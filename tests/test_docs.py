@@ -205,3 +205,85 @@ def _linked_text():
 
 def test_readme_is_short():
     assert os.path.getsize(os.path.join(REPO, "README.md")) <= 12 * 1024
+
+
+# The README's Status names what is open.  Each open item carries, in a comment, the words that
+# would say it works (``<!-- open: REGEX -->``, case-insensitive, any run of spaces or a line break
+# between words): when they are found anywhere else (the other pages, the README outside its
+# Status, the examples, the package's code and docstrings, the tests), the feature is documented as
+# working and the Status is stale.  An open item without such a comment fails, and so does one whose
+# words are not about the item (they must match its own text).  This holds the Status to what the
+# rest says; it cannot see a feature documented in other words, which is why the words are chosen
+# as the docs would write them (and may list several phrasings, REGEX alternatives).
+OPEN = re.compile(r"<!-- open: (.*?) -->", re.S)
+
+
+def status_section(readme):
+    """The text of the README's ``## Status`` section."""
+    start = readme.index("## Status")
+    end = readme.find("\n## ", start + 1)
+    return readme[start:] if end < 0 else readme[start:end]
+
+
+def open_items(status):
+    """[(item text, its REGEX or None)] for the bullets after the Status's ``Open`` paragraph."""
+    after = status[status.index("\nOpen"):]
+    items = re.findall(r"^- (.*?)(?=^- |\Z)", after, re.S | re.M)
+    out = []
+    for item in items:
+        mark = OPEN.search(item)
+        out.append((OPEN.sub("", item).strip(), mark.group(1).strip() if mark else None))
+    return out
+
+
+def _corpus(readme):
+    """name -> text of every place a working feature would be written up (not this file)."""
+    texts = {"README.md (outside Status)": readme.replace(status_section(readme), "")}
+    texts.update((page, read(page)) for page in PAGES[1:])
+    for folder in ("examples", "hgadapt", "tests", "fmu_src"):
+        for dirpath, _, files in os.walk(os.path.join(REPO, folder)):
+            for f in files:
+                path = os.path.join(dirpath, f)
+                if f.endswith((".py", ".md", ".c", ".h")) and path != os.path.abspath(__file__):
+                    texts[os.path.relpath(path, REPO)] = open(path, encoding="utf-8").read()
+    return texts
+
+
+def _words(regex):
+    return re.compile(r"\s+".join(regex.split(" ")), re.I)
+
+
+def stale_open_items(readme, corpus):
+    """What is wrong with the Status's open items: [(item, why)] (empty when it holds)."""
+    wrong = []
+    for item, regex in open_items(status_section(readme)):
+        if regex is None:
+            wrong.append((item, "no <!-- open: WORDS --> comment"))
+            continue
+        words = _words(regex)
+        if not words.search(item):
+            wrong.append((item, f"its words {regex!r} are not in the item itself"))
+        wrong += [(item, f"documented as working in {name}") for name, text in corpus.items() if words.search(text)]
+    return wrong
+
+
+def test_the_status_names_no_open_feature_that_is_documented_as_working():
+    readme = read("README.md")
+    assert open_items(status_section(readme)), "the Status lists no open item (or lost its Open paragraph)"
+    wrong = stale_open_items(readme, _corpus(readme))
+    assert not wrong, f"README Status: {wrong}"
+
+
+def test_the_status_check_catches_a_working_feature_named_as_open():
+    # the Status before issue 17 named expression references as open, which docs/design.md and
+    # examples/two_tone.py show working
+    readme = read("README.md")
+    old = readme.replace(status_section(readme), "## Status\n\nDone: the core library.\n\nOpen:\n\n"
+                         "- user references given as expressions in t (both runtimes). <!-- open: expressions? in t -->\n"
+                         "- the reference folded into the controller FMU.\n")
+    wrong = stale_open_items(old, _corpus(old))
+    where = {why for item, why in wrong if item.startswith("user references")}
+    assert {"documented as working in docs/design.md", "documented as working in examples/two_tone.py"} <= where
+    assert ("the reference folded into the controller FMU.", "no <!-- open: WORDS --> comment") in wrong
+    off = readme.replace("<!-- open: (reference|y_r)", "<!-- open: (sweep|y_r)")
+    assert any("not in the item itself" in why for _, why in stale_open_items(off, {}))
