@@ -50,20 +50,20 @@ TARGETS = {"example1": "example1", "example2": "example2", "example3": "example3
 
 @pytest.fixture(scope="session")
 def prepared():
-    """Each target designed once: name -> hgadapt.fmu.build.Prepared."""
-    from hgadapt.fmu.build import Prepared
+    """Each target designed once: name -> hgadapt.staging.Prepared."""
+    from hgadapt.staging import Prepared
     return {key: Prepared(target) for key, target in TARGETS.items()}
 
 
 @pytest.fixture(scope="session")
 def built(tmp_path_factory):
-    """Every FMU `hgadapt build` writes for the three examples and the worked user design.
+    """Every FMU `hgadapt build --runtime python` writes for the three examples and the worked user design.
 
     name -> {kind: path}; built once per test session into a temporary folder.
     """
-    from hgadapt.fmu.build import build
+    from hgadapt.build import build
     out = tmp_path_factory.mktemp("fmus")
-    results = build(list(TARGETS.values()), str(out))
+    results = build(list(TARGETS.values()), str(out), runtime="python")
     table = {}
     for r in results:
         stem = os.path.basename(r["path"])[:-4]

@@ -200,14 +200,15 @@ class LimitsSpec:
     fmu_dir : str
     workers : int
     seed : int
-    runtime : {"python", "native"}
-        Which FMUs the ``fmu`` backend runs (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
+    runtime : {"python", "native"} or None
+        Which FMUs the ``fmu`` backend runs (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`);
+        None (the default): :func:`hgadapt.build.resolve_runtime`'s choice.
     """
 
     def __init__(self, target="example3", T=None, methods=("forward_euler", "backward_euler", "bilinear", "zoh"),
                  noise=None, ratio=None, noise_method="forward_euler", scan_eps=None, noise_eps=None,
                  peaking_eps=None, peaking_y0=None, range_factor=L.RANGE_FACTOR, stop_limit=3.0, stop_noise=4.0,
-                 transient=1.0, design=None, backend="fmu", fmu_dir="build", workers=2, seed=0, runtime="python"):
+                 transient=1.0, design=None, backend="fmu", fmu_dir="build", workers=2, seed=0, runtime=None):
         from ..observer import METHODS
         if backend not in ("fmu", "inprocess"):
             raise HgadaptError(f"backend must be 'fmu' or 'inprocess', got {backend!r}")
@@ -233,6 +234,9 @@ class LimitsSpec:
         self.range_factor = float(range_factor)
         self.stop_limit, self.stop_noise, self.transient = float(stop_limit), float(stop_noise), float(transient)
         self.workers, self.seed = int(workers), int(seed)
+        if runtime is None:
+            from ..build import resolve_runtime
+            runtime = resolve_runtime(None)[0]
         self.runtime = runtime
         for name, vals in (("T", self.T), ("scan_eps", self.scan_eps), ("noise_eps", self.noise_eps),
                            ("peaking_eps", self.peaking_eps)):
@@ -322,7 +326,7 @@ def run_job(job):
             spec = LoopSpec(target=job["target"], fmu_dir=job["fmu_dir"], epsilon=job["epsilon"], T=job["T"],
                             stop=job["stop"], method=job["method"], noise=job["noise"], seed=job["seed"],
                             y0=job["y0"], record="full", observer_start=job["start"],
-                            runtime=job.get("runtime", "python"))
+                            runtime=job.get("runtime"))
             run, info = run_loop(spec, _POOL)
             res = run.result
             if run.failed:
@@ -522,7 +526,8 @@ def _sf_benchmark(spec, d, ex):
 
 
 def _range_summary(scan, factor, sf):
-    from .sweep import DEFAULT_MAX_SATURATED, DEFAULT_METRIC, DEFAULT_TOLERANCE
+    from .sweep import DEFAULT_METRIC
+    from .verdicts import DEFAULT_MAX_SATURATED, DEFAULT_TOLERANCE
     tolerance, max_saturated = DEFAULT_TOLERANCE, DEFAULT_MAX_SATURATED
     usable = [_usable(r) and not r["saturated"] for r in scan]
     rng = L.asymptotic_range([r["epsilon"] for r in scan], [r["est_rms"] for r in scan], usable, factor)

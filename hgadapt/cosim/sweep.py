@@ -109,18 +109,22 @@ import math
 import os
 import time
 
+from .._moved import moved
 from ..errors import HgadaptError
+from .verdicts import (DEFAULT_MAX_SATURATED, DEFAULT_TOLERANCE, diverged, group_key, number, panel_measure,
+                       panels, passes, shown_metric)
 
 __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS",
            "DEFAULT_METRIC", "EXTRA_METRICS", "benchmark_metrics", "sf_rms_distance", "predicted_vs_measured",
            "done_count"]
 
+# The figures moved to hgadapt.cosim.sweep_figures: served with a DeprecationWarning (hgadapt._moved).
+_MOVED = {"heatmaps": "hgadapt.cosim.sweep_figures", "error_vs_epsilon": "hgadapt.cosim.sweep_figures"}
+__getattr__ = moved(__name__, _MOVED)
+
 #: The default pass metric: rms_e less the rms_e of the state-feedback benchmark over the same window
 #: (see the module docstring for when to use rms_e or sf_distance_y instead).
 DEFAULT_METRIC = "rms_e_excess"
-#: The default criterion's bound on the metric, and on the fraction of the window with v saturated.
-DEFAULT_TOLERANCE = 0.01
-DEFAULT_MAX_SATURATED = 0.01
 #: Metrics the sweep adds to those of :func:`~hgadapt.cosim.metrics.loop_metrics` (see :func:`benchmark_metrics`).
 EXTRA_METRICS = ("rms_e_sf", "rms_e_excess", "sf_rms_distance_y")
 
@@ -180,8 +184,10 @@ class SweepSpec:
     max_saturated : float
         The criterion also needs ``saturated_fraction`` (v saturated after the
         transient) <= this (default 0.01).
-    runtime : {"python", "native"}
-        Which FMUs the runs use (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
+    runtime : {"python", "native"} or None
+        Which FMUs the runs use (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`); None
+        (the default): :func:`hgadapt.build.resolve_runtime`'s choice, native when a C
+        compiler is available.
     plant_fmu, reference_fmu : dict or None
         A third-party plant or reference (as in :class:`~hgadapt.cosim.loop_spec.LoopSpec`);
         the controller is the target's.  Its initial state is its own, so ``y0`` stays
@@ -193,7 +199,7 @@ class SweepSpec:
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
                  metric=None, tolerance=DEFAULT_TOLERANCE, seed=0, fmu_dir="build", observer_start="zero",
                  max_saturated=DEFAULT_MAX_SATURATED,
-                 runtime="python", plant_fmu=None, reference_fmu=None):
+                 runtime=None, plant_fmu=None, reference_fmu=None):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
         self.plant_fmu = None if plant_fmu is None else dict(plant_fmu)
@@ -224,7 +230,10 @@ class SweepSpec:
         if observer_start not in ("zero", "consistent"):
             raise HgadaptError(f"observer_start must be 'zero' or 'consistent', got {observer_start!r}")
         self.observer_start = observer_start
-        from ..fmu.build import RUNTIMES
+        from ..targets import RUNTIMES
+        if runtime is None:
+            from ..build import resolve_runtime
+            runtime = resolve_runtime(None)[0]
         if runtime not in RUNTIMES:
             raise HgadaptError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
         self.runtime = runtime
@@ -346,7 +355,7 @@ def run_one(run, common):
         spec = LoopSpec(target=common["target"], fmu_dir=common["fmu_dir"], epsilon=run["epsilon"], T=run["T"],
                         stop=common["stop"], method=run["method"], delay=run["delay"], noise=run["noise"],
                         seed=common["seed"], y0=run["y0"], plant=plant, record="minimal",
-                        observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime", "python"),
+                        observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime"),
                         plant_fmu=plant_fmu, reference_fmu=common.get("reference_fmu"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
@@ -633,33 +642,12 @@ def _parse(row):
     return out
 
 
-def _num(v):
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return math.nan
-
-
-def _diverged(row):
-    return str(row.get("diverged")) in ("True", "1", "true")
-
-
-def _ok(row, metric, tol, max_saturated=DEFAULT_MAX_SATURATED):
-    """The criterion: not diverged, metric <= tol, and v saturated at most ``max_saturated`` of the time."""
-    sat = _num(row.get("saturated_fraction"))
-    return not _diverged(row) and _num(row.get(metric)) <= tol and not sat > max_saturated and sat == sat
-
-
 def _counts(rows, metric, tol, max_saturated):
     """runs, failed (stopped early), diverged (ran to the end but diverged), passed (met the criterion)."""
     failed = sum(1 for r in rows if r.get("status") != "ok")
-    diverged = sum(1 for r in rows if r.get("status") == "ok" and _diverged(r))
-    passed = sum(1 for r in rows if _ok(r, metric, tol, max_saturated))
-    return {"runs": len(rows), "failed": failed, "diverged": diverged, "passed": passed}
-
-
-def _group_key(row, names):
-    return tuple((k, row.get(k)) for k in ["method", "noise", "delay", "y0"] + [f"param_{n}" for n in names])
+    n_diverged = sum(1 for r in rows if r.get("status") == "ok" and diverged(r))
+    passed = sum(1 for r in rows if passes(r, metric, tol, max_saturated))
+    return {"runs": len(rows), "failed": failed, "diverged": n_diverged, "passed": passed}
 
 
 def summarize(rows, spec):
@@ -672,45 +660,45 @@ def summarize(rows, spec):
     names = sorted(spec.params)
     groups = {}
     for r in rows:
-        groups.setdefault(_group_key(r, names), []).append(r)
+        groups.setdefault(group_key(r, names), []).append(r)
     out_groups = []
     metric, tol, msat = spec.metric, spec.tolerance, spec.max_saturated
     for key, rs in sorted(groups.items(), key=lambda kv: str(kv[0])):
         by_T, by_eps = {}, {}
         for r in rs:
-            by_T.setdefault(_num(r["T"]), []).append(r)
-            by_eps.setdefault(_num(r["epsilon"]), []).append(r)
+            by_T.setdefault(number(r["T"]), []).append(r)
+            by_eps.setdefault(number(r["epsilon"]), []).append(r)
         window = {}
         for T, rr in sorted(by_T.items()):
-            good = sorted(_num(r["epsilon"]) for r in rr if _ok(r, metric, tol, msat))
+            good = sorted(number(r["epsilon"]) for r in rr if passes(r, metric, tol, msat))
             window[f"{T:.6g}"] = {"eps_ok": good, "eps_min": good[0] if good else None,
                                   "eps_max": good[-1] if good else None}
         largest = {}
         for eps, rr in sorted(by_eps.items()):
-            good = sorted(_num(r["T"]) for r in rr if _ok(r, metric, tol, msat))
+            good = sorted(number(r["T"]) for r in rr if passes(r, metric, tol, msat))
             largest[f"{eps:.6g}"] = good[-1] if good else None
         group = {"group": dict(key), **_counts(rs, metric, tol, msat),
                  "eps_window_by_T": window, "largest_T_by_eps": largest}
         if spec.alpha is not None:        # T = alpha epsilon: the windows that mean something are per alpha
             by_alpha = {}
             for r in rs:
-                by_alpha.setdefault(f"{_num(r['alpha']):.6g}", []).append(r)
+                by_alpha.setdefault(f"{number(r['alpha']):.6g}", []).append(r)
             group["eps_window_by_alpha"] = {}
             for a, rr in sorted(by_alpha.items(), key=lambda kv: float(kv[0])):
-                good = sorted(_num(r["epsilon"]) for r in rr if _ok(r, metric, tol, msat))
+                good = sorted(number(r["epsilon"]) for r in rr if passes(r, metric, tol, msat))
                 group["eps_window_by_alpha"][a] = {"eps_ok": good, "eps_min": good[0] if good else None,
                                                    "eps_max": good[-1] if good else None}
             group["largest_alpha_by_eps"] = {}
             for eps, rr in sorted(by_eps.items()):
-                good = sorted(float(f"{_num(r['alpha']):.6g}") for r in rr if _ok(r, metric, tol, msat))
+                good = sorted(float(f"{number(r['alpha']):.6g}") for r in rr if passes(r, metric, tol, msat))
                 group["largest_alpha_by_eps"][f"{eps:.6g}"] = good[-1] if good else None
         out_groups.append(group)
     smallest = {}
     for r in rows:
-        if _ok(r, metric, tol, msat):
-            nz = f"{_num(r['noise']):.6g}"
-            smallest[nz] = min(smallest.get(nz, math.inf), _num(r["epsilon"]))
-    for nz in {f"{_num(r['noise']):.6g}" for r in rows}:
+        if passes(r, metric, tol, msat):
+            nz = f"{number(r['noise']):.6g}"
+            smallest[nz] = min(smallest.get(nz, math.inf), number(r["epsilon"]))
+    for nz in {f"{number(r['noise']):.6g}" for r in rows}:
         smallest.setdefault(nz, None)
     return {"axes": spec.to_dict(), "metric": metric, "tolerance": tol, "max_saturated": msat,
             "forward_euler_alpha_star": alpha_star, "counts": _counts(rows, metric, tol, msat), "groups": out_groups,
@@ -718,48 +706,6 @@ def summarize(rows, spec):
 
 
 # ------------------------------------------------------- predicted beside measured
-def _noise_free_key(row, names):
-    return tuple((k, row.get(k)) for k in ["method", "delay", "y0"] + [f"param_{n}" for n in names])
-
-
-def _panels(rows, spec):
-    """{(group without noise, sampling value): [rows]}, sampling by T or (with --alpha) alpha."""
-    names = sorted(spec.params)
-    col = "alpha" if spec.T is None else "T"
-    out = {}
-    for r in rows:
-        s = round(_num(r[col]), 12)
-        out.setdefault((_noise_free_key(r, names), s), []).append(r)
-    return col, out
-
-
-def _panel_measure(rs, metric, n):
-    from .. import limits as L
-    eps = sorted({_num(r["epsilon"]) for r in rs})
-    levels = sorted({_num(r["noise"]) for r in rs})
-    val = {(_num(r["noise"]), _num(r["epsilon"])): (None if _diverged(r) else _num(r.get(metric))) for r in rs}
-    fe, fn, fv = [], [], []
-    for (nz, e), v in val.items():
-        if v is not None and math.isfinite(v) and v > 0:
-            fe.append(e), fn.append(nz), fv.append(v)
-    fit = L.fit_bound(fe, fn, fv, n, floor=True)
-    stars, inside = {}, {}
-    for nz in levels:
-        if nz <= 0:
-            continue
-        ys = [val.get((nz, e)) for e in eps]
-        s, ok = L.argmin_loglog(eps, [math.nan if v is None else v for v in ys])
-        stars[f"{nz:.6g}"], inside[f"{nz:.6g}"] = s, ok
-    used = [(float(k), v) for k, v in stars.items() if v is not None and inside[k]]
-    slope = L.loglog_slope([a for a, _ in used], [b for _, b in used]) if len(used) >= 2 else None
-    return eps, levels, val, fit, stars, inside, slope
-
-
-def _shown(metric):
-    """The metric the error-vs-epsilon figure and the fits use (rms_e for the signed rms_e_excess)."""
-    return "rms_e" if metric == "rms_e_excess" else metric
-
-
 def predicted_vs_measured(rows, spec):
     """``predicted`` and ``measured`` for summary.json (keys in the module docstring)."""
     from .. import limits as L
@@ -771,13 +717,13 @@ def predicted_vs_measured(rows, spec):
     predicted = {"forward_euler_r_star": p["forward_euler_r_star"], "limit_by_method": p["limit_by_method"],
                  "peaking_exponents": p["peaking_exponents"], "eps_star_exponent": 1.0 / n,
                  "eps_star_exponent_fixed_T": 2.0 / (2 * n + 1)}
-    col, panels = _panels(rows, spec)
+    col, by_panel = panels(rows, spec)
 
     def limit(rs, method):
-        quiet = min(_num(r["noise"]) for r in rs)          # the limit from the least noisy runs only
-        rq = [r for r in rs if _num(r["noise"]) == quiet]
-        ratios_ok = [_num(r["T"]) / _num(r["epsilon"]) for r in rq if not _diverged(r)]
-        ratios_bad = [_num(r["T"]) / _num(r["epsilon"]) for r in rq if _diverged(r)]
+        quiet = min(number(r["noise"]) for r in rs)          # the limit from the least noisy runs only
+        rq = [r for r in rs if number(r["noise"]) == quiet]
+        ratios_ok = [number(r["T"]) / number(r["epsilon"]) for r in rq if not diverged(r)]
+        ratios_bad = [number(r["T"]) / number(r["epsilon"]) for r in rq if diverged(r)]
         r_pred = p["limit_by_method"].get(method)
         lo = max(ratios_ok) if ratios_ok else None
         hi = min(ratios_bad) if ratios_bad else None
@@ -790,7 +736,7 @@ def predicted_vs_measured(rows, spec):
         return quiet, lo, hi, consistent
 
     by_group = {}
-    for (key, s), rs in panels.items():
+    for (key, s), rs in by_panel.items():
         by_group.setdefault(key, []).extend(rs)
     measured_limit = []
     for key, rs in sorted(by_group.items(), key=lambda kv: str(kv[0])):
@@ -798,14 +744,14 @@ def predicted_vs_measured(rows, spec):
         measured_limit.append({"group": dict(key), "limit_noise": quiet, "largest_stable_ratio": lo,
                                "smallest_diverged_ratio": hi, "limit_consistent": consistent})
     measured = []
-    edges = _upper_edges(panels, spec, col)
+    edges = _upper_edges(by_panel, spec, col)
     predicted["upper_edge"] = [{"group": dict(key), "sampling": {col: s}, **edges[(key, s)]}
-                               for (key, s) in sorted(panels, key=str)]
-    for (key, s), rs in sorted(panels.items(), key=lambda kv: str(kv[0])):
+                               for (key, s) in sorted(by_panel, key=str)]
+    for (key, s), rs in sorted(by_panel.items(), key=lambda kv: str(kv[0])):
         quiet, lo, hi, consistent = limit(rs, dict(key).get("method"))
-        _, _, _, fit, stars, inside, slope = _panel_measure(rs, _shown(spec.metric), n)
-        passing = [_num(r["epsilon"]) for r in rs if _ok(r, spec.metric, spec.tolerance, spec.max_saturated)]
-        measured.append({"group": dict(key), "sampling": {col: s}, "metric": _shown(spec.metric), "limit_noise": quiet,
+        _, _, _, fit, stars, inside, slope = panel_measure(rs, shown_metric(spec.metric), n)
+        passing = [number(r["epsilon"]) for r in rs if passes(r, spec.metric, spec.tolerance, spec.max_saturated)]
+        measured.append({"group": dict(key), "sampling": {col: s}, "metric": shown_metric(spec.metric), "limit_noise": quiet,
                          "largest_stable_ratio": lo, "smallest_diverged_ratio": hi, "limit_consistent": consistent,
                          "fit": fit, "eps_star_by_noise": stars, "eps_star_interior": inside,
                          "eps_star_slope": slope, "largest_passing_eps": max(passing) if passing else None,
@@ -835,15 +781,15 @@ def _upper_edges(panels, spec, col):
     loops = {}
     for (key, s), rs in panels.items():
         kd = dict(key)
-        params = {k[len("param_"):]: _num(v) for k, v in kd.items() if k.startswith("param_") and v not in (None, "")}
-        eps = [_num(r["epsilon"]) for r in rs]
+        params = {k[len("param_"):]: number(v) for k, v in kd.items() if k.startswith("param_") and v not in (None, "")}
+        eps = [number(r["epsilon"]) for r in rs]
         lk = (kd.get("method"), tuple(sorted(params.items())))
         try:
             if lk not in loops:
                 loops[lk] = LinearLoop(d, ex.physical, true_theta(spec.target, params), method=kd.get("method"),
                                        params=params)
             kw = {"ratio": s} if col == "alpha" else {"T": s}
-            e = upper_edge(loops[lk], eps_min=min(eps) / 10, eps_max=max(eps) * 10, delay=int(_num(kd.get("delay") or 0)),
+            e = upper_edge(loops[lk], eps_min=min(eps) / 10, eps_max=max(eps) * 10, delay=int(number(kd.get("delay") or 0)),
                            **kw)
             note = ("stable over the whole span searched" if e["stable_to_end"] else
                     "unstable over the whole span searched" if e["edge"] is None else "necessary bound")
