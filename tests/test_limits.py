@@ -319,6 +319,15 @@ def test_sweep_summary_states_predictions_beside_measurements():
     assert m["limit_consistent"] is True
     assert m["fit"]["c0"] == pytest.approx(1e-3, rel=1e-3) and m["fit"]["c2"] == pytest.approx(1.0, rel=1e-3)
     assert abs(m["eps_star_slope"] - 1 / 3) < 0.05
+    # The upper edge at this T: the origin-linearised loop's, which the limit rows of Example 3 bracket too.
+    (ue,) = out["predicted"]["upper_edge"]
+    assert ue["sampling"] == {"T": 1e-3} and ue["note"] == "necessary bound"
+    from hgadapt.examples import get_example
+    from hgadapt.linear_loop import LinearLoop
+    ex = get_example("example3")
+    loop = LinearLoop(ex.design(S=1.0, S_i=[1.0], search=False), ex.physical, ex.theta)
+    assert loop.stable(0.99 * ue["edge"], 1e-3) and not loop.stable(1.01 * ue["edge"], 1e-3)
+    assert m["upper_edge_predicted"] == ue["edge"] and m["largest_passing_eps"] is None     # no rms_e_excess: none passes
     rows = _rows(3, 1e-3, 0.02, 1.0, eps, noise, diverged={(0.1, 0.0)})     # T/eps = 0.01 diverged: not the limit
     (m,) = predicted_vs_measured(rows, spec)["measured"]
     assert m["limit_consistent"] is False

@@ -260,3 +260,27 @@ def test_format_value_and_log_ticks():
     assert F.log_ticks(3.68e-3, 3.81e-3) == pytest.approx([3.7e-3, 3.75e-3, 3.8e-3])      # a third digit
     t = F.log_ticks(4.0e-3, 4.0001e-3)                   # too narrow for round values: lo, middle, hi
     assert len(t) == 3 and t[0] == pytest.approx(4e-3) and t[-1] == pytest.approx(4.0001e-3)
+
+
+def test_the_predicted_upper_edge_is_drawn_across_each_row_at_its_epsilon():
+    """summary.json's predicted.upper_edge (per group and T) becomes a staircase on the maps: across each row's
+    cells at that row's edge; none without a prediction; named in the legend, also when beyond the grid."""
+    rows = pattern_rows()
+    group = {"method": "forward_euler", "delay": 0, "y0": 0.0}
+    summary = {"predicted": {"upper_edge": [{"group": group, "sampling": {"T": T}, "edge": e}
+                                            for T, e in zip(TS, (0.03, 0.025, None))]}}
+    edges = F.upper_edges(summary)
+    for fig in (F.metric_map(rows, spec(), "rms_e", ALPHA_STAR, unit="1", edges=F._edges_of(edges, (("method", "forward_euler"), ("noise", 0.0), ("delay", 0), ("y0", 0.0)))),
+                F.pass_fail_map(rows, spec(), ALPHA_STAR, edges=edges[tuple(sorted(group.items()))])):
+        (line,) = by_gid(fig, "upper_edge")
+        x, y = line.get_data()
+        assert list(x) == [0.03, 0.03, 0.025, 0.025]                  # the third row has no prediction
+        ye = F._edges(TS)
+        assert np.allclose(y, [ye[0], ye[1], ye[1], ye[2]])
+        labels = [t.get_text() for t in the_ax(fig, "legend").get_legend().get_texts()]
+        assert "predicted upper edge of epsilon (necessary)" in labels
+    far = {1e-4: 5.0, 1e-3: 5.0, 1e-2: 4.0}
+    labels = [t.get_text() for t in the_ax(F.pass_fail_map(rows, spec(), ALPHA_STAR, edges=far), "legend")
+              .get_legend().get_texts()]
+    assert "predicted upper edge of epsilon (necessary): beyond the grid, from 4" in labels
+    assert by_gid(F.pass_fail_map(rows, spec(), ALPHA_STAR), "upper_edge") == []
