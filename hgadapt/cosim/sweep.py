@@ -52,7 +52,9 @@ Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_
     ``peaking_exponents``, ``eps_star_exponent`` (1/n, for the error of the
     highest estimate at a fixed T/eps) and ``eps_star_exponent_fixed_T``
     (2/(2n+1): white noise drawn once per sample is averaged over eps/T samples
-    at a fixed T).
+    at a fixed T); ``upper_edge`` (per group and T or alpha: ``edge``, the largest
+    epsilon for which the origin-linearised sampled loop is stable, a necessary bound
+    (:mod:`hgadapt.linear_loop`), None with a ``note`` when there is none to give).
 ``measured``
     One entry per group of the axes other than noise (``group``) and per T or
     alpha (``sampling``: ``T`` or ``alpha`` and its value); from the runs of the
@@ -64,7 +66,8 @@ Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_
     ``eps_star_by_noise`` (the grid minimum per noise level, refined in log-log),
     ``eps_star_interior`` and ``eps_star_slope`` (of log eps* against log noise,
     over the noise levels > 0 whose minimum lies inside the grid; None for fewer
-    than two).
+    than two), ``largest_passing_eps`` (the largest epsilon of the panel that meets
+    the criterion) beside ``upper_edge_predicted``.
 ``measured_limit``
     The same limit fields (``limit_noise``, ``largest_stable_ratio``,
     ``smallest_diverged_ratio``, ``limit_consistent``) per group of the axes other
@@ -108,7 +111,8 @@ import time
 
 from .._moved import moved
 from ..errors import HgadaptError
-from .verdicts import diverged, group_key, number, panel_measure, panels, passes, shown_metric
+from .verdicts import (DEFAULT_MAX_SATURATED, DEFAULT_TOLERANCE, diverged, group_key, number, panel_measure,
+                       panels, passes, shown_metric)
 
 __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS",
            "DEFAULT_METRIC", "EXTRA_METRICS", "benchmark_metrics", "sf_rms_distance", "predicted_vs_measured",
@@ -193,7 +197,8 @@ class SweepSpec:
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
-                 metric=None, tolerance=0.01, seed=0, fmu_dir="build", observer_start="zero", max_saturated=0.01,
+                 metric=None, tolerance=DEFAULT_TOLERANCE, seed=0, fmu_dir="build", observer_start="zero",
+                 max_saturated=DEFAULT_MAX_SATURATED,
                  runtime=None, plant_fmu=None, reference_fmu=None):
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
@@ -739,11 +744,56 @@ def predicted_vs_measured(rows, spec):
         measured_limit.append({"group": dict(key), "limit_noise": quiet, "largest_stable_ratio": lo,
                                "smallest_diverged_ratio": hi, "limit_consistent": consistent})
     measured = []
+    edges = _upper_edges(by_panel, spec, col)
+    predicted["upper_edge"] = [{"group": dict(key), "sampling": {col: s}, **edges[(key, s)]}
+                               for (key, s) in sorted(by_panel, key=str)]
     for (key, s), rs in sorted(by_panel.items(), key=lambda kv: str(kv[0])):
         quiet, lo, hi, consistent = limit(rs, dict(key).get("method"))
         _, _, _, fit, stars, inside, slope = panel_measure(rs, shown_metric(spec.metric), n)
+        passing = [number(r["epsilon"]) for r in rs if passes(r, spec.metric, spec.tolerance, spec.max_saturated)]
         measured.append({"group": dict(key), "sampling": {col: s}, "metric": shown_metric(spec.metric), "limit_noise": quiet,
                          "largest_stable_ratio": lo, "smallest_diverged_ratio": hi, "limit_consistent": consistent,
                          "fit": fit, "eps_star_by_noise": stars, "eps_star_interior": inside,
-                         "eps_star_slope": slope})
+                         "eps_star_slope": slope, "largest_passing_eps": max(passing) if passing else None,
+                         "upper_edge_predicted": edges[(key, s)]["edge"]})
     return {"predicted": predicted, "measured": measured, "measured_limit": measured_limit}
+
+
+def _upper_edges(panels, spec, col):
+    """{(group, sampling): {"edge", "note"}}: the origin-linearised loop's largest stable epsilon per panel.
+
+    :mod:`hgadapt.linear_loop` at the panel's T (or T = alpha epsilon), method, delay and plant
+    parameters, searched over a decade beyond the grid each way.  A necessary bound: the loop cannot
+    be in the high-gain regime above it.  None, with the reason, for another tool's plant (no model
+    to linearise) or a plant without a rest point at y = 0.
+    """
+    from ..errors import DesignError
+    from ..linear_loop import LinearLoop, upper_edge
+    from ..targets import example_of
+    from .metrics import true_theta
+    out = {}
+    if spec.plant_fmu or spec.reference_fmu:
+        return {k: {"edge": None, "note": "the plant or reference is another tool's FMU: no model to linearise"}
+                for k in panels}
+    ex = example_of(spec.target)
+    # The linearisation needs no saturation levels: given ones spare the (slow) level search.
+    d = ex.design(S=1.0, S_i=[1.0] * ex.plant.p, search=False)
+    loops = {}
+    for (key, s), rs in panels.items():
+        kd = dict(key)
+        params = {k[len("param_"):]: number(v) for k, v in kd.items() if k.startswith("param_") and v not in (None, "")}
+        eps = [number(r["epsilon"]) for r in rs]
+        lk = (kd.get("method"), tuple(sorted(params.items())))
+        try:
+            if lk not in loops:
+                loops[lk] = LinearLoop(d, ex.physical, true_theta(spec.target, params), method=kd.get("method"),
+                                       params=params)
+            kw = {"ratio": s} if col == "alpha" else {"T": s}
+            e = upper_edge(loops[lk], eps_min=min(eps) / 10, eps_max=max(eps) * 10, delay=int(number(kd.get("delay") or 0)),
+                           **kw)
+            note = ("stable over the whole span searched" if e["stable_to_end"] else
+                    "unstable over the whole span searched" if e["edge"] is None else "necessary bound")
+            out[(key, s)] = {"edge": e["edge"], "note": note, "searched": [min(eps) / 10, max(eps) * 10]}
+        except DesignError as exc:
+            out[(key, s)] = {"edge": None, "note": str(exc)}
+    return out

@@ -18,7 +18,11 @@ from __future__ import annotations
 import math
 
 __all__ = ["number", "diverged", "passes", "group_key", "noise_free_key", "panels", "panel_measure",
-           "shown_metric"]
+           "shown_metric", "DEFAULT_TOLERANCE", "DEFAULT_MAX_SATURATED"]
+
+#: The default criterion's bound on the metric, and on the fraction of the window with v saturated.
+DEFAULT_TOLERANCE = 0.01
+DEFAULT_MAX_SATURATED = 0.01
 
 
 def number(v):
@@ -34,7 +38,7 @@ def diverged(row):
     return str(row.get("diverged")) in ("True", "1", "true")
 
 
-def passes(row, metric, tol, max_saturated=0.01):
+def passes(row, metric, tol, max_saturated=DEFAULT_MAX_SATURATED):
     """The criterion: not diverged, metric <= tol, and v saturated at most ``max_saturated`` of the time."""
     sat = number(row.get("saturated_fraction"))
     return not diverged(row) and number(row.get(metric)) <= tol and not sat > max_saturated and sat == sat
