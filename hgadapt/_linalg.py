@@ -96,6 +96,8 @@ def expm(A):
     """
     n = len(A)
     nrm = norm1(A)
+    if not math.isfinite(nrm):                  # no scaling brings it into range (as hg_linalg.c)
+        return [[math.nan] * n for _ in range(n)]
     s = 0
     if nrm > 0.5:
         s = int(math.ceil(math.log2(nrm / 0.5)))

@@ -17,7 +17,7 @@ from scipy.linalg import solve_continuous_lyapunov
 
 from .design_data import DesignData, PlantSizes
 from .errors import DesignError
-from .observer import (binomial_alpha, check_alpha, forward_euler_limit,
+from .observer import (binomial_alpha, check_alpha, epsilon_problem, forward_euler_limit,
                        observer_poles)
 from .saturation_levels import DEFAULT_MARGIN, search_maxima
 from .sets import Box, Ellipsoid, LevelSet
@@ -287,6 +287,8 @@ def design(plant, *, K=None, poles=None, Q=None, gamma=1.0, alpha=None, epsilon=
     alpha = check_alpha(binomial_alpha(n) if alpha is None else alpha, n)
     if not (isinstance(epsilon, numbers.Real) and math.isfinite(epsilon) and epsilon > 0):
         raise DesignError(f"epsilon must be a positive number, got {epsilon!r}")
+    if epsilon_problem(epsilon, n):
+        raise DesignError(epsilon_problem(epsilon, n))
     prov["epsilon"] = "given"
 
     if isinstance(E0, Box):

@@ -28,12 +28,13 @@ design-time helpers (poles, the forward-Euler limit) use numpy.
 from __future__ import annotations
 
 import math
+import sys
 from operator import mul as _mul
 
 from . import _linalg as la
 from .errors import DesignError
 
-__all__ = ["METHODS", "companion", "companion_lists", "observer_poles", "forward_euler_limit",
+__all__ = ["METHODS", "companion", "companion_lists", "observer_poles", "forward_euler_limit", "epsilon_problem",
            "ObserverDiscretization", "binomial_alpha", "check_alpha"]
 
 METHODS = ("forward_euler", "backward_euler", "bilinear", "zoh")
@@ -127,6 +128,33 @@ def _merge_clusters(lam):
     return np.array(out)
 
 
+def _normal_power(x, k):
+    """x ** k is a finite normal number (not inf, not 0, not subnormal)."""
+    try:
+        v = x ** k
+    except OverflowError:
+        return False
+    return math.isfinite(v) and v >= sys.float_info.min
+
+
+def epsilon_problem(epsilon, n):
+    """None if the observer of order ``n`` can compute with ``epsilon`` (finite and > 0), else why.
+
+    The observer scales its estimates by epsilon^0 .. epsilon^-(n-1) and its start by
+    epsilon^0 .. epsilon^(n-1); both extremes must be finite normal numbers, so epsilon
+    lies in [2^(-1022/(n-1)), 2^(1022/(n-1))] ([1.49e-154, 6.7e153] for n = 3).  The
+    design, the controller and the native FMU (``hg_epsilon_ok`` in hg_controller.c, with
+    this message) hold the same rule.
+    """
+    k = n - 1
+    eps = float(epsilon)
+    if k < 1 or (_normal_power(eps, k) and _normal_power(eps, -k)):
+        return None
+    return (f"epsilon = {eps!r} is refused: the observer scales its estimates by epsilon^0 .. epsilon^-{k} "
+            f"(n = {n}), which overflow or underflow for it; choose epsilon between "
+            f"{2.0 ** (-1022.0 / k):.3g} and {2.0 ** (1022.0 / k):.3g}")
+
+
 class ObserverDiscretization:
     """The matrices F, G0, G1 of one discretization, and the per-step update.
 
@@ -152,26 +180,40 @@ class ObserverDiscretization:
         self.epsilon = float(epsilon)
         self.T = float(T)
         self.method = method
+        problem = epsilon_problem(self.epsilon, self.n)
+        if problem:
+            raise DesignError(problem)
         self.ratio = self.T / self.epsilon
+        T, eps, r = self.T, self.epsilon, self.ratio
+        if not (math.isfinite(r) and r >= sys.float_info.min):
+            raise DesignError(f"epsilon = {eps!r} is refused for T = {T!r}: T/epsilon = {r!r} is not a finite normal "
+                              "number, so the observer cannot be discretized; choose epsilon and the sampling "
+                              "period closer together")
         A, H = companion_lists(self.alpha)
-        n, r = self.n, self.ratio
+        n = self.n
         eye = la.identity(n)
         zero = [0.0] * n
-        if method == "forward_euler":
-            F, G0, G1 = la.add(eye, A, r), zero, [r * h for h in H]
-        elif method == "backward_euler":
-            M = la.solve(la.add(eye, A, -r), eye)
-            MH = la.matvec(M, H)
-            F, G0, G1 = M, [r * v for v in MH], zero
-        elif method == "bilinear":
-            M = la.solve(la.add(eye, A, -0.5 * r), eye)
-            MH = la.matvec(M, H)
-            F = la.matmul(M, la.add(eye, A, 0.5 * r))
-            G0 = G1 = [0.5 * r * v for v in MH]
-        else:
-            Phi = la.expm(la.scale(A, r))
-            F, G0 = Phi, zero
-            G1 = la.solve(A, la.matvec(la.add(Phi, eye, -1.0), H))
+        try:
+            if method == "forward_euler":
+                F, G0, G1 = la.add(eye, A, r), zero, [r * h for h in H]
+            elif method == "backward_euler":
+                M = la.solve(la.add(eye, A, -r), eye)
+                MH = la.matvec(M, H)
+                F, G0, G1 = M, [r * v for v in MH], zero
+            elif method == "bilinear":
+                M = la.solve(la.add(eye, A, -0.5 * r), eye)
+                MH = la.matvec(M, H)
+                F = la.matmul(M, la.add(eye, A, 0.5 * r))
+                G0 = G1 = [0.5 * r * v for v in MH]
+            else:
+                Phi = la.expm(la.scale(A, r))
+                F, G0 = Phi, zero
+                G1 = la.solve(A, la.matvec(la.add(Phi, eye, -1.0), H))
+        except ZeroDivisionError:
+            raise DesignError(f"the observer's step matrices are singular for T = {T!r}, epsilon = {eps!r}") from None
+        if not all(math.isfinite(v) for v in [x for row in F for x in row] + list(G0) + list(G1)):
+            raise DesignError(f"epsilon = {eps!r} is refused for T = {T!r}: the {method} observer's step matrices are "
+                              f"not finite (T/epsilon = {r!r}); raise epsilon or shorten the sampling period")
         self.F = [list(row) for row in F]
         self.G0 = list(G0)
         self.G1 = list(G1)

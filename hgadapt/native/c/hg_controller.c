@@ -1,17 +1,48 @@
 /* hg_controller: see hg_controller.h.  Each function names its Python twin. */
 #include "hg_controller.h"
 
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
 #include "hg_linalg.h"
 
+static int normal(double v) { return isfinite(v) && v >= DBL_MIN; }
+
+/* observer.epsilon_problem: epsilon^(n-1) and epsilon^-(n-1) finite normal numbers */
+int hg_epsilon_ok(int n, double epsilon) {
+    int k = n - 1;
+    return isfinite(epsilon) && epsilon > 0 &&
+           (k < 1 || (normal(pow(epsilon, (double)k)) && normal(pow(epsilon, (double)-k))));
+}
+
+static int observer_finite(int n, double F[HG_MAX_N][HG_MAX_N], const double *G0, const double *G1) {
+    for (int i = 0; i < n; i++) {
+        if (!isfinite(G0[i]) || !isfinite(G1[i])) return 0;
+        for (int j = 0; j < n; j++)
+            if (!isfinite(F[i][j])) return 0;
+    }
+    return 1;
+}
+
+static int observer_step_matrices(int n, const double *alpha, double r, hg_method method,
+                                  double F[HG_MAX_N][HG_MAX_N], double *G0, double *G1);
+
 /* ObserverDiscretization.__init__ */
 int hg_observer_matrices(int n, const double *alpha, double epsilon, double T, hg_method method,
                          double F[HG_MAX_N][HG_MAX_N], double *G0, double *G1) {
+    if (!hg_epsilon_ok(n, epsilon)) return HG_OBS_EPSILON;
+    double r = T / epsilon;
+    if (!normal(r)) return HG_OBS_RATIO;
+    int rc = observer_step_matrices(n, alpha, r, method, F, G0, G1);
+    if (rc) return rc;
+    return observer_finite(n, F, G0, G1) ? 0 : HG_OBS_NOT_FINITE;
+}
+
+static int observer_step_matrices(int n, const double *alpha, double r, hg_method method,
+                                  double F[HG_MAX_N][HG_MAX_N], double *G0, double *G1) {
     hg_mat A, eye, M, W, P;
     double H[HG_LA_MAX], MH[HG_LA_MAX], v[HG_LA_MAX];
-    double r = T / epsilon;
     memset(A, 0, sizeof A);
     for (int i = 0; i < n; i++) {           /* companion_lists */
         for (int j = 0; j < n; j++) eye[i][j] = (i == j) ? 1.0 : 0.0;
@@ -30,7 +61,7 @@ int hg_observer_matrices(int n, const double *alpha, double epsilon, double T, h
     case HG_BACKWARD_EULER:
         for (int i = 0; i < n; i++)
             for (int j = 0; j < n; j++) W[i][j] = eye[i][j] + -r * A[i][j];
-        if (hg_solve(n, W, n, eye, M)) return -1;
+        if (hg_solve(n, W, n, eye, M)) return HG_OBS_SINGULAR;
         hg_matvec(n, M, H, MH);
         for (int i = 0; i < n; i++) {
             for (int j = 0; j < n; j++) F[i][j] = M[i][j];
@@ -40,7 +71,7 @@ int hg_observer_matrices(int n, const double *alpha, double epsilon, double T, h
     case HG_BILINEAR:
         for (int i = 0; i < n; i++)
             for (int j = 0; j < n; j++) W[i][j] = eye[i][j] + -0.5 * r * A[i][j];
-        if (hg_solve(n, W, n, eye, M)) return -1;
+        if (hg_solve(n, W, n, eye, M)) return HG_OBS_SINGULAR;
         hg_matvec(n, M, H, MH);
         for (int i = 0; i < n; i++)
             for (int j = 0; j < n; j++) W[i][j] = eye[i][j] + 0.5 * r * A[i][j];
@@ -60,14 +91,14 @@ int hg_observer_matrices(int n, const double *alpha, double epsilon, double T, h
         {
             hg_mat B, X;
             for (int i = 0; i < n; i++) B[i][0] = v[i];
-            if (hg_solve(n, A, 1, B, X)) return -1;
+            if (hg_solve(n, A, 1, B, X)) return HG_OBS_SINGULAR;
             for (int i = 0; i < n; i++) G1[i] = X[i][0];
         }
         for (int i = 0; i < n; i++)
             for (int j = 0; j < n; j++) F[i][j] = P[i][j];
         return 0;
     }
-    return -1;
+    return HG_OBS_SINGULAR;
 }
 
 int hg_ctrl_configure(hg_ctrl_config *c, const hg_controller_design *d, double T, hg_method method,
@@ -314,4 +345,13 @@ void hg_ctrl_advance(const hg_controller_design *d, const hg_ctrl_config *c, hg_
 
 long hg_ctrl_invalid_samples(const hg_ctrl_state *s) {
     return s->invalid_count + (s->pending == 2 ? 1 : 0);
+}
+
+int hg_ctrl_config_equal(const hg_ctrl_config *a, const hg_ctrl_config *b) {
+#define HG_SAME(f) (memcmp(&a->f, &b->f, sizeof a->f) == 0)
+    return HG_SAME(n) && HG_SAME(m) && HG_SAME(p) && HG_SAME(state_mode) && HG_SAME(T) && HG_SAME(epsilon) &&
+           HG_SAME(method) && HG_SAME(S) && HG_SAME(S_i) && HG_SAME(Gamma) && HG_SAME(adapt) && HG_SAME(adapt_all) &&
+           HG_SAME(lo_d) && HG_SAME(hi_d) && HG_SAME(F) && HG_SAME(G0) && HG_SAME(G1) && HG_SAME(scale) &&
+           HG_SAME(tpow) && HG_SAME(theta_hat0) && HG_SAME(q0);
+#undef HG_SAME
 }

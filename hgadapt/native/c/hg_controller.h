@@ -19,7 +19,9 @@
 typedef enum { HG_FORWARD_EULER, HG_BACKWARD_EULER, HG_BILINEAR, HG_ZOH } hg_method;
 
 /* Everything fixed for a run: the design with the FMU's parameters applied, T, the observer's matrices. */
-/* Plain data only (no pointers): it is part of the FMU state, which may be serialized. */
+/* Plain data only (no pointers): it is part of the FMU state, which may be serialized.  A restored
+ * state's configuration is compared with a fresh one field by field (hg_ctrl_config_equal): a new
+ * field goes there too. */
 typedef struct {
     int n, m, p;
     int state_mode;                       /* 1: state feedback (measured derivatives) */
@@ -51,11 +53,21 @@ typedef struct {
     double pend_q[HG_MAX_N], pend_e1, pend_thdot[HG_MAX_P];
 } hg_ctrl_state;
 
-/* Observer matrices F, G0, G1 for r = T / epsilon; returns 0, or -1 if a matrix is singular. */
+/* Observer matrices F, G0, G1 for r = T / epsilon (ObserverDiscretization.__init__); returns 0, or
+ * why they cannot be computed with (the messages: hg_controller_fmu.c, as hgadapt/observer.py): */
+#define HG_OBS_SINGULAR (-1)               /* a matrix to invert is singular */
+#define HG_OBS_EPSILON (-2)                /* epsilon^(n-1) or epsilon^-(n-1) is not a finite normal number */
+#define HG_OBS_RATIO (-3)                  /* T / epsilon is not a finite normal number */
+#define HG_OBS_NOT_FINITE (-4)             /* F, G0 or G1 has a non-finite entry */
 int hg_observer_matrices(int n, const double *alpha, double epsilon, double T, hg_method method,
                          double F[HG_MAX_N][HG_MAX_N], double *G0, double *G1);
 
-/* Fill the run configuration (the design's numbers must already be checked). */
+/* observer.epsilon_problem's rule: 1 if the observer of order n can compute with epsilon
+ * (finite, > 0, epsilon^(n-1) and epsilon^-(n-1) finite normal numbers), else 0. */
+int hg_epsilon_ok(int n, double epsilon);
+
+/* Fill the run configuration (the design's numbers must already be checked); returns
+ * hg_observer_matrices' code. */
 int hg_ctrl_configure(hg_ctrl_config *c, const hg_controller_design *d, double T, hg_method method,
                       int state_mode, double epsilon, double S, const double *S_i,
                       const double *gamma_diag, const int *adapt, const double *theta_hat0,
@@ -77,5 +89,8 @@ void hg_ctrl_sample(const hg_controller_design *d, const hg_ctrl_config *c, hg_c
 void hg_ctrl_advance(const hg_controller_design *d, const hg_ctrl_config *c, hg_ctrl_state *s);
 
 long hg_ctrl_invalid_samples(const hg_ctrl_state *s);
+
+/* Two configurations bit for bit the same, field by field (padding aside). */
+int hg_ctrl_config_equal(const hg_ctrl_config *a, const hg_ctrl_config *b);
 
 #endif

@@ -62,8 +62,13 @@ void hg_expm(int n, hg_mat A, hg_mat E) {
         for (int i = 0; i < n; i++) s += fabs(A[i][j]);
         if (j == 0 || s > nrm) nrm = s;
     }
+    if (!isfinite(nrm)) {                  /* no scaling brings it into range: as _linalg.expm, all NaN */
+        for (int i = 0; i < n; i++)
+            for (int j = 0; j < n; j++) E[i][j] = NAN;
+        return;
+    }
     int s = 0;
-    if (nrm > 0.5) s = (int)ceil(log2(nrm / 0.5));
+    if (nrm > 0.5) s = (int)ceil(log2(nrm / 0.5));   /* at most 1025 for a finite norm */
     double sc = pow(2.0, (double)-s);
     hg_mat As, term, prod;
     for (int i = 0; i < n; i++)

@@ -23,7 +23,8 @@ void hg_matvec(int n, hg_mat A, const double *x, double *y);
 /* C = A B (C may not alias A or B) */
 void hg_matmul(int n, hg_mat A, hg_mat B, hg_mat C);
 
-/* E = exp(A): scaling and squaring with 20 Taylor terms (as hgadapt._linalg.expm). */
+/* E = exp(A): scaling and squaring with 20 Taylor terms (as hgadapt._linalg.expm); all NaN when A
+ * has a non-finite entry (its 1-norm is not finite). */
 void hg_expm(int n, hg_mat A, hg_mat E);
 
 #endif
