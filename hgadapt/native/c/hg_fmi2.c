@@ -1,15 +1,17 @@
 /* hg_fmi2: the FMI 2.0 co-simulation functions of every native hgadapt FMU (see hg_fmi2.h). */
 #include "hg_fmi2.h"
 
+#include <float.h>
 #include <math.h>
 #include <stdarg.h>
+#include <stddef.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #define STATE_MAGIC 0x48474144u          /* "HGAD" */
-#define STATE_VERSION 1u
+#define STATE_VERSION 2u              /* 2: a checksum, every field checked */
 
 /* ------------------------------------------------------------------ logging */
 
@@ -85,6 +87,21 @@ const char *hg_string(const hg_instance *inst, int role, int index) {
 }
 
 double hg_time(const hg_instance *inst) { return inst->core.t0 + (double)inst->core.k * inst->core.h; }
+
+int hg_finite(const double *v, int count) {
+    for (int i = 0; i < count; i++)
+        if (!isfinite(v[i])) return 0;
+    return 1;
+}
+
+int hg_zero_after(const double *v, int count, int max) {
+    static const double zero = 0.0;
+    for (int i = count; i < max; i++)
+        if (memcmp(&v[i], &zero, sizeof zero) != 0) return 0;
+    return 1;
+}
+
+int hg_terminated_string(const char *s, size_t size) { return memchr(s, '\0', size) != NULL; }
 
 static void start_values(hg_instance *inst) {
     hg_core *c = &inst->core;
@@ -169,14 +186,17 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     }
     hg_instance *inst = (hg_instance *)calloc(1, sizeof *inst);
     void *model = calloc(1, hg_model_state_size());
-    if (!inst || !model) {
+    void *scratch = calloc(1, hg_model_state_size());
+    if (!inst || !model || !scratch) {
         free(inst);
         free(model);
+        free(scratch);
         hg_log(&probe, fmi2Error, "fmi2Instantiate: out of memory");
         return NULL;
     }
     *inst = probe;
     inst->model = model;
+    inst->scratch = scratch;
     inst->logging_on = loggingOn != fmi2False;
     for (int r = 0; r < HG_MAX_ROLES; r++)
         for (int i = 0; i <= HG_MAX_P; i++) inst->slot[r][i] = -1;
@@ -196,6 +216,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 void fmi2FreeInstance(fmi2Component c) {
     hg_instance *inst = (hg_instance *)c;
     if (!inst) return;
+    /* "frees all the allocated memory": the FMUstates the host did not free too */
+    for (size_t i = 0; i < inst->n_states; i++) free(inst->states[i]);
+    free(inst->states);
+    free(inst->scratch);
     free(inst->model);
     free(inst);
 }
@@ -255,6 +279,7 @@ fmi2Status fmi2Terminate(fmi2Component c) {
 fmi2Status fmi2Reset(fmi2Component c) {
     CHECK_INSTANCE(c, "fmi2Reset");
     start_values(inst);
+    inst->step_refused = 0;
     return fmi2OK;
 }
 
@@ -423,50 +448,98 @@ fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 
 /* ------------------------------------------------------------------ stepping */
 
+/* A refused step changes nothing, and an identical retry would be refused again: it returns
+ * fmi2Discard and, until the next accepted step, fmi2GetBooleanStatus(fmi2Terminated) is fmi2True.
+ * Why Discard with Terminated and not fmi2Error: FMI 2.0 (4.2.3) lets a master that gets fmi2Discard
+ * ask fmi2Terminated whether the slave wants the simulation to end, and fmpy's simulate_fmu does
+ * exactly that: with fmi2True it records the last successful time, calls fmi2Terminate and returns
+ * its result (the Error message naming the reason is in the log); with fmi2False it retries the same
+ * step for ever, which is what hung.  fmi2Error would make fmpy raise instead, and would leave the
+ * instance unusable by the standard (only Reset, SetFMUstate or FreeInstance after it), although the
+ * call changed nothing.  The pythonfmu runtime answers a refused step the same way (Discard, then
+ * Terminated true), so both runtimes end a run alike.  hgadapt's own master stops on either. */
+static fmi2Status refuse_step(hg_instance *inst) {
+    inst->step_refused = 1;
+    return fmi2Discard;
+}
+
+/* The core and the model as they were before a first step that is then refused. */
+static void keep(hg_instance *inst) {
+    inst->saved_core = inst->core;
+    memcpy(inst->scratch, inst->model, hg_model_state_size());
+}
+
+static void put_back(hg_instance *inst) {
+    inst->core = inst->saved_core;
+    memcpy(inst->model, inst->scratch, hg_model_state_size());
+}
+
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     CHECK_INSTANCE(c, "fmi2DoStep");
     (void)noSetFMUStatePriorToCurrentPoint;
     hg_core *core = &inst->core;
-    char b1[40], b2[40], b3[40];
+    char b1[40], b2[40], b3[40], why[HG_MSG];
     if (core->refused) {
         hg_log(inst, fmi2Error, "doStep refused: %s", core->refused_msg);
-        return fmi2Discard;
+        return refuse_step(inst);
     }
     if (core->phase != HG_STEPPING) {
         hg_log(inst, fmi2Error, "doStep refused: called in the %s state; call fmi2ExitInitializationMode first",
                PHASE_NAME[core->phase]);
-        return fmi2Discard;
+        return refuse_step(inst);
+    }
+    /* The communication point first: it does not depend on the new step size. */
+    int first = core->h == 0.0;
+    double expected = hg_time(inst);
+    double t = currentCommunicationPoint;
+    double tol = first ? 1e-12 * fabs(expected) : 1e-6 * core->h + 1e-12 * fabs(expected);
+    if (!(fabs(t - expected) <= tol)) {
+        if (first)
+            hg_log(inst, fmi2Error, "doStep refused: communication point %s does not continue the last one "
+                   "(expected the start time t = %s)", hg_repr(t, b1, sizeof b1), hg_repr(expected, b2, sizeof b2));
+        else
+            hg_log(inst, fmi2Error, "doStep refused: communication point %s does not continue the last one "
+                   "(expected t = %s after %ld steps of %s)", hg_repr(t, b1, sizeof b1),
+                   hg_repr(expected, b2, sizeof b2), core->k, hg_repr(core->h, b3, sizeof b3));
+        return refuse_step(inst);
     }
     double h = communicationStepSize;
     if (!(isfinite(h) && h > 0.0)) {
         hg_log(inst, fmi2Error, "doStep refused: communication step size %s must be finite and > 0",
                hg_repr(h, b1, sizeof b1));
-        return fmi2Discard;
+        return refuse_step(inst);
     }
-    if (core->h == 0.0) {
-        const char *why = hg_model_first_step(inst, h);
-        if (why) {
+    if (first) {
+        keep(inst);
+        const char *model_why = hg_model_first_step(inst, h);
+        if (model_why) {
+            snprintf(why, sizeof why, "%s", model_why);
+            put_back(inst);
             hg_log(inst, fmi2Error, "doStep refused: %s", why);
-            return fmi2Discard;
+            return refuse_step(inst);
         }
         core->h = h;
     } else if (fabs(h - core->h) > 1e-9 * core->h) {
         hg_log(inst, fmi2Error, "doStep refused: step size %s differs from the first one, %s; this FMU needs a fixed "
                "communication step (canHandleVariableCommunicationStepSize is false)",
                hg_repr(h, b1, sizeof b1), hg_repr(core->h, b2, sizeof b2));
-        return fmi2Discard;
+        return refuse_step(inst);
     }
-    double expected = core->t0 + (double)core->k * core->h;
-    double t = currentCommunicationPoint;
-    if (!(fabs(t - expected) <= 1e-6 * core->h + 1e-12 * fabs(expected))) {
-        hg_log(inst, fmi2Error, "doStep refused: communication point %s does not continue the last one "
-               "(expected t = %s after %ld steps of %s)", hg_repr(t, b1, sizeof b1),
-               hg_repr(expected, b2, sizeof b2), core->k, hg_repr(core->h, b3, sizeof b3));
-        return fmi2Discard;
+    double end = core->t0 + (double)(core->k + 1) * core->h;
+    if (core->k >= HG_MAX_STEPS || !isfinite(end)) {
+        if (first) put_back(inst);
+        hg_log(inst, fmi2Error, "doStep refused: the run has reached its end: %ld steps of %s from t = %s (at most %ld "
+               "steps, ending at a finite time)", core->k, hg_repr(first ? h : core->h, b1, sizeof b1),
+               hg_repr(core->t0, b2, sizeof b2), (long)HG_MAX_STEPS);
+        return refuse_step(inst);
     }
-    if (!hg_model_step(inst)) return fmi2Discard;
+    if (!hg_model_step(inst)) {
+        if (first) put_back(inst);
+        return refuse_step(inst);
+    }
     core->k++;
+    inst->step_refused = 0;
     return fmi2OK;
 }
 
@@ -508,7 +581,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
         hg_log(inst, fmi2Error, "fmi2GetBooleanStatus refused: only fmi2Terminated is available");
         return fmi2Discard;
     }
-    *value = fmi2False;   /* the FMU never asks to end the simulation */
+    *value = inst->step_refused ? fmi2True : fmi2False;   /* see refuse_step */
     return fmi2OK;
 }
 
@@ -559,30 +632,111 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
 
 /* ----------------------------------------------------------------- FMU state */
 
+/* A state is [header | core | model]; the checksum covers every byte but its own. */
 typedef struct {
     uint32_t magic, version;
     uint64_t guid_hash;
     uint64_t core_size, model_size;
+    uint64_t checksum;
 } state_header;
 
-static uint64_t guid_hash(void) {
-    uint64_t h = 1469598103934665603ull;   /* FNV-1a */
-    for (const char *p = HG_GUID; *p; p++) h = (h ^ (unsigned char)*p) * 1099511628211ull;
+#define FNV_OFFSET 1469598103934665603ull
+#define FNV_PRIME 1099511628211ull
+
+static uint64_t fnv1a(uint64_t h, const unsigned char *p, size_t n) {
+    for (size_t i = 0; i < n; i++) h = (h ^ p[i]) * FNV_PRIME;
     return h;
 }
 
+static uint64_t guid_hash(void) { return fnv1a(FNV_OFFSET, (const unsigned char *)HG_GUID, strlen(HG_GUID)); }
+
 static size_t state_size(void) { return sizeof(state_header) + sizeof(hg_core) + hg_model_state_size(); }
 
+static uint64_t checksum(const unsigned char *blob) {
+    uint64_t h = fnv1a(FNV_OFFSET, blob, offsetof(state_header, checksum));
+    return fnv1a(h, blob + sizeof(state_header), state_size() - sizeof(state_header));
+}
+
 static void state_write(const hg_instance *inst, unsigned char *out) {
-    state_header hd = {STATE_MAGIC, STATE_VERSION, guid_hash(), sizeof(hg_core), hg_model_state_size()};
+    state_header hd = {STATE_MAGIC, STATE_VERSION, guid_hash(), sizeof(hg_core), hg_model_state_size(), 0};
     memcpy(out, &hd, sizeof hd);
     memcpy(out + sizeof hd, &inst->core, sizeof(hg_core));
     memcpy(out + sizeof hd + sizeof(hg_core), inst->model, hg_model_state_size());
+    hd.checksum = checksum(out);
+    memcpy(out, &hd, sizeof hd);
 }
 
-/* 1 if `in` (size bytes) is a state of this FMU, else 0 after logging why. */
+/* The core's own fields: NULL, or what is wrong (in msg). */
+static const char *core_problem(const hg_instance *inst, const hg_core *c, char *msg, size_t size) {
+    char b1[40], b2[40];
+    if (c->phase != HG_INITIALIZATION && c->phase != HG_STEPPING && c->phase != HG_TERMINATED) {
+        /* fmi2GetFMUstate is not allowed in the instantiated state: no state has that phase */
+        snprintf(msg, size, "its phase (%d) is not one a state is taken in", (int)c->phase);
+        return msg;
+    }
+    if (!isfinite(c->t0)) {
+        snprintf(msg, size, "its start time %s is not finite", hg_repr(c->t0, b1, sizeof b1));
+        return msg;
+    }
+    if (!(c->h == 0.0 || (isfinite(c->h) && c->h > 0.0))) {
+        snprintf(msg, size, "its step size %s is neither 0 (no step yet) nor finite and > 0", hg_repr(c->h, b1, sizeof b1));
+        return msg;
+    }
+    if (c->k < 0 || c->k > HG_MAX_STEPS || (c->h == 0.0 && c->k != 0) ||
+        !isfinite(c->t0 + (double)c->k * c->h)) {
+        snprintf(msg, size, "its step count %ld (of %s from t = %s) is not within a run of at most %ld steps", c->k,
+                 hg_repr(c->h, b1, sizeof b1), hg_repr(c->t0, b2, sizeof b2), (long)HG_MAX_STEPS);
+        return msg;
+    }
+    if ((c->refused != 0 && c->refused != 1) || (c->inputs_dirty != 0 && c->inputs_dirty != 1) ||
+        (c->params_dirty != 0 && c->params_dirty != 1)) {
+        snprintf(msg, size, "a flag of it is neither 0 nor 1");
+        return msg;
+    }
+    if (!hg_terminated_string(c->refused_msg, sizeof c->refused_msg) ||
+        (c->refused ? c->refused_msg[0] == '\0' : c->refused_msg[0] != '\0')) {
+        snprintf(msg, size, "its refusal message does not match its refusal flag");
+        return msg;
+    }
+    if (c->phase == HG_INITIALIZATION && (c->h != 0.0 || c->refused)) {
+        snprintf(msg, size, "it is in initialization but has stepped or refused its parameters");
+        return msg;
+    }
+    if (c->phase != HG_INITIALIZATION && (c->params_dirty || (c->refused && c->h != 0.0))) {
+        snprintf(msg, size, "it is past initialization with unconfigured parameters or a refused run that stepped");
+        return msg;
+    }
+    /* the values: Booleans 0 or 1, strings terminated, every slot of no parameter or input zero */
+    static const double zero = 0.0;
+    int strings_used[HG_MAX_STRINGS] = {0};
+    for (int i = 0; i < HG_MAX_VARS; i++) {
+        const hg_variable *v = i < HG_N_VARIABLES ? &HG_VARIABLES[i] : NULL;
+        int settable = v && v->causality != HG_OUTPUT;
+        if (!(settable && v->type == HG_REAL) && memcmp(&c->values.real[i], &zero, sizeof zero) != 0) {
+            snprintf(msg, size, "it has a Real value in slot %d, which holds none", i);
+            return msg;
+        }
+        int is_int = settable && (v->type == HG_INTEGER || v->type == HG_BOOLEAN);
+        if ((!is_int && c->values.integer[i] != 0) ||
+            (is_int && v->type == HG_BOOLEAN && c->values.integer[i] != 0 && c->values.integer[i] != 1)) {
+            snprintf(msg, size, "its value in slot %d is not a valid %s", i, is_int ? "Boolean" : "empty slot");
+            return msg;
+        }
+        if (settable && v->type == HG_STRING) strings_used[inst->string_slot[i]] = 1;
+    }
+    for (int j = 0; j < HG_MAX_STRINGS; j++) {
+        if (!hg_terminated_string(c->values.string[j], HG_MAX_STRING) || (!strings_used[j] && c->values.string[j][0])) {
+            snprintf(msg, size, "its string value %d is not terminated or not a variable's", j);
+            return msg;
+        }
+    }
+    return NULL;
+}
+
+/* 1 if `in` (size bytes) is a state this FMU can be in, else 0 after logging why.  Nothing is copied. */
 static int state_check(hg_instance *inst, const char *fn, const unsigned char *in, size_t size) {
     state_header hd;
+    char msg[HG_MSG];
     if (size != state_size()) {
         hg_log(inst, fmi2Error, "%s refused: the state has %lu bytes, a state of %s has %lu", fn,
                (unsigned long)size, HG_MODEL_IDENTIFIER, (unsigned long)state_size());
@@ -598,10 +752,28 @@ static int state_check(hg_instance *inst, const char *fn, const unsigned char *i
         hg_log(inst, fmi2Error, "%s refused: the state belongs to another FMU (GUID differs from %s)", fn, HG_GUID);
         return 0;
     }
-    hg_core core;
-    memcpy(&core, in + sizeof hd, sizeof core);
-    if ((unsigned)core.phase > HG_TERMINATED || core.k < 0 || !(core.h >= 0.0) || !isfinite(core.t0)) {
-        hg_log(inst, fmi2Error, "%s refused: the state is damaged", fn);
+    if (hd.checksum != checksum(in)) {
+        hg_log(inst, fmi2Error, "%s refused: the state is damaged (its checksum does not match its bytes); "
+               "the FMU is unchanged", fn);
+        return 0;
+    }
+    hg_instance *probe = (hg_instance *)malloc(sizeof *probe);
+    if (!probe) {
+        hg_log(inst, fmi2Error, "%s: out of memory", fn);
+        return 0;
+    }
+    memcpy(probe, inst, sizeof *probe);
+    memcpy(&probe->core, in + sizeof hd, sizeof(hg_core));
+    memcpy(inst->scratch, in + sizeof hd + sizeof(hg_core), hg_model_state_size());
+    probe->model = inst->scratch;
+    probe->cb.logger = NULL;              /* the check never logs */
+    probe->states = NULL;
+    probe->n_states = probe->cap_states = 0;
+    const char *why = core_problem(inst, &probe->core, msg, sizeof msg);
+    if (!why) why = hg_model_check_state(probe, msg, sizeof msg);
+    free(probe);
+    if (why) {
+        hg_log(inst, fmi2Error, "%s refused: the state is not one this FMU can be in: %s; the FMU is unchanged", fn, why);
         return 0;
     }
     return 1;
@@ -610,17 +782,62 @@ static int state_check(hg_instance *inst, const char *fn, const unsigned char *i
 static void state_read(hg_instance *inst, const unsigned char *in) {
     memcpy(&inst->core, in + sizeof(state_header), sizeof(hg_core));
     memcpy(inst->model, in + sizeof(state_header) + sizeof(hg_core), hg_model_state_size());
+    inst->step_refused = 0;
+}
+
+/* The FMUstates of this instance: it takes back only pointers it handed out. */
+static int own_state(const hg_instance *inst, const void *s) {
+    for (size_t i = 0; i < inst->n_states; i++)
+        if (inst->states[i] == s) return 1;
+    return 0;
+}
+
+static int remember_state(hg_instance *inst, void *s) {
+    if (inst->n_states == inst->cap_states) {
+        size_t cap = inst->cap_states ? 2 * inst->cap_states : 8;
+        void **grown = (void **)realloc(inst->states, cap * sizeof *grown);
+        if (!grown) return 0;
+        inst->states = grown;
+        inst->cap_states = cap;
+    }
+    inst->states[inst->n_states++] = s;
+    return 1;
+}
+
+static void forget_state(hg_instance *inst, const void *s) {
+    for (size_t i = 0; i < inst->n_states; i++)
+        if (inst->states[i] == s) {
+            inst->states[i] = inst->states[--inst->n_states];
+            return;
+        }
+}
+
+static int check_own(hg_instance *inst, const char *fn, const void *s) {
+    if (own_state(inst, s)) return 1;
+    hg_log(inst, fmi2Error, "%s refused: the FMUstate was not made by this instance (by its fmi2GetFMUstate or "
+           "fmi2DeSerializeFMUstate), or was freed; to move a state between instances, serialize it and "
+           "deserialize it in the other", fn);
+    return 0;
+}
+
+/* A new FMUstate (when *FMUstate is NULL) or the instance's own one to overwrite; NULL after logging why. */
+static unsigned char *state_blob(hg_instance *inst, const char *fn, fmi2FMUstate *FMUstate) {
+    if (*FMUstate) return check_own(inst, fn, *FMUstate) ? (unsigned char *)*FMUstate : NULL;
+    unsigned char *blob = (unsigned char *)malloc(state_size());
+    if (!blob || !remember_state(inst, blob)) {
+        free(blob);
+        hg_log(inst, fmi2Error, "%s: out of memory", fn);
+        return NULL;
+    }
+    return blob;
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     CHECK_INSTANCE(c, "fmi2GetFMUstate");
     CHECK_ARRAY(FMUstate, 1, "fmi2GetFMUstate", "the state pointer");
     if (!allowed(inst, "fmi2GetFMUstate", IN_INIT | IN_STEP | IN_TERM)) return fmi2Error;
-    unsigned char *blob = (unsigned char *)(*FMUstate ? *FMUstate : malloc(state_size()));
-    if (!blob) {
-        hg_log(inst, fmi2Error, "fmi2GetFMUstate: out of memory");
-        return fmi2Error;
-    }
+    unsigned char *blob = state_blob(inst, "fmi2GetFMUstate", FMUstate);
+    if (!blob) return fmi2Error;
     state_write(inst, blob);
     *FMUstate = blob;
     return fmi2OK;
@@ -630,6 +847,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     CHECK_INSTANCE(c, "fmi2SetFMUstate");
     CHECK_ARRAY(FMUstate, 1, "fmi2SetFMUstate", "the state");
     if (!allowed(inst, "fmi2SetFMUstate", IN_INST | IN_INIT | IN_STEP | IN_TERM)) return fmi2Error;
+    if (!check_own(inst, "fmi2SetFMUstate", FMUstate)) return fmi2Error;
     if (!state_check(inst, "fmi2SetFMUstate", (const unsigned char *)FMUstate, state_size())) return fmi2Error;
     state_read(inst, (const unsigned char *)FMUstate);
     return fmi2OK;
@@ -637,10 +855,11 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     CHECK_INSTANCE(c, "fmi2FreeFMUstate");
-    if (FMUstate) {
-        free(*FMUstate);
-        *FMUstate = NULL;
-    }
+    if (!FMUstate || !*FMUstate) return fmi2OK;    /* nothing to free */
+    if (!check_own(inst, "fmi2FreeFMUstate", *FMUstate)) return fmi2Error;
+    forget_state(inst, *FMUstate);
+    free(*FMUstate);
+    *FMUstate = NULL;
     return fmi2OK;
 }
 
@@ -648,6 +867,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
     CHECK_INSTANCE(c, "fmi2SerializedFMUstateSize");
     CHECK_ARRAY(FMUstate, 1, "fmi2SerializedFMUstateSize", "the state");
     CHECK_ARRAY(size, 1, "fmi2SerializedFMUstateSize", "the size pointer");
+    if (!check_own(inst, "fmi2SerializedFMUstateSize", FMUstate)) return fmi2Error;
     *size = state_size();
     return fmi2OK;
 }
@@ -656,6 +876,7 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
     CHECK_INSTANCE(c, "fmi2SerializeFMUstate");
     CHECK_ARRAY(FMUstate, 1, "fmi2SerializeFMUstate", "the state");
     CHECK_ARRAY(serializedState, 1, "fmi2SerializeFMUstate", "the byte array");
+    if (!check_own(inst, "fmi2SerializeFMUstate", FMUstate)) return fmi2Error;
     if (size < state_size()) {
         hg_log(inst, fmi2Error, "fmi2SerializeFMUstate refused: %lu bytes given, the state needs %lu",
                (unsigned long)size, (unsigned long)state_size());
@@ -670,13 +891,11 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     CHECK_INSTANCE(c, "fmi2DeSerializeFMUstate");
     CHECK_ARRAY(serializedState, 1, "fmi2DeSerializeFMUstate", "the byte array");
     CHECK_ARRAY(FMUstate, 1, "fmi2DeSerializeFMUstate", "the state pointer");
+    if (*FMUstate && !check_own(inst, "fmi2DeSerializeFMUstate", *FMUstate)) return fmi2Error;
     if (!state_check(inst, "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState, size))
         return fmi2Error;
-    unsigned char *blob = (unsigned char *)(*FMUstate ? *FMUstate : malloc(state_size()));
-    if (!blob) {
-        hg_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: out of memory");
-        return fmi2Error;
-    }
+    unsigned char *blob = state_blob(inst, "fmi2DeSerializeFMUstate", FMUstate);
+    if (!blob) return fmi2Error;
     memcpy(blob, serializedState, state_size());
     *FMUstate = blob;
     return fmi2OK;

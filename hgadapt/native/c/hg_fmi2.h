@@ -12,7 +12,13 @@
  * - parameters (variability fixed) are set before fmi2ExitInitializationMode only;
  *   setting an output or an unknown value reference is refused;
  * - the FMU state is one block of plain data (no pointers), tagged with the FMU's GUID
- *   and a format version, so that a foreign or damaged state is refused whole.
+ *   and a format version and closed by a checksum over all of it; before anything is
+ *   copied in, every field is checked against the FMU's own design (hg_model_check_state),
+ *   so a foreign, damaged or edited state is refused whole and the FMU stays as it was;
+ *   an instance takes back only the FMUstate pointers it handed out itself;
+ * - a refused fmi2DoStep returns fmi2Discard and leaves the FMU as it was; every refusal
+ *   would recur on an identical retry, so fmi2GetBooleanStatus(fmi2Terminated) is then
+ *   fmi2True (a master such as fmpy ends the run instead of retrying forever).
  *
  * A model (hg_controller_fmu.c, ...) implements the hg_model_* functions below; the
  * generated hg_generated.c supplies the variables (hg_design.h).
@@ -20,6 +26,7 @@
 #ifndef HG_FMI2_H
 #define HG_FMI2_H
 
+#include <limits.h>
 #include <stddef.h>
 
 #include "fmi2Functions.h"
@@ -30,6 +37,13 @@
 #define HG_MAX_STRINGS 4
 #define HG_MAX_ROLES 48
 #define HG_MSG 640
+
+/* The largest step count of a run: t_start + k h stays exact in k, and k + 1 never overflows. */
+#if LONG_MAX >= 9007199254740992L
+#define HG_MAX_STEPS 9007199254740992L    /* 2^53 */
+#else
+#define HG_MAX_STEPS 2147483646L          /* a 32-bit long (Windows) */
+#endif
 
 typedef enum { HG_INSTANTIATED, HG_INITIALIZATION, HG_STEPPING, HG_TERMINATED } hg_phase;
 
@@ -61,6 +75,12 @@ typedef struct hg_instance {
     int position[HG_MAX_VARS];            /* value reference -> position, -1 if none (vr < HG_MAX_VARS) */
     hg_core core;
     void *model;                          /* hg_model_state_size() bytes of plain data */
+    /* not part of the FMU state */
+    int step_refused;                     /* the last fmi2DoStep was refused (fmi2Terminated) */
+    void *scratch;                        /* hg_model_state_size() bytes: a copy being checked or kept */
+    hg_core saved_core;                   /* the core kept over a first fmi2DoStep */
+    void **states;                        /* the FMUstates this instance handed out and not yet freed */
+    size_t n_states, cap_states;
 } hg_instance;
 
 /* Logging: errors always reach the host's logger, other statuses only with loggingOn. */
@@ -80,6 +100,12 @@ const char *hg_string(const hg_instance *inst, int role, int index);
 int hg_has(const hg_instance *inst, int role, int index);
 double hg_time(const hg_instance *inst);  /* t_start + k h */
 
+/* For the state checks: every one of `count` values finite; `count`..`max` - 1 zero (bit for bit). */
+int hg_finite(const double *v, int count);
+int hg_zero_after(const double *v, int count, int max);
+/* a NUL among the `size` bytes of s */
+int hg_terminated_string(const char *s, size_t size);
+
 /* What a model implements. */
 size_t hg_model_state_size(void);
 /* After the values took their start values (instantiate, reset): initial outputs. */
@@ -90,8 +116,13 @@ const char *hg_model_configure(hg_instance *inst);
 void hg_model_before_get(hg_instance *inst);
 /* At the first fmi2DoStep: NULL to accept the step h, or why it is refused. */
 const char *hg_model_first_step(hg_instance *inst, double h);
-/* One communication step from t_start + k h; 1, or 0 when refused (the model logged why). */
+/* One communication step from t_start + k h; 1, or 0 when refused (the model logged why,
+ * and changed nothing but what reading the outputs would have changed). */
 int hg_model_step(hg_instance *inst);
+/* Whether a state is one this FMU can be in.  `probe` is a copy of the instance whose core and
+ * model are the state's (the model a scratch copy: the check may write into it, never log).
+ * The core's own fields are already checked.  NULL, or why not (written into msg). */
+const char *hg_model_check_state(hg_instance *probe, char *msg, size_t size);
 double hg_model_get_real(hg_instance *inst, const hg_variable *var);
 int hg_model_get_int(hg_instance *inst, const hg_variable *var);   /* Integer and Boolean outputs */
 

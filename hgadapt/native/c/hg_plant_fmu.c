@@ -9,6 +9,10 @@
 
 #define D (&HG_PLANT_DESIGN)
 
+/* The most Runge-Kutta substeps one communication step may take (hgadapt/fmu/plant.py MAX_SUBSTEPS):
+ * about a second of work natively; a longer step is refused rather than run for minutes. */
+#define HG_MAX_SUBSTEPS 10000000
+
 typedef struct {
     double xi[HG_MAX_X];
     double prm[HG_MAX_PRM];
@@ -59,7 +63,26 @@ static const char *check(hg_instance *inst) {
                  hg_repr(hs, b, sizeof b));
         return md->why;
     }
+    double xi[HG_MAX_X] = {0};
+    D->initial_state(hg_real(inst, HG_P_Y0, 0), xi);
+    if (!hg_finite(xi, D->n_states)) {
+        snprintf(md->why, sizeof md->why, "y0 = %s is refused: the plant's state at rest there is not finite",
+                 hg_repr(hg_real(inst, HG_P_Y0, 0), b, sizeof b));
+        return md->why;
+    }
     return NULL;
+}
+
+/* PlantSlave._first_step: the step's substeps within the cap */
+static const char *step_refusal(hg_instance *inst, plant_model *md, double h) {
+    char b1[40], b2[40], b3[40];
+    double hs = hg_real(inst, HG_P_INTERNAL_STEP, 0), substeps = h / hs;
+    if (substeps - 1e-9 <= HG_MAX_SUBSTEPS) return NULL;
+    snprintf(md->why, sizeof md->why, "h = %s needs %.3g Runge-Kutta substeps of internal_step = %s, more than the "
+             "cap of %d: use a communication step of at most %s, or a larger internal_step",
+             hg_repr(h, b1, sizeof b1), substeps, hg_repr(hs, b2, sizeof b2), HG_MAX_SUBSTEPS,
+             hg_repr(HG_MAX_SUBSTEPS * hs, b3, sizeof b3));
+    return md->why;
 }
 
 void hg_model_init(hg_instance *inst) {
@@ -79,17 +102,13 @@ void hg_model_before_get(hg_instance *inst) {
     if (inst->core.phase == HG_INITIALIZATION && inst->core.params_dirty && check(inst) == NULL) reconfigure(inst);
 }
 
-const char *hg_model_first_step(hg_instance *inst, double h) {
-    (void)inst;
-    (void)h;
-    return NULL;
-}
+const char *hg_model_first_step(hg_instance *inst, double h) { return step_refusal(inst, model_of(inst), h); }
 
 int hg_model_step(hg_instance *inst) {
     plant_model *md = model_of(inst);
     char b[40];
     double h = inst->core.h, t = hg_time(inst);
-    long n_sub = (long)ceil(h / hg_real(inst, HG_P_INTERNAL_STEP, 0) - 1e-9);
+    long n_sub = (long)ceil(h / hg_real(inst, HG_P_INTERNAL_STEP, 0) - 1e-9);   /* <= the cap (first step) */
     if (n_sub < 1) n_sub = 1;
     double hs = h / (double)n_sub;
     double u = hg_real(inst, HG_P_U, 0);
@@ -97,11 +116,11 @@ int hg_model_step(hg_instance *inst) {
         hg_log(inst, fmi2Error, "t = %.9g: the input u = %s is not finite; step refused", t, hg_repr(u, b, sizeof b));
         return 0;
     }
-    double xi[HG_MAX_X], next[HG_MAX_X];
+    double xi[HG_MAX_X], next[HG_MAX_X] = {0};
     memcpy(xi, md->xi, sizeof xi);
     for (long s = 0; s < n_sub; s++) {
         rk4_step(xi, u, md->prm, hs, next);
-        memcpy(xi, next, sizeof xi);
+        memcpy(xi, next, D->n_states * sizeof *xi);
     }
     for (int i = 0; i < D->n_states; i++)
         if (!isfinite(xi[i])) {
@@ -136,4 +155,43 @@ int hg_model_get_int(hg_instance *inst, const hg_variable *var) {
     (void)inst;
     (void)var;
     return 0;
+}
+
+/* ------------------------------------------------------------ state checks */
+
+const char *hg_model_check_state(hg_instance *probe, char *msg, size_t size) {
+    plant_model *md = model_of(probe);
+    const hg_core *core = &probe->core;
+    if (!hg_terminated_string(md->why, sizeof md->why) || !hg_finite(md->xi, D->n_states) ||
+        !hg_zero_after(md->xi, D->n_states, HG_MAX_X) || !hg_finite(md->prm, D->n_params) ||
+        !hg_zero_after(md->prm, D->n_params, HG_MAX_PRM)) {
+        snprintf(msg, size, "its plant state or parameters are not finite, or beyond the model's size");
+        return msg;
+    }
+    const char *why = check(probe);
+    if (core->refused) {
+        if (!why || strcmp(why, core->refused_msg) != 0) {
+            snprintf(msg, size, "its parameters are not refused as it says");
+            return msg;
+        }
+        return NULL;
+    }
+    if (core->phase == HG_INITIALIZATION && core->params_dirty) return NULL;   /* not configured yet */
+    if (why) {
+        snprintf(msg, size, "its parameters are refused: %s", why);
+        return msg;
+    }
+    for (int i = 0; i < D->n_params; i++) {
+        double v = hg_real(probe, HG_P_PARAM, i);
+        if (memcmp(&v, &md->prm[i], sizeof v) != 0) {
+            snprintf(msg, size, "its plant runs with %s = %.17g, not the parameter's value %.17g", D->param_names[i],
+                     md->prm[i], v);
+            return msg;
+        }
+    }
+    if (core->h > 0 && (why = step_refusal(probe, md, core->h)) != NULL) {
+        snprintf(msg, size, "its step is refused: %s", why);
+        return msg;
+    }
+    return NULL;
 }

@@ -10,6 +10,8 @@
 
 #define D (&HG_REFERENCE_DESIGN)
 #define HG_PI 3.141592653589793   /* math.pi */
+#define HG_MAX_HALF_PERIODS 9007199254740992.0   /* 2^53: beyond, the switching times are lost to rounding */
+#define HG_MAX_SWITCHES 60        /* switching times inside one communication step (edges[] below) */
 
 typedef struct {
     int built;                            /* the parameters were accepted (ReferenceSlave.ref is not None) */
@@ -75,8 +77,20 @@ static const char *build(hg_instance *inst, reference_model *md) {
         return NULL;
     }
     double period = hg_real(inst, HG_R_PERIOD, 0), amp = hg_real(inst, HG_R_AMPLITUDE, 0);
+    char b2[40];
     if (!(isfinite(period) && period > 0)) {
         snprintf(md->why, sizeof md->why, "period = %s is refused: it must be finite and > 0", hg_repr(period, b, sizeof b));
+        return md->why;
+    }
+    double half = 0.5 * period;
+    if (!(half > 0)) {
+        snprintf(md->why, sizeof md->why, "period = %s is refused: half of it rounds to 0", hg_repr(period, b, sizeof b));
+        return md->why;
+    }
+    if (!(fabs(inst->core.t0) / half < HG_MAX_HALF_PERIODS)) {
+        snprintf(md->why, sizeof md->why, "period = %s is refused: the start time t = %s is more than 2^53 half-periods "
+                 "of the square wave, whose switching times would be lost to rounding", hg_repr(period, b, sizeof b),
+                 hg_repr(inst->core.t0, b2, sizeof b2));
         return md->why;
     }
     if (!isfinite(amp)) {
@@ -124,8 +138,8 @@ static void outputs(const reference_model *md, double t, double *out) {
     out[n] = acc;
 }
 
-/* ReferenceModel.discrete */
-static void discrete(const reference_model *md, double T, double Ad[HG_MAX_N][HG_MAX_N], double *Bd) {
+/* ReferenceModel.discrete; 1 if Ad and Bd are finite */
+static int discrete(const reference_model *md, double T, double Ad[HG_MAX_N][HG_MAX_N], double *Bd) {
     int n = D->n;
     hg_mat M, E;
     memset(M, 0, sizeof M);
@@ -133,22 +147,54 @@ static void discrete(const reference_model *md, double T, double Ad[HG_MAX_N][HG
     for (int j = 0; j < n; j++) M[n - 1][j] = -md->c[n - 1 - j] * T;
     M[n - 1][n] = md->c[n - 1] * T;
     hg_expm(n + 1, M, E);
+    int finite = 1;
     for (int i = 0; i < n; i++) {
-        for (int j = 0; j < n; j++) Ad[i][j] = E[i][j];
+        for (int j = 0; j < n; j++) {
+            Ad[i][j] = E[i][j];
+            if (!isfinite(Ad[i][j])) finite = 0;
+        }
         Bd[i] = E[i][n];
+        if (!isfinite(Bd[i])) finite = 0;
     }
+    return finite;
 }
 
-/* ReferenceModel.advance */
-static void advance(reference_model *md, double Ad[HG_MAX_N][HG_MAX_N], const double *Bd, double r) {
+/* ReferenceModel.advance: w (n values) in place */
+static void advance(double *w, double Ad[HG_MAX_N][HG_MAX_N], const double *Bd, double r) {
     int n = D->n;
-    double w[HG_MAX_N];
+    double next[HG_MAX_N];
     for (int i = 0; i < n; i++) {
         double acc = 0.0;
-        for (int j = 0; j < n; j++) acc += Ad[i][j] * md->w[j];
-        w[i] = acc + Bd[i] * r;
+        for (int j = 0; j < n; j++) acc += Ad[i][j] * w[j];
+        next[i] = acc + Bd[i] * r;
     }
-    memcpy(md->w, w, sizeof w);
+    memcpy(w, next, n * sizeof *w);
+}
+
+/* ReferenceSlave._step_refusal: NULL if the step h can be taken from t, else why (in md->why) */
+static const char *step_refusal(reference_model *md, double t, double h) {
+    char b1[40], b2[40], b3[40];
+    double half = 0.5 * md->period;
+    if (!(h / half <= HG_MAX_SWITCHES)) {
+        snprintf(md->why, sizeof md->why, "h = %s spans more than %d switching times of the square-wave command "
+                 "(period %s): use a communication step of at most %s", hg_repr(h, b1, sizeof b1), HG_MAX_SWITCHES,
+                 hg_repr(md->period, b2, sizeof b2), hg_repr(HG_MAX_SWITCHES * half, b3, sizeof b3));
+        return md->why;
+    }
+    if (!(fabs(t + h) / half < HG_MAX_HALF_PERIODS)) {
+        snprintf(md->why, sizeof md->why, "t = %s is more than 2^53 half-periods of the square-wave command (period %s): "
+                 "its switching times are lost to rounding", hg_repr(t + h, b1, sizeof b1),
+                 hg_repr(md->period, b2, sizeof b2));
+        return md->why;
+    }
+    return NULL;
+}
+
+static const char *matrix_refusal(reference_model *md, double h) {
+    char b[40];
+    snprintf(md->why, sizeof md->why, "h = %s is refused: the reference model's zero-order-hold matrices are not finite "
+             "for it; use a shorter communication step", hg_repr(h, b, sizeof b));
+    return md->why;
 }
 
 void hg_model_init(hg_instance *inst) { model_of(inst)->built = 0; }
@@ -165,38 +211,66 @@ const char *hg_model_configure(hg_instance *inst) {
 
 void hg_model_before_get(hg_instance *inst) { (void)inst; }
 
+/* ReferenceSlave._first_step */
 const char *hg_model_first_step(hg_instance *inst, double h) {
-    (void)inst;
-    (void)h;
-    return NULL;
+    reference_model *md = model_of(inst);
+    if (D->kind != 1) return NULL;
+    double Ad[HG_MAX_N][HG_MAX_N], Bd[HG_MAX_N];
+    const char *why = step_refusal(md, hg_time(inst), h);
+    if (why) return why;
+    return discrete(md, h, Ad, Bd) ? NULL : matrix_refusal(md, h);
 }
 
+/* ReferenceSlave._step: everything computed first, committed only when the whole step is */
 int hg_model_step(hg_instance *inst) {
     reference_model *md = model_of(inst);
-    md->cached = 0;
-    if (D->kind != 1) return 1;
-    double t = hg_time(inst), h = inst->core.h, t1 = t + h;
-    if (!md->have_disc) {
-        discrete(md, h, md->Ad, md->Bd);
-        md->have_disc = 1;
-    }
-    /* breakpoints(t, t + h): the switching times inside the step */
-    double half = 0.5 * md->period, edges[64];
-    int ne = 0;
-    edges[ne++] = t;
-    for (long k = (long)floor(t / half) + 1; (double)k * half < t1 && ne < 62; k++) edges[ne++] = (double)k * half;
-    edges[ne++] = t1;
-    if (ne == 2) {
-        advance(md, md->Ad, md->Bd, command(md, t + 0.5 * h));
+    if (D->kind != 1) {
+        md->cached = 0;
         return 1;
     }
-    for (int i = 0; i + 1 < ne; i++) {
-        double a = edges[i], b = edges[i + 1];
-        if (!(b > a)) continue;
-        double Ad[HG_MAX_N][HG_MAX_N], Bd[HG_MAX_N];
-        discrete(md, b - a, Ad, Bd);
-        advance(md, Ad, Bd, command(md, 0.5 * (a + b)));
+    double t = hg_time(inst), h = inst->core.h, t1 = t + h;
+    const char *why = step_refusal(md, t, h);
+    if (why) {
+        hg_log(inst, fmi2Error, "doStep refused: %s", why);
+        return 0;
     }
+    double Ad0[HG_MAX_N][HG_MAX_N] = {{0}}, Bd0[HG_MAX_N] = {0}, w[HG_MAX_N];
+    if (md->have_disc) {
+        memcpy(Ad0, md->Ad, sizeof Ad0);
+        memcpy(Bd0, md->Bd, sizeof Bd0);
+    } else if (!discrete(md, h, Ad0, Bd0)) {
+        hg_log(inst, fmi2Error, "doStep refused: %s", matrix_refusal(md, h));
+        return 0;
+    }
+    memcpy(w, md->w, sizeof w);
+    /* breakpoints(t, t + h): the switching times inside the step (at most HG_MAX_SWITCHES + 1) */
+    double half = 0.5 * md->period, edges[HG_MAX_SWITCHES + 4];
+    int ne = 0;
+    edges[ne++] = t;
+    for (long k = (long)floor(t / half) + 1; (double)k * half < t1 && ne < HG_MAX_SWITCHES + 2; k++)
+        edges[ne++] = (double)k * half;
+    edges[ne++] = t1;
+    if (ne == 2) {
+        advance(w, Ad0, Bd0, command(md, t + 0.5 * h));
+    } else {
+        for (int i = 0; i + 1 < ne; i++) {
+            double a = edges[i], b = edges[i + 1];
+            if (!(b > a)) continue;
+            double Ad[HG_MAX_N][HG_MAX_N], Bd[HG_MAX_N];
+            if (!discrete(md, b - a, Ad, Bd)) {
+                hg_log(inst, fmi2Error, "doStep refused: %s", matrix_refusal(md, b - a));
+                return 0;
+            }
+            advance(w, Ad, Bd, command(md, 0.5 * (a + b)));
+        }
+    }
+    if (!md->have_disc) {
+        memcpy(md->Ad, Ad0, sizeof Ad0);
+        memcpy(md->Bd, Bd0, sizeof Bd0);
+        md->have_disc = 1;
+    }
+    memcpy(md->w, w, sizeof w);
+    md->cached = 0;
     return 1;
 }
 
@@ -223,4 +297,82 @@ int hg_model_get_int(hg_instance *inst, const hg_variable *var) {
     (void)inst;
     (void)var;
     return 0;
+}
+
+/* ------------------------------------------------------------ state checks */
+
+static int all_zero(const void *p, size_t size) {
+    const unsigned char *b = (const unsigned char *)p;
+    for (size_t i = 0; i < size; i++)
+        if (b[i]) return 0;
+    return 1;
+}
+
+static int same(const void *a, const void *b, size_t size) { return memcmp(a, b, size) == 0; }
+
+const char *hg_model_check_state(hg_instance *probe, char *msg, size_t size) {
+    reference_model *md = model_of(probe);
+    const hg_core *core = &probe->core;
+    int n = D->n;
+    if (core->phase == HG_INITIALIZATION) {
+        if (!all_zero(md, sizeof *md)) {
+            snprintf(msg, size, "its reference generator was set up before initialization ended");
+            return msg;
+        }
+        return NULL;
+    }
+    /* the numbers: the ones its parameters give */
+    reference_model fresh;
+    memset(&fresh, 0, sizeof fresh);
+    const char *why = build(probe, &fresh);
+    if (md->built != !core->refused || (core->refused && (!why || strcmp(why, core->refused_msg) != 0)) ||
+        (!core->refused && why)) {
+        snprintf(msg, size, "its reference generator does not match its parameters (%s)",
+                 why ? why : "they are accepted");
+        return msg;
+    }
+    if (!same(&fresh.amplitude, &md->amplitude, sizeof fresh.amplitude) || !same(&fresh.omega, &md->omega, sizeof fresh.omega) ||
+        !same(&fresh.phase, &md->phase, sizeof fresh.phase) || !same(&fresh.offset, &md->offset, sizeof fresh.offset) ||
+        !same(&fresh.period, &md->period, sizeof fresh.period) || !same(fresh.c, md->c, sizeof fresh.c) ||
+        !hg_terminated_string(md->why, sizeof md->why)) {
+        snprintf(msg, size, "its reference generator's numbers are not the ones its parameters give");
+        return msg;
+    }
+    static const double zero_m[HG_MAX_N][HG_MAX_N];
+    static const double zero_v[HG_MAX_N + 1];
+    int stepped = core->k > 0;
+    if (core->refused || D->kind != 1) {
+        if (!same(md->w, zero_v, sizeof md->w) || md->have_disc || !same(md->Ad, zero_m, sizeof md->Ad) ||
+            !same(md->Bd, zero_v, sizeof md->Bd)) {
+            snprintf(msg, size, "its reference generator has a state it cannot have");
+            return msg;
+        }
+    } else {
+        double Ad[HG_MAX_N][HG_MAX_N] = {{0}}, Bd[HG_MAX_N] = {0};
+        if (md->have_disc != stepped || !hg_finite(md->w, n) || !hg_zero_after(md->w, n, HG_MAX_N) ||
+            !(fabs(hg_time(probe)) / (0.5 * md->period) < HG_MAX_HALF_PERIODS) ||
+            (core->h > 0 && step_refusal(&fresh, core->t0, core->h) != NULL)) {
+            snprintf(msg, size, "its reference model's state or step is not one of this run");
+            return msg;
+        }
+        if (stepped) discrete(md, core->h, Ad, Bd);
+        if (!same(md->Ad, Ad, sizeof Ad) || !same(md->Bd, Bd, sizeof Bd)) {
+            snprintf(msg, size, "its reference model's step matrices are not the ones of its step size");
+            return msg;
+        }
+    }
+    if ((md->cached != 0 && md->cached != 1) || md->cache_k < 0 || md->cache_k > core->k ||
+        (md->cached && (core->refused || md->cache_k != core->k))) {
+        snprintf(msg, size, "its cached outputs are not this step's");
+        return msg;
+    }
+    if (md->cached) {
+        double out[HG_MAX_N + 1] = {0};
+        outputs(md, hg_time(probe), out);
+        if (!same(out, md->out, sizeof out)) {
+            snprintf(msg, size, "its cached outputs are not the ones of its state");
+            return msg;
+        }
+    }
+    return NULL;
 }
