@@ -132,8 +132,9 @@ class Prepared:
         design = ex.design(**(design_overrides or {}))
         self.design = design
         lim = forward_euler_limit(design.alpha)
-        step = default_step(design.epsilon, lim)
         stop = float(next(iter(ex.cases.values())).get("t_end", 10.0)) if ex.cases else 10.0
+        # the DefaultExperiment step: one every FMU accepts, so never longer than the run
+        step = min(default_step(design.epsilon, lim), stop)
         ph = ex.physical
         common = {"hgadapt_version": hgadapt.__version__, "title": ex.title, "source": source,
                   "default_step": step, "stop_time": stop, "y_unit": ph.output_unit,

@@ -70,10 +70,18 @@ from ..errors import DesignError
 from ..observer import METHODS
 from ..sampled import SampledController
 from ..physical import derivative_unit
-from .slave import HgadaptSlave
+from .slave import MAX_STEPS, HgadaptSlave
 from .source import load_example
 
 __all__ = ["ControllerSlave"]
+
+
+def _power(x, k):
+    """x ** k, inf where it overflows (as C's pow)."""
+    try:
+        return x ** k
+    except OverflowError:
+        return math.inf
 
 
 class ControllerSlave(HgadaptSlave):
@@ -199,9 +207,17 @@ class ControllerSlave(HgadaptSlave):
         data = DesignData(self.plant, self.base.K, self.base.Pb, val["S"], [val[f"S_{i + 1}"] for i in range(p)],
                           gamma, self.base.alpha, val["epsilon"], [bool(val[f"adapt_{i + 1}"]) for i in range(p)],
                           [val[f"theta_hat0_{i + 1}"] for i in range(p)], name=self.base.name)
-        q0 = [e0[i] * data.epsilon ** i for i in range(n)]
+        q0 = [e0[i] * _power(data.epsilon, i) for i in range(n)]
         mode = "state" if val["state_feedback"] else "output"
-        return SampledController(data, T, method=method, mode=mode, q0=q0)
+        try:
+            ctrl = SampledController(data, T, method=method, mode=mode, q0=q0)
+        except OverflowError:      # T ** (m + 1), the exact integrator update (the native FMU checks the same)
+            raise DesignError(f"sampling period T = {float(T)!r} is refused: T^{self.m + 1} overflows in the exact "
+                              "update of the integrators z") from None
+        if not all(math.isfinite(v) for v in q0):
+            raise DesignError(f"e_hat0 = {e0} is refused: the observer's initial state e_hat0_i epsilon^(i-1) "
+                              f"overflows for epsilon = {data.epsilon!r}; choose a smaller initial estimate")
+        return ctrl
 
     def _period(self):
         ts = float(self.values["sampling_period"])
@@ -249,7 +265,11 @@ class ControllerSlave(HgadaptSlave):
     def _first_step(self, h):
         ts = float(self.values["sampling_period"])
         if ts > 0:
-            N = int(round(ts / h))
+            x = ts / h + 0.5                       # N as the native FMU rounds it (half up)
+            if not (math.isfinite(x) and math.floor(x) <= MAX_STEPS):
+                return (f"sampling_period = {ts!r} is more than {MAX_STEPS} communication steps of h = {h!r}: "
+                        "use a longer communication step or a shorter sampling period")
+            N = math.floor(x)
             if N < 1 or abs(N * h - ts) > 1e-9 * ts:
                 return (f"sampling_period = {ts!r} is not a whole multiple of the communication step "
                         f"h = {h!r}: use h = sampling_period / N for a whole N >= 1, or sampling_period = 0")
@@ -302,10 +322,25 @@ class ControllerSlave(HgadaptSlave):
             if self.k % self.N == 0:
                 self._sample()
 
+    def _inputs_finite(self):
+        val = self.values
+        names = [self.in_y] + self.yr_names + (self.yd_names if self.ctrl.mode == "state" else [])
+        return all(math.isfinite(val[nm]) for nm in names)
+
     def _step(self, t, h):
         if self.k % self.N == 0:
             if self.sampled_at != self.k or self._inputs_dirty:
                 self._sample()
+            c = self.ctrl
+            if c.measurement_invalid and not c._have_prev and self._inputs_finite():
+                # No sample accepted yet, and this one refused with finite inputs: the controller cannot
+                # compute and would hold u for the whole run (as the native FMU: the step is refused).
+                yR = [self.values[nm] for nm in self.yr_names]
+                self.log_error(f"doStep refused: t = {self.time():.9g}: the controller cannot compute: no sample "
+                               f"was accepted yet and this one, from finite inputs (y = {self.values['y']!r}, "
+                               f"reference {yR}), gives a non-finite observer estimate or control law; check "
+                               "epsilon, e_hat0 and the plant's functions, or the size of the inputs")
+                return False
             self.ctrl.advance()
         if (self.k + 1) % self.N == 0:
             c = self.ctrl

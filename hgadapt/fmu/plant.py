@@ -23,7 +23,10 @@ parameters
     rest there); ``internal_step``.
 
 A step whose state turns non-finite is refused (``fmi2Discard``) and the state
-stays at the last communication point.
+stays at the last communication point.  A communication step that needs more than
+:data:`MAX_SUBSTEPS` Runge-Kutta substeps is refused at the first ``fmi2DoStep``,
+naming h and the cap; a ``y0`` whose state at rest is not finite is refused at
+initialization.
 """
 
 from __future__ import annotations
@@ -35,7 +38,11 @@ from ..physical import derivative_unit
 from .slave import HgadaptSlave
 from .source import load_example
 
-__all__ = ["PlantSlave"]
+__all__ = ["PlantSlave", "MAX_SUBSTEPS"]
+
+# The most Runge-Kutta substeps one communication step may take (HG_MAX_SUBSTEPS of the native plant):
+# about a second of work natively, minutes here; a longer step is refused at the first fmi2DoStep.
+MAX_SUBSTEPS = 10_000_000
 
 
 class PlantSlave(HgadaptSlave):
@@ -93,7 +100,23 @@ class PlantSlave(HgadaptSlave):
         hs = float(self.values["internal_step"])
         if not (math.isfinite(hs) and hs > 0):
             return f"internal_step = {hs!r} is refused: it must be finite and > 0"
+        y0 = float(self.values["y0"])
+        try:
+            rest = [float(v) for v in self.physical.initial_state(y0)]
+        except (OverflowError, ValueError, ZeroDivisionError):
+            rest = [math.nan]
+        if not all(math.isfinite(v) for v in rest):
+            return f"y0 = {y0!r} is refused: the plant's state at rest there is not finite"
         return None
+
+    def _first_step(self, h):
+        hs = float(self.values["internal_step"])
+        substeps = h / hs
+        if substeps - 1e-9 <= MAX_SUBSTEPS:
+            return None
+        return (f"h = {h!r} needs {substeps:.3g} Runge-Kutta substeps of internal_step = {hs!r}, more than the "
+                f"cap of {MAX_SUBSTEPS}: use a communication step of at most {MAX_SUBSTEPS * hs!r}, "
+                "or a larger internal_step")
 
     def _reconfigure(self):
         self.prm = {name: float(self.values[name]) for name in self.param_names}
@@ -113,7 +136,7 @@ class PlantSlave(HgadaptSlave):
                 self._reconfigure()
 
     def _step(self, t, h):
-        n_sub = max(1, math.ceil(h / float(self.values["internal_step"]) - 1e-9))
+        n_sub = max(1, math.ceil(h / float(self.values["internal_step"]) - 1e-9))    # <= the cap (_first_step)
         hs = h / n_sub
         u = float(self.values["u"])
         if not math.isfinite(u):

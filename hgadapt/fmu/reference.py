@@ -32,6 +32,11 @@ from .slave import HgadaptSlave
 
 __all__ = ["ReferenceSlave"]
 
+# As hg_reference_fmu.c: beyond 2^53 half-periods the square wave's switching times are lost to rounding;
+# one communication step may span at most MAX_SWITCHES of them.
+MAX_HALF_PERIODS = 2.0 ** 53
+MAX_SWITCHES = 60
+
 
 class ReferenceSlave(HgadaptSlave):
     """Reference FMU adapter; a subclass sets ``data_file``."""
@@ -92,6 +97,12 @@ class ReferenceSlave(HgadaptSlave):
         period = float(v["period"])
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period = {period!r} is refused: it must be finite and > 0")
+        half = 0.5 * period
+        if not half > 0:
+            raise ValueError(f"period = {period!r} is refused: half of it rounds to 0")
+        if not abs(self.t0) / half < MAX_HALF_PERIODS:
+            raise ValueError(f"period = {period!r} is refused: the start time t = {self.t0!r} is more than 2^53 "
+                             "half-periods of the square wave, whose switching times would be lost to rounding")
         if not math.isfinite(float(v["amplitude"])):
             raise ValueError(f"amplitude = {v['amplitude']!r} is refused: it must be finite")
         coeffs = [float(v[f"c_{i + 1}"]) for i in range(self.n)]
@@ -123,20 +134,60 @@ class ReferenceSlave(HgadaptSlave):
             self._cache = (self.k, self.ref.output(self.time(), self.w))
         return self._cache[1]
 
+    def _step_refusal(self, t, h):
+        """None if the step h can be taken from t (reference model), else why (as hg_reference_fmu.c)."""
+        period = self.ref.command.period
+        half = 0.5 * period
+        if not h / half <= MAX_SWITCHES:
+            return (f"h = {h!r} spans more than {MAX_SWITCHES} switching times of the square-wave command "
+                    f"(period {period!r}): use a communication step of at most {MAX_SWITCHES * half!r}")
+        if not abs(t + h) / half < MAX_HALF_PERIODS:
+            return (f"t = {t + h!r} is more than 2^53 half-periods of the square-wave command (period {period!r}): "
+                    "its switching times are lost to rounding")
+        return None
+
+    @staticmethod
+    def _finite(disc):
+        Ad, Bd = disc
+        return all(math.isfinite(v) for row in Ad for v in row) and all(math.isfinite(v) for v in Bd)
+
+    def _matrix_refusal(self, h):
+        return (f"h = {h!r} is refused: the reference model's zero-order-hold matrices are not finite for it; "
+                "use a shorter communication step")
+
+    def _first_step(self, h):
+        if not self.ref.n_states:
+            return None
+        return self._step_refusal(self.time(), h) or (None if self._finite(self.ref.discrete(h))
+                                                      else self._matrix_refusal(h))
+
     def _step(self, t, h):
         ref = self.ref
         if ref.n_states:
-            if self._disc is None:
-                self._disc = ref.discrete(h)
+            why = self._step_refusal(t, h)
+            if why:
+                self.log_error(f"doStep refused: {why}")
+                return False
+            disc = self._disc if self._disc is not None else ref.discrete(h)
+            if not self._finite(disc):
+                self.log_error(f"doStep refused: {self._matrix_refusal(h)}")
+                return False
             edges = [t] + ref.breakpoints(t, t + h) + [t + h]
             if len(edges) == 2:
-                segments = [(self._disc, ref.command(t + 0.5 * h))]
+                segments = [(disc, ref.command(t + 0.5 * h))]
             else:
-                segments = [(ref.discrete(b - a), ref.command(0.5 * (a + b)))
-                            for a, b in zip(edges[:-1], edges[1:]) if b > a]
+                segments = []
+                for a, b in zip(edges[:-1], edges[1:]):
+                    if b > a:
+                        part = ref.discrete(b - a)
+                        if not self._finite(part):
+                            self.log_error(f"doStep refused: {self._matrix_refusal(b - a)}")
+                            return False
+                        segments.append((part, ref.command(0.5 * (a + b))))
             w = self.w
-            for disc, r in segments:
-                w = ref.advance(w, disc, r)
+            for part, r in segments:
+                w = ref.advance(w, part, r)
+            self._disc = disc
             self.w = w
         self._cache = (None, None)
         return True

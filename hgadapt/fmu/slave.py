@@ -63,7 +63,7 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 
 from .source import read_data
 
-__all__ = ["HgadaptSlave"]
+__all__ = ["HgadaptSlave", "MAX_STEPS"]
 
 _KINDS = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
@@ -79,6 +79,9 @@ _CAPABILITIES = {"canHandleVariableCommunicationStepSize": "false", "canInterpol
                  "canBeInstantiatedOnlyOncePerProcess": "false", "canGetAndSetFMUstate": "true",
                  "canSerializeFMUstate": "true", "needsExecutionTool": "true"}
 
+
+# The largest step count of a run (as HG_MAX_STEPS of the native FMUs): t_start + k h stays exact in k.
+MAX_STEPS = 2 ** 53
 
 STATE_FORMAT = "hgadapt-fmu-state"
 STATE_VERSION = 1
@@ -354,6 +357,7 @@ class HgadaptSlave(Fmi2Slave):
         self.phase = "terminated"
 
     def do_step(self, current_time, step_size):
+        h_before = self.h
         try:
             if self.refused:
                 self.log_error(f"doStep refused: {self.refused}")
@@ -362,11 +366,22 @@ class HgadaptSlave(Fmi2Slave):
                 self.log_error(f"doStep refused: called in the {self.phase} state; call "
                                "fmi2ExitInitializationMode first")
                 return False
+            # The communication point first: it does not depend on the new step size (as hg_fmi2.c).
+            first = self.h is None
+            expected = self.time()
+            t = float(current_time)
+            tol = 1e-12 * abs(expected) if first else 1e-6 * self.h + 1e-12 * abs(expected)
+            if not abs(t - expected) <= tol:
+                where = (f"the start time t = {expected!r}" if first
+                         else f"t = {expected!r} after {self.k} steps of {self.h!r}")
+                self.log_error(f"doStep refused: communication point {current_time!r} does not continue "
+                               f"the last one (expected {where})")
+                return False
             h = float(step_size)
             if not (math.isfinite(h) and h > 0.0):
                 self.log_error(f"doStep refused: communication step size {step_size!r} must be finite and > 0")
                 return False
-            if self.h is None:
+            if first:
                 msg = self._first_step(h)
                 if msg:
                     self.log_error(f"doStep refused: {msg}")
@@ -377,17 +392,20 @@ class HgadaptSlave(Fmi2Slave):
                                "this FMU needs a fixed communication step "
                                "(canHandleVariableCommunicationStepSize is false)")
                 return False
-            expected = self.t0 + self.k * self.h
-            t = float(current_time)
-            if not abs(t - expected) <= 1e-6 * self.h + 1e-12 * abs(expected):
-                self.log_error(f"doStep refused: communication point {current_time!r} does not continue "
-                               f"the last one (expected t = {expected!r} after {self.k} steps of {self.h!r})")
+            if self.k >= MAX_STEPS or not math.isfinite(self.t0 + (self.k + 1) * self.h):
+                self.log_error(f"doStep refused: the run has reached its end: {self.k} steps of {self.h!r} from "
+                               f"t = {self.t0!r} (at most {MAX_STEPS} steps, ending at a finite time)")
+                if first:
+                    self.h = None
                 return False
             ok = self._step(expected, self.h)
             if ok:
                 self.k += 1
+            elif first:
+                self.h = None                 # a refused first step fixes no step size
             return bool(ok)
         except Exception as exc:
+            self.h = h_before
             self.log_error(f"doStep failed at t = {current_time!r}: {type(exc).__name__}: {exc}")
             return False
 
