@@ -37,25 +37,59 @@ void hg_log(hg_instance *inst, fmi2Status status, const char *fmt, ...) {
 }
 
 const char *hg_repr(double v, char *buf, size_t size) {
-    if (!buf || size < 8) return "?";
+    if (!buf || size < 32) return "?";
     if (isnan(v)) {
         snprintf(buf, size, "nan");
-    } else if (isinf(v)) {
-        snprintf(buf, size, v > 0 ? "inf" : "-inf");
-    } else {
-        for (int prec = 1; prec <= 17; prec++) {
-            snprintf(buf, size, "%.*g", prec, v);
-            if (strtod(buf, NULL) == v) break;
-        }
-        /* Python writes 1e+16 as 1e+16 but 100.0 as 100.0 and 1e-05 as 1e-05. */
-        char *e = strchr(buf, 'e');
-        if (!e && !strchr(buf, '.')) {
-            size_t len = strlen(buf);
-            if (len + 2 < size) memcpy(buf + len, ".0", 3);
-        } else if (e && (e[1] == '+' || e[1] == '-') && e[2] == '0' && e[3] != '\0') {
-            /* C writes e-05 and Python e-05 too: nothing to do. */
-        }
+        return buf;
     }
+    if (isinf(v)) {
+        snprintf(buf, size, v > 0 ? "inf" : "-inf");
+        return buf;
+    }
+    /* the shortest digits that read back as v, as d.ddde+XX */
+    char sci[40];
+    for (int prec = 1; prec <= 17; prec++) {
+        snprintf(sci, sizeof sci, "%.*e", prec - 1, v);
+        if (strtod(sci, NULL) == v) break;
+    }
+    const char *p = sci;
+    int neg = *p == '-';
+    if (neg) p++;
+    char digits[24];
+    int nd = 0;
+    for (; *p && *p != 'e'; p++)
+        if (*p >= '0' && *p <= '9' && nd < 20) digits[nd++] = *p;
+    while (nd > 1 && digits[nd - 1] == '0') nd--;         /* 1.50e+00 -> digits 15 */
+    digits[nd] = '\0';
+    int e = *p == 'e' ? atoi(p + 1) : 0;
+    char out[64];
+    size_t j = 0;
+    if (neg) out[j++] = '-';
+    if (-4 <= e && e < 16) {                              /* Python's repr: fixed notation here */
+        if (e < 0) {
+            out[j++] = '0';
+            out[j++] = '.';
+            for (int k = 0; k < -e - 1; k++) out[j++] = '0';
+            for (int k = 0; k < nd; k++) out[j++] = digits[k];
+        } else {
+            for (int k = 0; k <= e; k++) out[j++] = k < nd ? digits[k] : '0';
+            out[j++] = '.';
+            if (nd > e + 1)
+                for (int k = e + 1; k < nd; k++) out[j++] = digits[k];
+            else
+                out[j++] = '0';
+        }
+        out[j] = '\0';
+    } else {                                              /* 1e+16, 1.5e-05 */
+        out[j++] = digits[0];
+        if (nd > 1) {
+            out[j++] = '.';
+            for (int k = 1; k < nd; k++) out[j++] = digits[k];
+        }
+        out[j] = '\0';
+        snprintf(out + j, sizeof out - j, "e%c%02d", e < 0 ? '-' : '+', e < 0 ? -e : e);
+    }
+    snprintf(buf, size, "%s", out);
     return buf;
 }
 
