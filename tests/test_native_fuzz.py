@@ -80,7 +80,8 @@ def _fmu_leaks(stderr):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_random_call_sequences_with_damaged_inputs_and_states_under_sanitizers(sanitized, kind):
-    totals = {"calls": 0, "steps_accepted": 0, "states_restored": 0, "damaged_states_refused": 0, "refused": 0}
+    totals = {"calls": 0, "steps_accepted": 0, "states_restored": 0, "damaged_states_refused": 0,
+              "damaged_states_accepted": 0, "refused": 0, "statuses": {}, "slowest_call_s": 0.0}
     for i, ex in enumerate(EXAMPLES):
         lib, md = sanitized[kind, ex]
         run = _fuzz(lib, md, SEEDS[kind] + i, CALLS)
@@ -97,8 +98,11 @@ def test_random_call_sequences_with_damaged_inputs_and_states_under_sanitizers(s
         st = report["statuses"]
         totals["calls"] += report["calls"]
         totals["refused"] += st.get("Error", 0) + st.get("Discard", 0)
-        for key in ("steps_accepted", "states_restored", "damaged_states_refused"):
+        for key in ("steps_accepted", "states_restored", "damaged_states_refused", "damaged_states_accepted"):
             totals[key] += report[key]
+        for name, count in st.items():
+            totals["statuses"][name] = totals["statuses"].get(name, 0) + count
+        totals["slowest_call_s"] = max(totals["slowest_call_s"], report["slowest_call_s"])
     # the sequences reach deep: many accepted steps and restored states, many refusals, damaged states
     assert totals["calls"] >= 3 * CALLS
     n = totals["calls"]

@@ -479,7 +479,7 @@ static const char *check_ctrl_state(const ctrl_model *md, const hg_core *core, c
     const hg_ctrl_config *c = &md->cfg;
     const hg_ctrl_state *s = &md->st;
     int n = D->n, m = D->m, p = D->p;
-    long advances = core->phase == HG_INITIALIZATION ? 0 : (core->k + md->N - 1) / md->N;
+    long advances = core->phase == HG_INITIALIZATION ? 0 : core->k / md->N + (core->k % md->N != 0);
     if (s->k != advances) {
         snprintf(msg, size, "its controller has made %ld sampling steps, not the %ld of %ld communication steps",
                  s->k, advances, core->k);

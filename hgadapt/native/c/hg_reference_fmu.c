@@ -115,8 +115,8 @@ static const char *build(hg_instance *inst, reference_model *md) {
 /* SquareWave.__call__ */
 static double command(const reference_model *md, double t) {
     double half = 0.5 * md->period;
-    long k = (long)floor(t / half + 1e-12);
-    return (k % 2 == 0) ? md->amplitude : -md->amplitude;
+    double k = floor(t / half + 1e-12);   /* a whole number below 2^53 (the steps are bounded so) */
+    return fmod(k, 2.0) == 0.0 ? md->amplitude : -md->amplitude;
 }
 
 /* Sinusoid.output, ReferenceModel.output and ExpressionReference.output */
@@ -247,8 +247,8 @@ int hg_model_step(hg_instance *inst) {
     double half = 0.5 * md->period, edges[HG_MAX_SWITCHES + 4];
     int ne = 0;
     edges[ne++] = t;
-    for (long k = (long)floor(t / half) + 1; (double)k * half < t1 && ne < HG_MAX_SWITCHES + 2; k++)
-        edges[ne++] = (double)k * half;
+    for (double k = floor(t / half) + 1; k * half < t1 && ne < HG_MAX_SWITCHES + 2; k++)
+        edges[ne++] = k * half;
     edges[ne++] = t1;
     if (ne == 2) {
         advance(w, Ad0, Bd0, command(md, t + 0.5 * h));
