@@ -71,7 +71,11 @@ class Compiler:
             # zig keeps a cache; a fresh machine may have no writable home.  One cache per zig
             # installation: two (say, two virtual environments) sharing one keep rebuilding the
             # Windows C runtime in it, minutes per compile (measured), each for the other.
-            own = hashlib.sha256(os.path.realpath(cmd[0]).encode()).hexdigest()[:12]
+            # The installation is the ziglang package's folder: cmd[0] is the Python interpreter,
+            # whose real path is the same in every virtual environment made from it.
+            spec = importlib.util.find_spec("ziglang")
+            home = os.path.dirname(spec.origin) if spec is not None and spec.origin else cmd[0]
+            own = hashlib.sha256(os.path.realpath(home).encode()).hexdigest()[:12]
             env.setdefault("ZIG_GLOBAL_CACHE_DIR", os.path.join(_cache_root(), "zig", own))
             env.setdefault("ZIG_LOCAL_CACHE_DIR", os.path.join(_cache_root(), "zig-local", own))
         try:
