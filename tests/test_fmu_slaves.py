@@ -92,9 +92,10 @@ def test_sampling_period_not_a_multiple_of_the_step_is_refused(prepared, tmp_pat
 
 
 @pytest.mark.parametrize("t, h, words", [
-    (0.0, 0.0, "must be finite and > 0"), (0.0, -1e-3, "must be finite and > 0"),
-    (0.0, math.nan, "must be finite and > 0"), (0.0, math.inf, "must be finite and > 0"),
-    (0.5, 1e-3, "does not continue the last one"), (1e-3, 2e-3, "differs from the first one")])
+    (1e-3, 0.0, "must be finite and > 0"), (1e-3, -1e-3, "must be finite and > 0"),
+    (1e-3, math.nan, "must be finite and > 0"), (1e-3, math.inf, "must be finite and > 0"),
+    (0.5, 1e-3, "does not continue the last one"), (1e-3, 2e-3, "differs from the first one"),
+    (0.0, math.nan, "does not continue the last one")])      # the communication point is checked first
 def test_bad_steps_are_refused_and_logged(prepared, tmp_path, t, h, words):
     d = Driver(prepared["example3"], "controller", tmp_path).init()
     assert d.step(0.0, 1e-3)
