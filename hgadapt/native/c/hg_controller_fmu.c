@@ -533,7 +533,7 @@ const char *hg_model_check_state(hg_instance *probe, char *msg, size_t size) {
         N_expected = Nd >= 1 && Nd <= (double)HG_MAX_STEPS ? (long)Nd : -1;
     }
     int N_ok = core->phase == HG_INITIALIZATION ? md->N == 1
-             : core->h > 0 ? md->N == N_expected : (md->N >= 1 && md->N <= HG_MAX_STEPS);
+             : core->h > 0 ? (N_expected >= 1 && md->N == N_expected) : (md->N >= 1 && md->N <= HG_MAX_STEPS);
     if (!N_ok || md->sampled_at < -1 || md->sampled_at > core->k ||
         (md->sampled_at >= 0 && md->sampled_at % md->N != 0)) {
         snprintf(msg, size, "its sampling (%ld steps a period, last sample at step %ld of %ld) is not this run's",

@@ -234,13 +234,15 @@ int hg_model_step(hg_instance *inst) {
         hg_log(inst, fmi2Error, "doStep refused: %s", why);
         return 0;
     }
-    double Ad0[HG_MAX_N][HG_MAX_N] = {{0}}, Bd0[HG_MAX_N] = {0}, w[HG_MAX_N];
-    if (md->have_disc) {
-        memcpy(Ad0, md->Ad, sizeof Ad0);
-        memcpy(Bd0, md->Bd, sizeof Bd0);
-    } else if (!discrete(md, h, Ad0, Bd0)) {
-        hg_log(inst, fmi2Error, "doStep refused: %s", matrix_refusal(md, h));
-        return 0;
+    double first_Ad[HG_MAX_N][HG_MAX_N] = {{0}}, first_Bd[HG_MAX_N] = {0}, w[HG_MAX_N];
+    double (*Ad0)[HG_MAX_N] = md->Ad, *Bd0 = md->Bd;   /* the step's matrices, made at the first step */
+    if (!md->have_disc) {
+        if (!discrete(md, h, first_Ad, first_Bd)) {
+            hg_log(inst, fmi2Error, "doStep refused: %s", matrix_refusal(md, h));
+            return 0;
+        }
+        Ad0 = first_Ad;
+        Bd0 = first_Bd;
     }
     memcpy(w, md->w, sizeof w);
     /* breakpoints(t, t + h): the switching times inside the step (at most HG_MAX_SWITCHES + 1) */
@@ -265,8 +267,8 @@ int hg_model_step(hg_instance *inst) {
         }
     }
     if (!md->have_disc) {
-        memcpy(md->Ad, Ad0, sizeof Ad0);
-        memcpy(md->Bd, Bd0, sizeof Bd0);
+        memcpy(md->Ad, first_Ad, sizeof first_Ad);
+        memcpy(md->Bd, first_Bd, sizeof first_Bd);
         md->have_disc = 1;
     }
     memcpy(md->w, w, sizeof w);
