@@ -1,6 +1,6 @@
 """Replay :mod:`fmu_fuzz` call sequences against an FMU's shared library, with an untouched twin.
 
-``python fmu_fuzz_driver.py LIB MODEL_DESCRIPTION SEED N_CALLS`` (or :func:`run`) loads the
+``python fmu_fuzz_driver.py LIB MODEL_DESCRIPTION SEED N_CALLS [RESOURCES]`` (or :func:`run`) loads the
 binary with ctypes, instantiates the FMU twice (the instance under test and its twin), and
 plays the calls of ``fmu_fuzz.generate(variables_of(MODEL_DESCRIPTION), SEED, N_CALLS)``
 on the instance.  A call the instance accepts (OK or Warning) is played on the twin too;
@@ -114,8 +114,13 @@ class Library:
 class Runner:
     """The instance under test and its twin, and the bookkeeping the symbolic calls need."""
 
-    def __init__(self, lib_path, info):
+    def __init__(self, lib_path, info, resources=None):
         self.L = Library(lib_path)
+        # an unzipped FMU's binaries/<platform>/<id>.so: its resources/ beside (pythonfmu needs them)
+        fmu_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(lib_path))))
+        if resources is None:
+            resources = os.path.join(fmu_root, "resources")
+        self.resources = ("file://" + os.path.abspath(resources)).encode()
         self.info = info
         self.guid = info["guid"].encode()
         self.vars = info["variables"]
@@ -151,7 +156,7 @@ class Runner:
             self.values = dict(values)
 
     def instantiate(self, which):
-        c = self.L.Instantiate(f"fuzz{which}".encode(), 1, self.guid, b"file:///tmp", C.byref(self.cb), 0, 0)
+        c = self.L.Instantiate(f"fuzz{which}".encode(), 1, self.guid, self.resources, C.byref(self.cb), 0, 0)
         if not c:
             raise RuntimeError(f"fmi2Instantiate failed: {self.messages[-3:]}")
         self.comp[which] = c
@@ -243,7 +248,7 @@ class Runner:
             name = b"" if what == "empty_name" else None if what == "null_name" else b"bad"
             typ = 0 if what == "model_exchange" else 1
             cb = None if what == "null_callbacks" else C.byref(self.cb_nolog if what == "null_logger" else self.cb)
-            got = L.Instantiate(name, typ, guid, b"file:///tmp", cb, 0, 0)
+            got = L.Instantiate(name, typ, guid, self.resources, cb, 0, 0)
             if got:
                 L.FreeInstance(got)
                 return OK
@@ -438,11 +443,15 @@ def _short(call):
     return text if len(text) < 300 else text[:300] + "..."
 
 
-def run(lib_path, model_description, seed, n_calls, twin=True):
-    """Play the sequence of (seed, n_calls) on the library; the counts described in the module docstring."""
+def run(lib_path, model_description, seed, n_calls, twin=True, resources=None):
+    """Play the sequence of (seed, n_calls) on the library; the counts described in the module docstring.
+
+    ``resources``: the FMU's resources folder (default: ``resources/`` of the unzipped FMU whose
+    ``binaries/<platform>/`` holds the library).
+    """
     info = fmu_fuzz.variables_of(model_description)
     calls = fmu_fuzz.generate(info, seed, n_calls)
-    r = Runner(lib_path, info)
+    r = Runner(lib_path, info, resources)
     r.instantiate(0)
     if twin:
         r.instantiate(1)
@@ -518,7 +527,7 @@ def run(lib_path, model_description, seed, n_calls, twin=True):
 
 def main(argv):
     lib, md, seed, n = argv[1], argv[2], int(argv[3]), int(argv[4])
-    report = run(lib, md, seed, n)
+    report = run(lib, md, seed, n, resources=argv[5] if len(argv) > 5 else None)
     print(json.dumps(report))
     return 0
 
