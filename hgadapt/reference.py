@@ -13,6 +13,15 @@ Each generator has ``n_states``, ``initial_state()``, ``rhs(t, w)``,
 ``output(t, w) -> list of n + 1 floats``, ``breakpoints(t0, t1)`` (times where
 the input jumps, for the solver) and ``bounds()`` (a Box over yR, an estimate
 for the design's reference set).
+
+A design file may define a reference class of its own with that interface (a
+*user reference*: ``n_states = 0``, ``initial_state()`` returning ``[]``,
+``rhs``, ``output(t, w=(), tc=None)`` returning [y_r .. y_r^(n)] as floats,
+``breakpoints``, ``bounds()`` and a JSON-ready ``to_dict()``).
+:func:`user_reference_problems` says what such a class lacks,
+:func:`reference_data` is what an FMU carries of any reference, and
+:func:`outside_reference_set` samples a user reference's outputs as it samples an
+:class:`ExpressionReference`'s.
 """
 
 from __future__ import annotations
@@ -24,7 +33,11 @@ from .errors import DesignError
 from .sets import Box
 
 __all__ = ["Sinusoid", "ReferenceModel", "SquareWave", "ExpressionReference", "math_functions",
-           "outside_reference_set", "require_reference_set"]
+           "outside_reference_set", "require_reference_set", "is_builtin_reference", "user_reference_problems",
+           "reference_data", "sampled_extent", "user_output", "DEFAULT_WINDOW", "INTERFACE_TEXT"]
+
+# The time window over which a reference is sampled for its extent (ExpressionReference's default).
+DEFAULT_WINDOW = (0.0, 100.0)
 
 
 class Sinusoid:
@@ -244,7 +257,7 @@ class ExpressionReference:
 
     n_states = 0
 
-    def __init__(self, n, expr, t=None, window=(0.0, 100.0)):
+    def __init__(self, n, expr, t=None, window=DEFAULT_WINDOW):
         self.n = int(n)
         if self.n < 0:
             raise DesignError(f"reference order n must be >= 0, got {n!r}")
@@ -326,14 +339,8 @@ class ExpressionReference:
         Each derivative's [min, max] grows by ``pad`` (5 %) of its largest magnitude on
         both sides; ``pad=0`` gives the sampled extent itself.
         """
-        t0, t1 = self.window
-        lo, hi = [math.inf] * (self.n + 1), [-math.inf] * (self.n + 1)
-        for i in range(samples):
-            v = self.output(t0 + (t1 - t0) * i / (samples - 1))
-            for k, x in enumerate(v):
-                if not math.isfinite(x):
-                    raise DesignError(f"reference derivative {k} is {x} inside the window {self.window}")
-                lo[k], hi[k] = min(lo[k], x), max(hi[k], x)
+        ext = sampled_extent(self.output, self.window, samples)
+        lo, hi = ext.lower, ext.upper
         grow = [float(pad) * max(abs(a), abs(b)) for a, b in zip(lo, hi)]
         return Box([a - p for a, p in zip(lo, grow)], [b + p for b, p in zip(hi, grow)])
 
@@ -343,17 +350,183 @@ class ExpressionReference:
                 "derivatives": list(self.python), "c": list(self.c), "window": list(self.window)}
 
 
-def outside_reference_set(reference, box):
-    """Where a user's reference leaves the design's reference set: a list of lines, empty if inside.
+def sampled_extent(output, window=DEFAULT_WINDOW, samples=20001):
+    """The Box spanned by ``output(t)`` (a list of n + 1 floats) at ``samples`` equally spaced t in ``window``.
 
-    The reference's extent (:meth:`ExpressionReference.bounds` with ``pad=0``, the
-    sampled values themselves) is compared with ``box`` (the design's reference
-    Box over [y_r .. y_r^(n)]), entry by entry.  Only references with that extent
-    (expression references) are checked; others give no lines.
+    Raises
+    ------
+    DesignError
+        When an entry is not finite, or the number of entries changes, naming the entry and t.
     """
-    if not isinstance(reference, ExpressionReference) or not isinstance(box, Box):
+    t0, t1 = float(window[0]), float(window[1])
+    lo = hi = None
+    for i in range(samples):
+        t = t0 + (t1 - t0) * i / (samples - 1)
+        v = output(t)
+        if lo is None:
+            lo, hi = [math.inf] * len(v), [-math.inf] * len(v)
+        elif len(v) != len(lo):
+            raise DesignError(f"the reference gives {len(v)} entries at t = {t:g} s, {len(lo)} at t = {t0:g} s")
+        for k, x in enumerate(v):
+            if not math.isfinite(x):
+                raise DesignError(f"reference derivative {k} is {x} inside the window {tuple(window)} "
+                                  f"(at t = {t:g} s)")
+            lo[k], hi[k] = min(lo[k], x), max(hi[k], x)
+    return Box(lo, hi)
+
+
+def is_builtin_reference(reference):
+    """True for hgadapt's own generators (:class:`Sinusoid`, :class:`ReferenceModel`, :class:`ExpressionReference`).
+
+    A subclass is a user reference: its own ``output`` is what counts.
+    """
+    return type(reference) in (Sinusoid, ReferenceModel, ExpressionReference)
+
+
+_INTERFACE = ("initial_state", "rhs", "output", "breakpoints", "bounds", "to_dict")
+
+INTERFACE_TEXT = ("n_states = 0, initial_state() -> [], rhs(t, w, tc=None) -> [], output(t, w=(), tc=None) -> "
+                  "[y_r, y_r', .., y_r^(n)] as floats, breakpoints(t0, t1) -> [], bounds() -> a Box over them and "
+                  "a JSON-ready to_dict() (as hgadapt.reference.Sinusoid)")
+
+
+def _class_name(reference):
+    cls = type(reference)
+    return f"{cls.__name__} ({cls.__module__})"
+
+
+def user_output(reference, t):
+    """A user reference's ``output(t, [], None)`` (as the simulators call it), as a list of floats.
+
+    Raises
+    ------
+    DesignError
+        Naming the class, t and what went wrong (it raised, or returned something else than numbers).
+    """
+    name = type(reference).__name__
+    try:
+        v = reference.output(t, [], None)
+    except Exception as exc:
+        raise DesignError(f"the reference {name}.output(t, w=(), tc=None) raised at t = {t:g} s: "
+                          f"{type(exc).__name__}: {exc}") from None
+    try:
+        return [float(x) for x in v]
+    except (TypeError, ValueError):
+        raise DesignError(f"the reference {name}.output(t) returned {v!r} at t = {t:g} s: "
+                          "it must be a list of n + 1 numbers [y_r .. y_r^(n)]") from None
+
+
+def _window(reference):
+    w = getattr(reference, "window", DEFAULT_WINDOW)
+    try:
+        t0, t1 = float(w[0]), float(w[1])
+    except (TypeError, ValueError, IndexError):
+        t0 = t1 = math.nan
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+        raise DesignError(f"the reference {type(reference).__name__}.window = {w!r}: it must be (t0, t1), finite, "
+                          "t1 > t0 (the time window its outputs are sampled over)")
+    return t0, t1
+
+
+def user_reference_problems(reference, n):
+    """What a user reference class lacks to run in hgadapt's FMUs: a list of lines, empty when nothing.
+
+    Checks the interface (see :data:`INTERFACE_TEXT`), that it has no internal
+    state, and that ``output`` at the start of its window gives n + 1 finite
+    numbers and ``to_dict()`` is JSON-ready.
+    """
+    import json
+    name = type(reference).__name__
+    missing = [m for m in _INTERFACE if not callable(getattr(reference, m, None))]
+    ns = getattr(reference, "n_states", None)
+    out = []
+    if missing:
+        out.append(f"{name} has no {', '.join(m + '()' for m in missing)}")
+    if not isinstance(ns, int) or isinstance(ns, bool) or ns < 0:
+        out.append(f"{name}.n_states = {ns!r}: it must be 0 (y_r a function of t only)")
+    elif ns:
+        out.append(f"{name} has internal state (n_states = {ns}): an FMU advances only the state of hgadapt's "
+                   "own ReferenceModel (its exact zero-order-hold step), a user class's state it cannot carry")
+    if out:
+        return out
+    try:
+        w0 = list(reference.initial_state())
+    except Exception as exc:
+        return [f"{name}.initial_state() raised {type(exc).__name__}: {exc}"]
+    if w0:
+        out.append(f"{name}.initial_state() returned {w0!r}: with n_states = 0 it must be []")
+    try:
+        t0 = _window(reference)[0]
+        v = user_output(reference, t0)
+    except DesignError as exc:
+        out.append(str(exc))
+    else:
+        if len(v) != n + 1:
+            out.append(f"{name}.output(t) gives {len(v)} values, the plant (n = {n}) needs n + 1 = {n + 1}: "
+                       "[y_r .. y_r^(n)]")
+        elif not all(math.isfinite(x) for x in v):
+            out.append(f"{name}.output({t0:g}) = {v}: not all finite")
+    try:
+        json.dumps(reference.to_dict(), allow_nan=False)
+    except Exception as exc:
+        out.append(f"{name}.to_dict() is not JSON-ready data ({type(exc).__name__}: {exc})")
+    return out
+
+
+def reference_data(reference, n):
+    """What a reference FMU carries of ``reference`` (the ``reference`` of its JSON data).
+
+    hgadapt's own generators: their ``to_dict()`` (the FMU rebuilds them from it).
+    A user reference class: ``{"kind": "user", "class": ..., "module": ..., "n": n,
+    "data": to_dict()}``; the Python FMU runs the class from the design file it
+    carries, the native one has its ``output`` traced into C.
+
+    Raises
+    ------
+    DesignError
+        For a user class that lacks part of the interface or has internal state
+        (:func:`user_reference_problems`), naming the class, what it lacks and the
+        fix; for a :class:`ReferenceModel` driven by a command other than a
+        :class:`SquareWave`.
+    """
+    if is_builtin_reference(reference):
+        if isinstance(reference, ReferenceModel) and not isinstance(reference.command, SquareWave):
+            raise DesignError(f"the reference model's command {type(reference.command).__name__} has no FMU: "
+                              "the reference FMUs drive a ReferenceModel with a SquareWave only")
+        return reference.to_dict()
+    problems = user_reference_problems(reference, n)
+    if problems:
+        raise DesignError(f"the reference class {_class_name(reference)} cannot become an FMU:\n  "
+                          + "\n  ".join(problems)
+                          + f"\n  a user reference needs {INTERFACE_TEXT}; or give y_r as an expression in t with "
+                          "hgadapt.reference.ExpressionReference")
+    cls = type(reference)
+    return {"kind": "user", "class": cls.__qualname__, "module": cls.__module__, "n": int(n),
+            "data": reference.to_dict()}
+
+
+def outside_reference_set(reference, box):
+    """Where a reference leaves the design's reference set: a list of lines, empty if inside.
+
+    The reference's extent is compared with ``box`` (the design's reference Box
+    over [y_r .. y_r^(n)]), entry by entry.  The extent is the sampled values
+    themselves (20001 points of the reference's time window, by default 0 to
+    100 s): :meth:`ExpressionReference.bounds` with ``pad=0``, and for a user
+    reference class (no internal state) its ``output(t)`` sampled the same way
+    over its ``window`` attribute if it has one.  hgadapt's sinusoid and
+    reference model, and a user class with internal state, give no lines.
+    """
+    if not isinstance(box, Box):
         return []
-    ext = reference.bounds(pad=0.0)
+    user = not is_builtin_reference(reference)
+    if isinstance(reference, ExpressionReference) and not user:
+        window = reference.window
+        ext = reference.bounds(pad=0.0)
+    elif user and getattr(reference, "n_states", None) == 0:
+        window = _window(reference)
+        ext = sampled_extent(lambda t: user_output(reference, t), window)
+    else:
+        return []
     if box.dim != ext.dim:
         return [f"the reference has {ext.dim} entries (y_r .. y_r^({ext.dim - 1})), the design's reference set "
                 f"{box.dim}"]
@@ -361,8 +534,17 @@ def outside_reference_set(reference, box):
     for k, (a, b, lo, hi) in enumerate(zip(ext.lower, ext.upper, box.lower, box.upper)):
         if a < lo or b > hi:
             what = "y_r" if k == 0 else f"y_r^({k})"
-            out.append(f"{what} spans [{a:.6g}, {b:.6g}] over t in [{reference.window[0]:g}, "
-                       f"{reference.window[1]:g}] s, outside the design's reference set [{lo:.6g}, {hi:.6g}]")
+            out.append(f"{what} spans [{a:.6g}, {b:.6g}] over t in [{window[0]:g}, "
+                       f"{window[1]:g}] s, outside the design's reference set [{lo:.6g}, {hi:.6g}]")
+    if out and user:
+        try:
+            own = reference.bounds()
+        except Exception:
+            own = None
+        if isinstance(own, Box) and own.dim == ext.dim and not all(
+                lo <= a and b <= hi for a, b, lo, hi in zip(ext.lower, ext.upper, own.lower, own.upper)):
+            out.append(f"{type(reference).__name__}.bounds() does not contain them either: it must bound "
+                       "the outputs")
     return out
 
 

@@ -123,10 +123,11 @@ class Prepared:
         from ..design_data import DesignData
         from ..observer import forward_euler_limit
 
-        from ..reference import require_reference_set
+        from ..reference import reference_data, require_reference_set
 
         ex, name, source, user_file = resolve(target)
         require_reference_set(ex)       # the FMU's saturation levels hold over that set only
+        ref_data = reference_data(ex.reference, ex.plant.n)      # a user class: refused here if it cannot run
         self.example, self.source, self.user_file = ex, source, user_file
         self.name = name
         design = ex.design(**(design_overrides or {}))
@@ -142,7 +143,7 @@ class Prepared:
             "controller": dict(common, kind="controller", design=DesignData.from_design(design).to_dict(),
                                forward_euler_limit=lim, method="forward_euler"),
             "plant": dict(common, kind="plant", internal_step=DEFAULT_INTERNAL_STEP),
-            "reference": dict(common, kind="reference", reference=ex.reference.to_dict()),
+            "reference": dict(common, kind="reference", reference=ref_data),
         }
 
     def module(self, kind):
@@ -259,6 +260,9 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
     elif tuple(platforms) != ("linux64",):
         raise HgadaptError("--platforms is for --runtime native (the Python FMUs carry pythonfmu's binaries)")
     prep = Prepared(target, design_overrides)
+    if runtime == "native" and "reference" in kinds:
+        from ..native.build import traced_reference
+        traced_reference(prep)              # a user reference that cannot be traced: refused before any FMU
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     pkg_dir = Path(hgadapt.__file__).parent

@@ -10,6 +10,10 @@ A user's expression reference (``kind: "expression"``,
 :class:`hgadapt.reference.ExpressionReference`) is evaluated at each
 communication point from the expression strings of its data (y_r and each
 derivative), compiled with plain :mod:`math` functions: no sympy at run time.
+A user's reference class (``kind: "user"``, see
+:func:`hgadapt.reference.reference_data`) is the design file's own: the FMU
+runs the design file it carries (as the plant FMU does) and calls the class's
+``output(t, [], None)`` at each communication point.
 
 Interface
 ---------
@@ -18,17 +22,19 @@ outputs
 parameters
     sinusoid: ``amplitude``, ``omega``, ``phase``, ``offset``;
     reference model: ``c_1`` .. ``c_n`` (s^n + c_1 s^(n-1) + ... + c_n, unit DC
-    gain), ``amplitude``, ``period`` of the square wave; expression: none (the
-    expression is the FMU's, written in its data).
+    gain), ``amplitude``, ``period`` of the square wave; expression and user
+    class: none (the expression is the FMU's, written in its data; the class's
+    numbers are the design file's).
 """
 
 from __future__ import annotations
 
 import math
 
-from ..reference import ReferenceModel, Sinusoid, SquareWave, math_functions
+from ..reference import ReferenceModel, Sinusoid, SquareWave, math_functions, user_output
 from ..physical import derivative_unit
 from .slave import HgadaptSlave
+from .source import load_example
 
 __all__ = ["ReferenceSlave"]
 
@@ -68,8 +74,12 @@ class ReferenceSlave(HgadaptSlave):
             self._exprs = math_functions(ref["derivatives"])
             if len(self._exprs) != self.n + 1:
                 raise ValueError(f"expression reference: {len(self._exprs)} expressions for n = {self.n}")
+        elif self.kind == "user":
+            self.n = int(ref["n"])
+            self._user = _User(load_example(self.resources, data["source"]).reference, ref)
         else:
-            raise ValueError(f"reference kind {self.kind!r} has no FMU adapter")
+            raise ValueError(f"reference kind {self.kind!r} has no FMU adapter: a reference that is not "
+                             "hgadapt's own is built as kind 'user' (hgadapt.reference.reference_data)")
         names = ["yr"] + [f"yr_d{k}" for k in range(1, self.n + 1)]
         for k, name in enumerate(names):
             self.add(name, "real", "output", unit=derivative_unit(yu, k), getter=lambda k=k: self._outputs()[k],
@@ -84,6 +94,8 @@ class ReferenceSlave(HgadaptSlave):
         v = self.values
         if self.kind == "expression":
             return _Expression(self._exprs)
+        if self.kind == "user":
+            return self._user
         if self.kind == "sinusoid":
             for name in ("amplitude", "omega", "phase", "offset"):
                 if not math.isfinite(float(v[name])):
@@ -164,6 +176,34 @@ class _Expression:
 
     def output(self, t, w=(), tc=None):
         return [fn(t) for fn in self.funcs]
+
+    def breakpoints(self, t0, t1):
+        return []
+
+
+class _User:
+    """A user's reference class from the design file, as the FMU calls it: ``output(t, [], None)`` as floats."""
+
+    n_states = 0
+
+    def __init__(self, reference, data):
+        found = type(reference).__qualname__
+        if found != data["class"] or getattr(reference, "n_states", None) != 0:
+            raise ValueError(f"the design file's reference is {found} (n_states = "
+                             f"{getattr(reference, 'n_states', None)!r}), the FMU was built for {data['class']} "
+                             "with n_states = 0: build the FMU again")
+        self.reference = reference
+        self.n = int(data["n"])
+
+    def initial_state(self):
+        return []
+
+    def output(self, t, w=(), tc=None):
+        v = user_output(self.reference, t)
+        if len(v) != self.n + 1:
+            raise ValueError(f"{type(self.reference).__name__}.output({t!r}) gave {len(v)} values, "
+                             f"not n + 1 = {self.n + 1}")
+        return v
 
     def breakpoints(self, t0, t1):
         return []

@@ -31,7 +31,7 @@ from ..errors import HgadaptError
 from . import codegen
 from .compiler import PLATFORMS, find_compiler
 
-__all__ = ["C_DIR", "GENERIC_SOURCES", "build_native", "stage_sources", "native_file_name", "native_identifier",
+__all__ = ["C_DIR", "GENERIC_SOURCES", "build_native", "traced_reference", "stage_sources", "native_file_name", "native_identifier",
            "fmi_headers_dir", "check_exports", "FMI2_FUNCTIONS"]
 
 C_DIR = Path(__file__).parent / "c"
@@ -114,7 +114,18 @@ def _generated_source(prep, kind, root, guid, identifier):
     return codegen.generated_reference(
         guid=guid, identifier=identifier, default_step=payload["default_step"], variables=variables,
         reference=payload["reference"], title=prep.example.title, source=_source_text(prep),
-        version=hgadapt.__version__)
+        version=hgadapt.__version__, traced=traced_reference(prep))
+
+
+def traced_reference(prep):
+    """A user reference class's output traced into sympy (:func:`~hgadapt.native.trace.reference_expressions`),
+    once per prepared target; None for hgadapt's own references.  DesignError when it cannot be traced."""
+    if prep.payload["reference"]["reference"]["kind"] != "user":
+        return None
+    if getattr(prep, "_traced_reference", None) is None:
+        from .trace import reference_expressions
+        prep._traced_reference = reference_expressions(prep.example.reference, prep.example.plant.n)
+    return prep._traced_reference
 
 
 def _source_text(prep):

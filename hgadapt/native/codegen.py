@@ -221,9 +221,28 @@ def _reference_role(name):
     raise HgadaptError(f"the native reference does not implement the variable {name!r} of the Python reference FMU")
 
 
-def generated_reference(*, guid, identifier, default_step, variables, reference, title, source, version):
-    """The text of a reference FMU's hg_generated.c (the generator's kind and order; its numbers are parameters)."""
-    kinds = {"sinusoid": 0, "reference_model": 1, "expression": 2}
+def _constant_macros(text):
+    """``#define``s of the M_PI, M_SQRT2, ... that ``text`` uses (sympy.ccode writes them; POSIX, not C99)."""
+    from sympy.printing.c import get_math_macros
+    macros = {}
+    for value, name in get_math_macros().items():
+        if name not in macros and re.search(rf"\b{name}\b", text):
+            try:
+                macros[name] = c_double(float(value))
+            except TypeError:      # sympy lists some twice, once with an unevaluated Sqrt
+                pass
+    return "".join(f"#ifndef {name}\n#define {name} {v}\n#endif\n" for name, v in sorted(macros.items()))
+
+
+def generated_reference(*, guid, identifier, default_step, variables, reference, title, source, version,
+                        traced=None):
+    """The text of a reference FMU's hg_generated.c (the generator's kind and order; its numbers are parameters).
+
+    ``traced``: for a user's reference class (``reference["kind"] == "user"``), the
+    (expressions, t) of :func:`hgadapt.native.trace.reference_expressions`, printed
+    as the C of y_r .. y_r^(n); the generic C runs it as it runs an expression.
+    """
+    kinds = {"sinusoid": 0, "reference_model": 1, "expression": 2, "user": 2}
     if reference["kind"] not in kinds:
         raise HgadaptError(f"reference kind {reference['kind']!r} has no native FMU")
     n = (len(reference["coefficients"]) if reference["kind"] == "reference_model" else int(reference["n"]))
@@ -236,18 +255,20 @@ def generated_reference(*, guid, identifier, default_step, variables, reference,
         if len(exprs) != n + 1:
             raise HgadaptError(f"expression reference: {len(exprs)} C expressions for n = {n}")
         body = "\n".join(f"    out[{k}] = {e};" for k, e in enumerate(exprs))
-        from sympy.printing.c import get_math_macros
-        # sympy.ccode writes constants as M_PI, M_SQRT2, ...: POSIX, not C99, so defined here when missing
-        macros = {}
-        for value, name in get_math_macros().items():
-            if name not in macros and re.search(rf"\b{name}\b", "\n".join(exprs)):
-                try:
-                    macros[name] = c_double(float(value))
-                except TypeError:      # sympy lists some twice, once with an unevaluated Sqrt
-                    pass
-        funcs = "".join(f"#ifndef {name}\n#define {name} {v}\n#endif\n" for name, v in sorted(macros.items()))
+        funcs = _constant_macros("\n".join(exprs))
         funcs += ("\n/* y_r, y_r', ..., y_r^(n) of t: " + reference["expression"].replace("*/", "* /") + " */\n"
                  f"static void reference_outputs(double t, double *out) {{\n{body}\n}}\n")
+        pointer = "reference_outputs"
+    elif reference["kind"] == "user":
+        if traced is None or len(traced[0]) != n + 1:
+            raise HgadaptError(f"the user reference {reference['class']}: its output traced into n + 1 = {n + 1} "
+                               "expressions is needed (hgadapt.native.trace.reference_expressions)")
+        exprs, t = traced
+        body = c_function("static void reference_outputs(double t, double *out)", [(t, "t")],
+                          [(f"out[{k}]", e) for k, e in enumerate(exprs)])
+        funcs = _constant_macros(body)
+        funcs += (f"\n/* y_r, y_r', ..., y_r^(n) of t: {c_string(reference['class'])[1:-1]}.output of the design "
+                  f"file, traced */\n{body}\n")
         pointer = "reference_outputs"
     return _preamble(title, source, version, "hg_reference_fmu.h", guid, identifier, default_step, variables,
                      _reference_role) + f"""

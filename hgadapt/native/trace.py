@@ -20,7 +20,8 @@ import types
 
 from ..errors import PlantError
 
-__all__ = ["plant_expressions", "trace_function", "sympy_math"]
+__all__ = ["plant_expressions", "trace_function", "sympy_math", "method_expressions", "TraceError",
+           "reference_expressions"]
 
 
 def sympy_math():
@@ -64,13 +65,7 @@ def trace_function(fn, args, what):
         with sp.evaluate(False):
             return traced(*args)
     except TypeError as exc:
-        text = str(exc)
-        if "truth value" in text or "Relational" in text:
-            hint = "a branch on a value (if/while/min/max/abs on x or z)"
-        elif "float" in text or "convert" in text:
-            hint = "a call into code that needs numbers (another library, or a math function not mapped to sympy)"
-        else:
-            hint = "an operation sympy cannot follow"
+        hint = _hint(exc, "x or z")
         raise PlantError(
             f"{what} ({fn.__module__}.{fn.__name__}) cannot be traced into sympy for the native FMU: {hint} "
             f"({type(exc).__name__}: {exc}). Write it with math functions and arithmetic only, use "
@@ -80,6 +75,90 @@ def trace_function(fn, args, what):
             f"{what} ({fn.__module__}.{fn.__name__}) cannot be traced into sympy for the native FMU "
             f"({type(exc).__name__}: {exc}). Write it with math functions and arithmetic only, or build with "
             "--runtime python") from None
+
+
+def _hint(exc, on):
+    """What a TypeError raised while tracing most likely means (``on``: the traced variables, for the text)."""
+    text = str(exc)
+    if "truth value" in text or "Relational" in text:
+        return f"a branch on a value (if/while/min/max on {on})"
+    if "float" in text or "convert" in text or "ufunc" in text:
+        return "a call into code that needs numbers (numpy, another library, or a math function not mapped to sympy)"
+    return "an operation sympy cannot follow"
+
+
+class _StateWrite(Exception):
+    """A traced method assigned to an attribute of its instance."""
+
+
+class _SymbolicSelf:
+    """The instance a traced method sees: numbers as they are, methods and properties traced too.
+
+    Writing an attribute (internal state) raises :class:`_StateWrite`.
+    """
+
+    def __init__(self, obj, sm, memo):
+        object.__setattr__(self, "_hg_parts", (obj, sm, memo))
+
+    def __getattr__(self, name):
+        obj, sm, memo = object.__getattribute__(self, "_hg_parts")
+        for klass in type(obj).__mro__:
+            if name in vars(klass):
+                attr = vars(klass)[name]
+                if name in getattr(obj, "__dict__", {}) and not isinstance(attr, property):
+                    break                                   # the instance's own value shadows the class's
+                if isinstance(attr, types.FunctionType):
+                    return types.MethodType(_traceable(attr, sm, memo), self)
+                if isinstance(attr, staticmethod) and isinstance(attr.__func__, types.FunctionType):
+                    return _traceable(attr.__func__, sm, memo)
+                if isinstance(attr, classmethod) and isinstance(attr.__func__, types.FunctionType):
+                    return types.MethodType(_traceable(attr.__func__, sm, memo), type(obj))
+                if isinstance(attr, property) and isinstance(attr.fget, types.FunctionType):
+                    return _traceable(attr.fget, sm, memo)(self)
+                break
+        value = getattr(obj, name)
+        if isinstance(value, types.FunctionType):
+            return _traceable(value, sm, memo)
+        return value
+
+    def __setattr__(self, name, value):
+        raise _StateWrite(name)
+
+
+def method_expressions(obj, method, args, what):
+    """Call ``obj.<method>(*args)`` with ``math`` (and the instance's own methods) mapped to sympy.
+
+    The instance's numbers enter as the constants they are; its methods,
+    properties and the functions of the class's module are traced the same way.
+
+    Raises
+    ------
+    TraceError
+        Carrying ``hint`` (what could not be traced) and ``detail`` (the exception).
+    """
+    import sympy as sp
+    fn = getattr(type(obj), method, None)
+    if not isinstance(fn, types.FunctionType):
+        raise TraceError(f"{what} is not a plain Python method", f"{type(fn).__name__}")
+    sm, memo = sympy_math(), {}
+    traced = _traceable(fn, sm, memo)
+    try:
+        with sp.evaluate(False):
+            return traced(_SymbolicSelf(obj, sm, memo), *args)
+    except _StateWrite as exc:
+        raise TraceError(f"it writes self.{exc.args[0]} (internal state)", f"self.{exc.args[0]} = ...") from None
+    except TypeError as exc:
+        raise TraceError(_hint(exc, "t"), f"{type(exc).__name__}: {exc}") from None
+    except (AttributeError, NameError, ValueError, KeyError, IndexError, ZeroDivisionError) as exc:
+        raise TraceError("an operation sympy cannot follow", f"{type(exc).__name__}: {exc}") from None
+
+
+class TraceError(Exception):
+    """What :func:`method_expressions` could not trace: ``hint`` and ``detail``."""
+
+    def __init__(self, hint, detail):
+        super().__init__(f"{hint} ({detail})")
+        self.hint, self.detail = hint, detail
 
 
 def _symbolic_float(value):
@@ -169,3 +248,73 @@ def plant_expressions(plant):
         if extra:
             raise PlantError(f"{what} = {e} depends on {sorted(map(str, extra))}, not only on x and z")
     return f0, f, xs, zs
+
+
+def reference_expressions(reference, n):
+    """[y_r, y_r', .., y_r^(n)] of a user's reference class as sympy expressions of ``t``, traced from its output.
+
+    ``reference.output(t, [], None)`` is called on the symbol ``t`` (see
+    :func:`method_expressions`): plain ``math``, the class's own methods and
+    the functions of its module, the instance's numbers as constants.
+
+    Returns
+    -------
+    (list of sympy expressions, sympy.Symbol)
+
+    Raises
+    ------
+    DesignError
+        When the class has internal state, or its ``output`` cannot be traced (a
+        branch on a value, numpy, writing to the instance, ...) or returns other
+        than n + 1 expressions of t: naming the class and method, the reason, and
+        the fixes (:class:`~hgadapt.reference.ExpressionReference`, or
+        ``--runtime python``).
+    """
+    import sympy as sp
+
+    from ..errors import DesignError
+    cls = type(reference)
+    where = f"{cls.__name__}.output ({cls.__module__}.{cls.__qualname__}.output)"
+    fix = ("Give y_r as an expression in t with hgadapt.reference.ExpressionReference (its derivatives taken by "
+           "sympy, sympy.Piecewise for a branch), or build with --runtime python, which runs the class itself")
+    ns = getattr(reference, "n_states", None)
+    if ns != 0:
+        raise DesignError(f"the reference class {cls.__name__} cannot become a native FMU: it has internal state "
+                          f"(n_states = {ns!r}), and the native FMU advances only hgadapt's own ReferenceModel. "
+                          "Give y_r as an expression in t with hgadapt.reference.ExpressionReference, or use "
+                          "hgadapt.reference.ReferenceModel")
+    t = sp.Symbol("t")
+
+    def refuse(reason):
+        raise DesignError(f"the reference class {cls.__name__} cannot become a native FMU: {where} cannot be "
+                          f"traced into C: {reason}. {fix}")
+
+    try:
+        value = method_expressions(reference, "output", (t, [], None), where)
+    except TraceError as exc:
+        refuse(str(exc))
+    try:
+        value = list(value)
+    except TypeError:
+        refuse(f"it returned {value!r}, not a list of n + 1 = {n + 1} expressions")
+    if len(value) != n + 1:
+        refuse(f"it returned {len(value)} expressions, not n + 1 = {n + 1} ([y_r .. y_r^(n)])")
+    exprs = []
+    for k, v in enumerate(value):
+        try:
+            e = sp.sympify(v, evaluate=False)
+        except (sp.SympifyError, TypeError) as exc:
+            refuse(f"entry {k} is {v!r}, not an expression of t ({exc})")
+        extra = e.free_symbols - {t}
+        if extra or e.atoms(sp.Function) - e.atoms(*_C_FUNCTIONS()):
+            what = sorted(map(str, extra)) or sorted(str(f.func) for f in e.atoms(sp.Function))
+            refuse(f"entry {k} = {e} depends on {', '.join(what)}, not only on t and math's functions")
+        exprs.append(e)
+    return exprs, t
+
+
+def _C_FUNCTIONS():
+    """The sympy functions :func:`sympy_math` maps math's onto (each has a C99 counterpart)."""
+    import sympy as sp
+    return (sp.sin, sp.cos, sp.tan, sp.asin, sp.acos, sp.atan, sp.atan2, sp.sinh, sp.cosh, sp.tanh, sp.asinh,
+            sp.acosh, sp.atanh, sp.exp, sp.log, sp.Abs, sp.erf, sp.erfc)
