@@ -249,3 +249,269 @@ def test_constants_and_other_functions_in_both_runtimes(tmp_path):
         g = np.array(got[x])
         scale = np.max(np.abs(want), axis=0)     # relative to each output's size over the run
         assert np.all(np.abs(g - want) <= 1e-12 * scale), (x, np.max(np.abs(g - want) / scale))
+
+
+# ------------------------------------------------------------------ a user's own reference class (examples/tones.py)
+
+TONES = os.path.join(REPO, "examples", "tones.py")
+TONES_NAMES = ["yr", "yr_d1", "yr_d2"]
+
+# Variants of examples/tones.py, each a class of its own in place of Tones (the line that makes the reference).
+_MAKE_REF = "reference = Tones(2, "
+_VARIANTS = {
+    # numpy: runs in Python, cannot be traced into C
+    "numpy": '''
+import numpy as np
+
+
+class NumpyTones(Tones):
+    def output(self, t, w=(), tc=None):
+        k = np.arange(self.n + 1)[:, None]
+        a, om, ph = (np.array(v) for v in (self.amplitudes, self.omegas, self.phases))
+        y = (a * om ** k * np.sin(om * t + ph + 0.5 * np.pi * k)).sum(axis=1)
+        y[0] += self.offset
+        return [float(v) for v in y]
+''',
+    # a branch on t
+    "branch": '''
+
+class FadingTones(Tones):
+    def output(self, t, w=(), tc=None):
+        out = Tones.output(self, t)
+        if t > 50.0:
+            out = [self.offset] + [0.0] * self.n
+        return out
+''',
+    # internal state
+    "state": '''
+
+class FilteredTones(Tones):
+    n_states = 2
+
+    def initial_state(self):
+        return [0.0, 0.0]
+''',
+}
+
+
+def _variant(tmp_path, kind):
+    text = open(TONES).read()
+    cls = {"numpy": "NumpyTones", "branch": "FadingTones", "state": "FilteredTones"}[kind]
+    head, tail = text.split("\ndef f0(", 1)
+    text = head + _VARIANTS[kind] + "\n\ndef f0(" + tail
+    path = tmp_path / f"tones_{kind}.py"
+    path.write_text(text.replace(_MAKE_REF, f"reference = {cls}(2, "))
+    return path
+
+
+def test_the_interface_of_a_user_reference_class_and_what_an_fmu_carries():
+    from hgadapt.reference import Sinusoid, is_builtin_reference, reference_data, user_reference_problems
+    ex = load_example(TONES)
+    ref = ex.reference
+    assert not is_builtin_reference(ref) and is_builtin_reference(Sinusoid(2))
+    assert user_reference_problems(ref, 2) == []
+    assert reference_data(ref, 2) == {"kind": "user", "class": "Tones", "module": type(ref).__module__, "n": 2,
+                                      "data": ref.to_dict()}
+    assert reference_data(Sinusoid(2, 0.5), 2) == Sinusoid(2, 0.5).to_dict()
+
+    class Bare:
+        n_states = 0
+
+        def output(self, t, w=(), tc=None):
+            return [math.sin(t), math.cos(t)]
+
+    lines = user_reference_problems(Bare(), 2)
+    assert lines == ["Bare has no initial_state(), rhs(), breakpoints(), bounds(), to_dict()"]
+    with pytest.raises(DesignError) as info:
+        reference_data(Bare(), 2)
+    msg = str(info.value)
+    assert msg.startswith("the reference class Bare (") and "cannot become an FMU" in msg
+    assert "output(t, w=(), tc=None)" in msg and "ExpressionReference" in msg
+
+    class Short(type(ref)):
+        def output(self, t, w=(), tc=None):
+            return super().output(t)[:2]
+
+    class Raising(type(ref)):
+        def output(self, t, w=(), tc=None):
+            raise RuntimeError("no data before t = 1")
+
+    class Opaque(type(ref)):
+        def to_dict(self):
+            return {"kind": "opaque", "f": math.sin}
+
+    class Stateful(type(ref)):
+        n_states = 1
+
+    def problems(cls):
+        return user_reference_problems(cls(2, [0.4], [0.6]), 2)
+
+    assert problems(Short) == ["Short.output(t) gives 2 values, the plant (n = 2) needs n + 1 = 3: [y_r .. y_r^(n)]"]
+    assert problems(Raising) == ["the reference Raising.output(t, w=(), tc=None) raised at t = 0 s: "
+                                 "RuntimeError: no data before t = 1"]
+    assert len(problems(Opaque)) == 1 and problems(Opaque)[0].startswith("Opaque.to_dict() is not JSON-ready")
+    assert problems(Stateful) == ["Stateful has internal state (n_states = 1): an FMU advances only the state of "
+                                  "hgadapt's own ReferenceModel (its exact zero-order-hold step), a user class's "
+                                  "state it cannot carry"]
+
+
+def test_design_checks_a_user_class_against_its_reference_set(tmp_path, capsys):
+    assert main(["design", TONES, "--out", str(tmp_path / "d.json")]) == 0
+    text = open(TONES).read()
+    # Tones spans y_r in about [-0.45, 0.65] (offset 0.1, amplitudes 0.4 + 0.15): a set of +-0.5 is too narrow
+    narrow = tmp_path / "narrow.py"
+    narrow.write_text(text.replace("reference=reference.bounds()", "reference=Box.symmetric([0.5, 1.0, 1.0])"))
+    capsys.readouterr()
+    assert main(["design", str(narrow), "--out", str(tmp_path / "n.json")]) == 2
+    err = capsys.readouterr().err
+    assert "the reference leaves the design's reference set" in err
+    assert "y_r spans [-0.4" in err and "over t in [0, 100] s, outside the design's reference set [-0.5, 0.5]" in err
+    assert "y_r^(1)" not in err and "y_r^(2)" not in err and "bounds() does not contain" not in err
+    assert not (tmp_path / "n.json").exists()
+    # a bounds() that does not bound the class's own outputs: said so
+    lying = tmp_path / "lying.py"
+    lying.write_text(text.replace("h = [sum(abs(a)", "h = [0.5 * sum(abs(a)"))
+    assert main(["design", str(lying), "--out", str(tmp_path / "l.json")]) == 2
+    err = capsys.readouterr().err
+    assert "y_r spans" in err and "y_r^(1) spans" in err and "y_r^(2) spans" in err
+    assert "Tones.bounds() does not contain them either: it must bound the outputs" in err
+    # and hgadapt build refuses it in both runtimes, writing nothing
+    out = tmp_path / "fmus"
+    for runtime in ("python", "native"):
+        assert main(["build", str(narrow), "--runtime", runtime, "--out", str(out)]) == 2
+        assert "y_r spans [-0.4" in capsys.readouterr().err
+    assert not out.exists() or os.listdir(out) == []
+
+
+@pytest.fixture(scope="module")
+def tones_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tones")
+    for runtime in ("python", "native"):
+        assert main(["build", TONES, "--runtime", runtime, "--out", str(out)]) == 0
+    return str(out)
+
+
+def test_a_user_reference_class_builds_in_both_runtimes(tones_dir):
+    names = sorted(os.listdir(tones_dir))
+    for kind in ("controller", "plant", "reference"):
+        assert f"{kind}_user_tones.fmu" in names and f"{kind}_user_tones_native.fmu" in names
+    with zipfile.ZipFile(os.path.join(tones_dir, "reference_user_tones.fmu")) as zf:
+        files = zf.namelist()
+        data = [f for f in files if f.endswith("reference_user_tones.json")]
+        assert len(data) == 1 and any(f.startswith("resources/hgadapt_user_tones_") for f in files)
+        import json
+        ref = json.loads(zf.read(data[0]))["reference"]
+    assert ref["kind"] == "user" and ref["class"] == "Tones" and ref["n"] == 2 and ref["data"]["kind"] == "tones"
+    with zipfile.ZipFile(os.path.join(tones_dir, "reference_user_tones_native.fmu")) as zf:
+        c = zf.read("sources/hg_generated.c").decode()
+        assert not any(f.endswith(".py") for f in zf.namelist())          # no Python in the native FMU
+    assert "Tones.output of the design file, traced" in c and ".kind = 2" in c
+    assert "static void reference_outputs(double t, double *out)" in c and "sin(" in c and "#define M_PI" in c
+
+
+def _reference_outputs(paths, reference, t0, h, steps):
+    """Each FMU's [yr, yr_d1, yr_d2] at t0 + k h beside reference.output(t0 + k h): the points where they differ."""
+    fmus = [FMUInstance(p, os.path.basename(p)) for p in paths]
+    for x in fmus:
+        x.initialize(start_time=t0)
+    differ = {p: [] for p in paths}
+    for k in range(steps + 1):
+        want = reference.output(t0 + k * h)
+        for p, x in zip(paths, fmus):
+            got = x.get(TONES_NAMES)
+            if got != want:
+                differ[p].append((k, got, want))
+            x.fmu.doStep(t0 + k * h, h)
+    for x in fmus:
+        assert x.messages == [] or all(s == 0 for s, _ in x.messages), x.messages
+        x.free()
+    return differ
+
+
+@pytest.mark.parametrize("t0, h, steps", [(0.0, 1e-3, 20000), (3.7, 7e-3, 3000)])
+def test_the_reference_fmus_give_the_class_output_bit_for_bit(tones_dir, t0, h, steps):
+    """Python: the class itself.  Native: the traced C does the Python's operations (its numbers folded as Python
+    folds them, then sin of the same doubles through the same libm), so the very same doubles."""
+    ref = load_example(TONES).reference
+    paths = [os.path.join(tones_dir, f) for f in ("reference_user_tones.fmu", "reference_user_tones_native.fmu")]
+    differ = _reference_outputs(paths, ref, t0, h, steps)
+    assert differ == {p: [] for p in paths}
+
+
+def test_the_closed_loops_through_the_fmus_are_the_in_process_simulation(tones_dir):
+    """run_loop of the three FMUs against simulate_sampled of the same design (one RK4 step per period, as the
+    plant FMU's internal step 1e-3 takes at T = 1e-3).  Python: the same code, so the same numbers.  Native: held
+    to 1e-9 of each signal's range, as the other native loops (the C's sums may round otherwise than a Python
+    with compensated sum(), 3.12 and later); on Python 3.11 they agree bit for bit too."""
+    from hgadapt.fmu.build import Prepared
+    from hgadapt.sampled import simulate_sampled
+    prep = Prepared(TONES)
+    ex, T = prep.example, 1e-3
+    for runtime, stop in (("python", 10.0), ("native", 30.0)):
+        run, info = run_loop(LoopSpec(target=TONES, fmu_dir=tones_dir, runtime=runtime, T=T, stop=stop))
+        assert not run.failed, run.report["failure"]
+        assert info["paths"]["reference"].endswith("_native.fmu") == (runtime == "native")
+        ref = simulate_sampled(prep.design, ex.physical, ex.theta, ex.reference, T=T, t_end=stop, y0=0.0,
+                               substeps=1)
+        got = run.result
+        for f in ("time", "y", "yr", "yr_d1", "yr_d2", "u", "theta_hat_1", "theta_hat_2", "e_1", "e_2"):
+            a = got[f]
+            b = ref.data[f] if f in ref.data.dtype.names else np.array([ex.reference.output(t)[int(f[-1])]
+                                                                         for t in ref.data["time"]])
+            assert a.shape == b.shape, f
+            if runtime == "python":
+                np.testing.assert_array_equal(a, b, err_msg=f)
+            else:
+                assert np.max(np.abs(a - b)) <= 1e-9 * max(np.ptp(b), 1e-300), f
+        t, err = got["time"], np.abs(got["y"] - got["yr"])
+        # it tracks: the error of the first 2 s (0.18) falls five-fold by 8-10 s and below 0.005 after 25 s
+        assert np.max(err[(t >= 8.0) & (t <= 10.0)]) < 0.2 * np.max(err[t < 2.0])
+        if stop >= 30.0:
+            assert np.max(err[t >= 25.0]) < 0.005
+
+
+@pytest.mark.parametrize("kind, reason", [
+    ("numpy", "a call into code that needs numbers (numpy, another library, or a math function not mapped to sympy)"),
+    ("branch", "a branch on a value (if/while/min/max on t)")])
+def test_an_untraceable_class_is_refused_natively_naming_the_fix(tmp_path, capsys, kind, reason):
+    src = _variant(tmp_path, kind)
+    cls = {"numpy": "NumpyTones", "branch": "FadingTones"}[kind]
+    out = tmp_path / "fmus"
+    capsys.readouterr()
+    assert main(["build", str(src), "--runtime", "native", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"the reference class {cls} cannot become a native FMU: {cls}.output (" in err
+    assert f"{cls}.output) cannot be traced into C: {reason}" in err
+    assert "hgadapt.reference.ExpressionReference" in err and "--runtime python" in err
+    assert not out.exists() or os.listdir(out) == []       # refused before the controller and plant were built
+
+
+def test_an_untraceable_class_runs_in_the_python_runtime(tmp_path):
+    src = _variant(tmp_path, "numpy")
+    out = tmp_path / "fmus"
+    assert main(["build", str(src), "--kind", "reference", "--runtime", "python", "--out", str(out)]) == 0
+    ref = load_example(str(src)).reference
+    assert type(ref).__name__ == "NumpyTones"
+    path = str(out / "reference_user_tones.fmu")
+    assert _reference_outputs([path], ref, 0.0, 1e-2, 3000) == {path: []}
+    # the numpy sums are the class's own, not Tones': same values to rounding, so the class really ran
+    tones = load_example(TONES).reference
+    for t in (0.0, 1.3, 17.0):
+        np.testing.assert_allclose(ref.output(t), tones.output(t), rtol=1e-14, atol=1e-15)
+
+
+def test_a_user_class_with_state_is_refused_in_both_runtimes(tmp_path, capsys):
+    src = _variant(tmp_path, "state")
+    out = tmp_path / "fmus"
+    capsys.readouterr()
+    for runtime in ("python", "native"):
+        assert main(["build", str(src), "--runtime", runtime, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "the reference class FilteredTones (" in err and "cannot become an FMU" in err
+        assert "FilteredTones has internal state (n_states = 2)" in err and "ExpressionReference" in err
+    assert not out.exists() or os.listdir(out) == []
+    # the native trace refuses it by itself too, with its reason
+    from hgadapt.native.trace import reference_expressions
+    with pytest.raises(DesignError, match=r"FilteredTones cannot become a native FMU: it has internal state "
+                                          r"\(n_states = 2\).*ExpressionReference"):
+        reference_expressions(load_example(str(src)).reference, 2)

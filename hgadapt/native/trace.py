@@ -80,11 +80,28 @@ def trace_function(fn, args, what):
 def _hint(exc, on):
     """What a TypeError raised while tracing most likely means (``on``: the traced variables, for the text)."""
     text = str(exc)
+    if "super(" in text:
+        return "super() (call the base class's method by name instead: Base.method(self, ...))"
     if "truth value" in text or "Relational" in text:
         return f"a branch on a value (if/while/min/max on {on})"
     if "float" in text or "convert" in text or "ufunc" in text:
         return "a call into code that needs numbers (numpy, another library, or a math function not mapped to sympy)"
     return "an operation sympy cannot follow"
+
+
+class _TracedClass:
+    """A class of the traced function's module as the traced code sees it: its methods traced."""
+
+    def __init__(self, cls, sm, memo):
+        self._hg_parts = (cls, sm, memo)
+
+    def __getattr__(self, name):
+        cls, sm, memo = self._hg_parts
+        value = getattr(cls, name)
+        return _traceable(value, sm, memo, True) if isinstance(value, types.FunctionType) else value
+
+    def __call__(self, *args, **kwargs):
+        return self._hg_parts[0](*args, **kwargs)
 
 
 class _StateWrite(Exception):
@@ -108,17 +125,17 @@ class _SymbolicSelf:
                 if name in getattr(obj, "__dict__", {}) and not isinstance(attr, property):
                     break                                   # the instance's own value shadows the class's
                 if isinstance(attr, types.FunctionType):
-                    return types.MethodType(_traceable(attr, sm, memo), self)
+                    return types.MethodType(_traceable(attr, sm, memo, True), self)
                 if isinstance(attr, staticmethod) and isinstance(attr.__func__, types.FunctionType):
-                    return _traceable(attr.__func__, sm, memo)
+                    return _traceable(attr.__func__, sm, memo, True)
                 if isinstance(attr, classmethod) and isinstance(attr.__func__, types.FunctionType):
-                    return types.MethodType(_traceable(attr.__func__, sm, memo), type(obj))
+                    return types.MethodType(_traceable(attr.__func__, sm, memo, True), type(obj))
                 if isinstance(attr, property) and isinstance(attr.fget, types.FunctionType):
-                    return _traceable(attr.fget, sm, memo)(self)
+                    return _traceable(attr.fget, sm, memo, True)(self)
                 break
         value = getattr(obj, name)
         if isinstance(value, types.FunctionType):
-            return _traceable(value, sm, memo)
+            return _traceable(value, sm, memo, True)
         return value
 
     def __setattr__(self, name, value):
@@ -141,7 +158,7 @@ def method_expressions(obj, method, args, what):
     if not isinstance(fn, types.FunctionType):
         raise TraceError(f"{what} is not a plain Python method", f"{type(fn).__name__}")
     sm, memo = sympy_math(), {}
-    traced = _traceable(fn, sm, memo)
+    traced = _traceable(fn, sm, memo, True)
     try:
         with sp.evaluate(False):
             return traced(_SymbolicSelf(obj, sm, memo), *args)
@@ -149,7 +166,7 @@ def method_expressions(obj, method, args, what):
         raise TraceError(f"it writes self.{exc.args[0]} (internal state)", f"self.{exc.args[0]} = ...") from None
     except TypeError as exc:
         raise TraceError(_hint(exc, "t"), f"{type(exc).__name__}: {exc}") from None
-    except (AttributeError, NameError, ValueError, KeyError, IndexError, ZeroDivisionError) as exc:
+    except Exception as exc:          # whatever the user's code raises on a symbol: refused, never a traceback
         raise TraceError("an operation sympy cannot follow", f"{type(exc).__name__}: {exc}") from None
 
 
@@ -166,8 +183,12 @@ def _symbolic_float(value):
     return value if isinstance(value, sp.Basic) else float(value)
 
 
-def _traceable(fn, sm, memo):
-    """A copy of ``fn`` whose math (and same-module functions, and float) are the symbolic ones."""
+def _traceable(fn, sm, memo, classes=False):
+    """A copy of ``fn`` whose math (and same-module functions, and float) are the symbolic ones.
+
+    ``classes``: the classes it names are seen through :class:`_TracedClass` too
+    (a reference's ``Base.output(self, t)``).
+    """
     if fn in memo:
         return memo[fn]
     import builtins
@@ -179,11 +200,16 @@ def _traceable(fn, sm, memo):
         if callable(val) and name and getattr(math, name, None) is val and hasattr(sm, name):
             return getattr(sm, name)
         if isinstance(val, types.FunctionType) and val.__module__ == fn.__module__ and val is not fn:
-            return _traceable(val, sm, memo)
+            return _traceable(val, sm, memo, classes)
         return val
 
+    def swap_global(val, key):
+        if classes and isinstance(val, type) and val.__module__ != "builtins":
+            return _TracedClass(val, sm, memo)        # Base.method(self, ...) is traced too
+        return swap(val, key)
+
     memo[fn] = fn                     # a function that calls itself back keeps its own (numeric) self
-    glb = {key: swap(val, key) for key, val in fn.__globals__.items() if key != "__builtins__"}
+    glb = {key: swap_global(val, key) for key, val in fn.__globals__.items() if key != "__builtins__"}
     base = fn.__globals__.get("__builtins__", builtins)
     bdict = dict(vars(base) if isinstance(base, types.ModuleType) else base)
     bdict["float"] = _symbolic_float
