@@ -515,3 +515,32 @@ def test_a_user_class_with_state_is_refused_in_both_runtimes(tmp_path, capsys):
     with pytest.raises(DesignError, match=r"FilteredTones cannot become a native FMU: it has internal state "
                                           r"\(n_states = 2\).*ExpressionReference"):
         reference_expressions(load_example(str(src)).reference, 2)
+
+
+def test_traced_plant_code_that_uses_math_pi_compiles(tmp_path):
+    """math.pi traces to sympy's pi, which sympy.ccode writes M_PI (POSIX, not C99): the generated file defines
+    it, so a plant written with math.pi builds natively (it did not compile before) and steps as the Python."""
+    from hgadapt.physical import rk4_step
+    old = 'return [xi[1], -prm["k"] * xi[0] - prm["c"] * xi[0] ** 3 - 0.5 * xi[1] + u]'
+    new = ('return [xi[1], -prm["k"] * (2.0 / math.pi) * math.atan(0.5 * math.pi * xi[0]) - prm["c"] * xi[0] ** 3 '
+           '- 0.5 * xi[1] + u]')
+    text = open(TONES).read()
+    assert old in text
+    src = tmp_path / "soft_spring.py"
+    src.write_text(text.replace(old, new))
+    out = tmp_path / "fmus"
+    assert main(["build", str(src), "--kind", "plant", "--runtime", "native", "--out", str(out)]) == 0
+    path = str(out / "plant_user_tones_native.fmu")
+    with zipfile.ZipFile(path) as zf:
+        assert "#define M_PI 3.141592653589793" in zf.read("sources/hg_generated.c").decode()
+    ph = load_example(str(src)).physical
+    x = FMUInstance(path, "p")
+    x.initialize(parameters={"y0": 0.2})
+    xi, prm = ph.initial_state(0.2), dict(ph.params)
+    for k in range(300):
+        x.set({"u": 0.3})
+        assert x.get(["position", "velocity"]) == xi, k        # the same operations, the same libm
+        x.fmu.doStep(k * 1e-2, 1e-2)
+        for _ in range(10):                                     # internal_step 1e-3
+            xi = rk4_step(ph.rhs, xi, 0.3, prm, 1e-3)
+    x.free()

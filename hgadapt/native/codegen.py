@@ -199,6 +199,7 @@ def generated_plant(*, guid, identifier, default_step, variables, plant, physica
     ])
     return _preamble(title, source, version, "hg_plant_fmu.h", guid, identifier, default_step, variables,
                      _plant_role(state_names, pnames)) + f"""
+{_constant_macros(funcs)}
 {funcs}
 
 const hg_plant_design HG_PLANT_DESIGN = {{
@@ -325,10 +326,12 @@ def generated_controller(*, guid, identifier, default_step, variables, design, o
     ball = omega.kind == "ball"
     gamma = ", ".join(_array(row) for row in design["Gamma"])
     g0 = design.get("g0")
+    functions = plant_functions_c("plant_functions", f0, f, xs, zs)
     text = _preamble(title, source, version, "hg_controller_fmu.h", guid, identifier, default_step, variables,
                      controller_role) + f"""
+{_constant_macros(functions)}
 /* f0(x, z) and f(x, z) of the input-output form, x = [y .. y^(n-1)], z = [u .. u^(m-1)] */
-{plant_functions_c("plant_functions", f0, f, xs, zs)}
+{functions}
 
 const hg_controller_design HG_CONTROLLER_DESIGN = {{
     .n = {n}, .m = {m}, .p = {p},
