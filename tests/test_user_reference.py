@@ -67,18 +67,24 @@ def test_expression_reference_bounds_and_refusals():
         math_functions(["__import__('os').getcwd()"])
 
 
-def test_design_refuses_a_reference_outside_its_reference_set(tmp_path, capsys):
-    assert main(["design", TWO_TONE, "--out", str(tmp_path / "d.json")]) == 0
-    text = open(TWO_TONE).read()
+def _design_with_a_narrow_set(tmp_path, capsys, target, box):
+    """``hgadapt design`` of ``target`` (accepted), then of a copy whose reference set is ``box`` (refused):
+    the copy's path and the refusal's text."""
+    assert main(["design", target, "--out", str(tmp_path / "d.json")]) == 0
     narrow = tmp_path / "narrow.py"
-    narrow.write_text(text.replace("reference=reference.bounds()", "reference=Box.symmetric([0.5, 1.5, 2.5])"))
+    narrow.write_text(open(target).read().replace("reference=reference.bounds()", f"reference={box}"))
     capsys.readouterr()
     assert main(["design", str(narrow), "--out", str(tmp_path / "n.json")]) == 2
+    assert not (tmp_path / "n.json").exists()
     err = capsys.readouterr().err
     assert "the reference leaves the design's reference set" in err
+    return narrow, err
+
+
+def test_design_refuses_a_reference_outside_its_reference_set(tmp_path, capsys):
+    _, err = _design_with_a_narrow_set(tmp_path, capsys, TWO_TONE, "Box.symmetric([0.5, 1.5, 2.5])")
     assert "y_r spans [-0.799" in err and "outside the design's reference set [-0.5, 0.5]" in err
     assert "y_r^(1)" not in err and "y_r^(2)" not in err
-    assert not (tmp_path / "n.json").exists()
 
 
 def test_build_refuses_a_reference_outside_its_reference_set_and_writes_no_fmu(tmp_path, capsys):
@@ -93,18 +99,22 @@ def test_build_refuses_a_reference_outside_its_reference_set_and_writes_no_fmu(t
     assert not out.exists() or os.listdir(out) == []
 
 
-@pytest.fixture(scope="module")
-def fmu_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("two_tone")
+def _build_both(tmp_path_factory, target, name):
+    """The three FMUs of ``target`` in both runtimes, in one new folder (checked there); its path."""
+    out = tmp_path_factory.mktemp(name)
     for runtime in ("python", "native"):
-        assert main(["build", TWO_TONE, "--runtime", runtime, "--out", str(out)]) == 0
+        assert main(["build", target, "--runtime", runtime, "--out", str(out)]) == 0
+    assert sorted(os.listdir(out)) == sorted(f"{kind}_user_{name}{suffix}.fmu" for kind in ("controller", "plant",
+                                             "reference") for suffix in ("", "_native"))
     return str(out)
 
 
+@pytest.fixture(scope="module")
+def fmu_dir(tmp_path_factory):
+    return _build_both(tmp_path_factory, TWO_TONE, "two_tone")
+
+
 def test_two_tone_builds_in_both_runtimes(fmu_dir):
-    names = sorted(os.listdir(fmu_dir))
-    for kind in ("controller", "plant", "reference"):
-        assert f"{kind}_user_two_tone.fmu" in names and f"{kind}_user_two_tone_native.fmu" in names
     with zipfile.ZipFile(os.path.join(fmu_dir, "reference_user_two_tone_native.fmu")) as zf:
         c = zf.read("sources/hg_generated.c").decode()
     assert "static void reference_outputs(double t, double *out)" in c and ".kind = 2" in c
@@ -356,18 +366,11 @@ def test_the_interface_of_a_user_reference_class_and_what_an_fmu_carries():
 
 
 def test_design_checks_a_user_class_against_its_reference_set(tmp_path, capsys):
-    assert main(["design", TONES, "--out", str(tmp_path / "d.json")]) == 0
-    text = open(TONES).read()
     # Tones spans y_r in about [-0.45, 0.65] (offset 0.1, amplitudes 0.4 + 0.15): a set of +-0.5 is too narrow
-    narrow = tmp_path / "narrow.py"
-    narrow.write_text(text.replace("reference=reference.bounds()", "reference=Box.symmetric([0.5, 1.0, 1.0])"))
-    capsys.readouterr()
-    assert main(["design", str(narrow), "--out", str(tmp_path / "n.json")]) == 2
-    err = capsys.readouterr().err
-    assert "the reference leaves the design's reference set" in err
+    narrow, err = _design_with_a_narrow_set(tmp_path, capsys, TONES, "Box.symmetric([0.5, 1.0, 1.0])")
     assert "y_r spans [-0.4" in err and "over t in [0, 100] s, outside the design's reference set [-0.5, 0.5]" in err
     assert "y_r^(1)" not in err and "y_r^(2)" not in err and "bounds() does not contain" not in err
-    assert not (tmp_path / "n.json").exists()
+    text = open(TONES).read()
     # a bounds() that does not bound the class's own outputs: said so
     lying = tmp_path / "lying.py"
     lying.write_text(text.replace("h = [sum(abs(a)", "h = [0.5 * sum(abs(a)"))
@@ -385,16 +388,10 @@ def test_design_checks_a_user_class_against_its_reference_set(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def tones_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("tones")
-    for runtime in ("python", "native"):
-        assert main(["build", TONES, "--runtime", runtime, "--out", str(out)]) == 0
-    return str(out)
+    return _build_both(tmp_path_factory, TONES, "tones")
 
 
 def test_a_user_reference_class_builds_in_both_runtimes(tones_dir):
-    names = sorted(os.listdir(tones_dir))
-    for kind in ("controller", "plant", "reference"):
-        assert f"{kind}_user_tones.fmu" in names and f"{kind}_user_tones_native.fmu" in names
     with zipfile.ZipFile(os.path.join(tones_dir, "reference_user_tones.fmu")) as zf:
         files = zf.namelist()
         data = [f for f in files if f.endswith("reference_user_tones.json")]
