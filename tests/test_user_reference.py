@@ -439,7 +439,7 @@ def test_the_closed_loops_through_the_fmus_are_the_in_process_simulation(tones_d
     """run_loop of the three FMUs against simulate_sampled of the same design (one RK4 step per period, as the
     plant FMU's internal step 1e-3 takes at T = 1e-3).  Python: the same code, so the same numbers.  Native: held
     to 1e-9 of each signal's range, as the other native loops (the C's sums may round otherwise than a Python
-    with compensated sum(), 3.12 and later); on Python 3.11 they agree bit for bit too."""
+    with compensated sum(), 3.12 and later; measured on Python 3.11: bit for bit)."""
     from hgadapt.fmu.build import Prepared
     from hgadapt.sampled import simulate_sampled
     prep = Prepared(TONES)
