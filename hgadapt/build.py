@@ -112,6 +112,9 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
     elif tuple(platforms) != ("linux64",):
         raise HgadaptError("--platforms is for --runtime native (the Python FMUs carry pythonfmu's binaries)")
     prep = Prepared(target, design_overrides)
+    if runtime == "native" and "reference" in kinds:
+        from .native.build import traced_reference
+        traced_reference(prep)              # a user reference that cannot be traced: refused before any FMU
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = []

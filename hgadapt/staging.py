@@ -83,10 +83,11 @@ class Prepared:
 
         from .design_data import DesignData
         from .observer import forward_euler_limit
-        from .reference import require_reference_set
+        from .reference import reference_data, require_reference_set
 
         ex, name, source, user_file = resolve(target)
         require_reference_set(ex)       # the FMU's saturation levels hold over that set only
+        ref_data = reference_data(ex.reference, ex.plant.n)      # a user class: refused here if it cannot run
         self.example, self.source, self.user_file = ex, source, user_file
         self.name = name
         design = ex.design(**(design_overrides or {}))
@@ -103,7 +104,7 @@ class Prepared:
             "controller": dict(common, kind="controller", design=DesignData.from_design(design).to_dict(),
                                forward_euler_limit=lim, method="forward_euler"),
             "plant": dict(common, kind="plant", internal_step=DEFAULT_INTERNAL_STEP),
-            "reference": dict(common, kind="reference", reference=ex.reference.to_dict()),
+            "reference": dict(common, kind="reference", reference=ref_data),
         }
 
     def module(self, kind):
