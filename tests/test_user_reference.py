@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from hgadapt import Box
-from hgadapt.cli import load_example, main
+from hgadapt.cli import main
+from hgadapt.targets import load_example
 from hgadapt.cosim.closed_loop import run_loop
 from hgadapt.cosim.loop_spec import LoopSpec
 from hgadapt.cosim.fmu import FMUInstance
@@ -440,7 +441,7 @@ def test_the_closed_loops_through_the_fmus_are_the_in_process_simulation(tones_d
     plant FMU's internal step 1e-3 takes at T = 1e-3).  Python: the same code, so the same numbers.  Native: held
     to 1e-9 of each signal's range, as the other native loops (the C's sums may round otherwise than a Python
     with compensated sum(), 3.12 and later; measured on Python 3.11: bit for bit)."""
-    from hgadapt.fmu.build import Prepared
+    from hgadapt.staging import Prepared
     from hgadapt.sampled import simulate_sampled
     prep = Prepared(TONES)
     ex, T = prep.example, 1e-3
