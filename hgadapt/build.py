@@ -58,7 +58,7 @@ def resolve_runtime(runtime=None):
 
 
 def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True, runtime=None,
-                 platforms=("linux64",)):
+                 platforms=("linux64",), reference_results=True):
     """Build the FMUs of one target.
 
     Parameters
@@ -78,13 +78,18 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
         :func:`resolve_runtime`'s choice, native when a C compiler is available.
     platforms : sequence of str
         Native only: ``linux64``, ``win64``, ``darwin64`` (the last two need zig).
+    reference_results : bool
+        Write each FMU's FMI Cross-Check files beside it (``<name>_in.csv``,
+        ``<name>_ref.csv``, ``<name>_ref.opt``: :mod:`hgadapt.cross_check`), from one
+        closed-loop run of the executable specification shared by the kinds built.
 
     Returns
     -------
     list of dict
         Per FMU: ``path``, ``kind``, ``model_identifier``, ``problems`` (a list, or
         None when fmpy is missing), ``runtime``, ``note`` (None, or what the build
-        wants the user to know).
+        wants the user to know), ``reference_files`` (the paths written; empty when
+        the specification's run failed, which the note then says).
 
     Raises
     ------
@@ -134,7 +139,23 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
         results.append({"path": str(path), "kind": kind, "model_identifier": prep.class_name(kind),
                         "problems": validation_problems(path) if validate else None, "runtime": "python",
                         "shim": shim, "note": shim["note"]})
+    if reference_results:
+        _write_reference_results(prep, results)
     return results
+
+
+def _write_reference_results(prep, results):
+    """Each FMU's Cross-Check files, from one run of the executable specification (see :mod:`hgadapt.cross_check`)."""
+    from .cross_check import run_for, write_reference_files
+    try:
+        run = run_for(prep.example, prep.payload)
+        for r in results:
+            r["reference_files"] = write_reference_files(r["path"], r["kind"], run)
+    except HgadaptError as exc:
+        note = f"no reference results for {prep.name}: {exc}"
+        for r in results:
+            r.setdefault("reference_files", [])
+            r["note"] = note if not r.get("note") else f"{r['note']}; {note}"
 
 
 def build(targets=("example1", "example2", "example3"), out="build", **kwargs):
