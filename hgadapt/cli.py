@@ -7,6 +7,7 @@
     hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
     hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--scan AXIS] [--out DIR]
+    hgadapt check [CHECKS.toml] [--fmu X.fmu ...] [--junit FILE] [--out DIR]
     hgadapt --version;  --debug (anywhere) shows the traceback of an error
 
 Exit status: 0 the work succeeded; 1 a run failed (its partial results are
@@ -457,6 +458,36 @@ def cmd_limits(args):
     return 0
 
 
+def cmd_check(args):
+    """Named checks with requirements (hgadapt.cosim.checks): exit 0 all hold, 1 one fails, 2 bad input."""
+    from .cosim.check_report import write_reports
+    from .cosim.checks import exit_status, preflight, regression_checks, run_checks
+    from .cosim.config import load_checks
+    if not args.checks and not args.fmu:
+        raise HgadaptError("give a CHECKS.toml file, or --fmu X.fmu (repeatable) for the FMU's regression check")
+    checks = load_checks(args.checks)[1] if args.checks else []
+    checks += regression_checks(args.fmu or [])
+    preflight(checks)
+    out_dir(args.out)
+    if args.junit:
+        out_dir(os.path.dirname(os.path.abspath(args.junit)), "--junit")     # its folder made, as pytest does
+        out_file(args.junit, "--junit")
+
+    def echo(r):
+        if r.passed:
+            print(f"pass {r.name} ({r.kind}, {r.wall_s:.2f} s)", flush=True)
+        for line in r.lines():
+            print(line, flush=True)
+
+    results = run_checks(checks, args.out, echo=echo)
+    written = write_reports(results, args.out, junit=args.junit)
+    counts = {s: sum(r.status == s for r in results) for s in ("passed", "failed", "error")}
+    print(f"{len(results)} checks: {counts['passed']} passed, {counts['failed']} failed, {counts['error']} could "
+          f"not run (bad input); wrote {', '.join(os.path.basename(p) for p in written)}; the checks' files are "
+          f"in {os.path.abspath(args.out)}")
+    return exit_status(results)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with a usage error on one line (the rule of every bad input), not the usage block."""
 
@@ -571,6 +602,17 @@ def build_parser():
     lm.add_argument("--runtime", choices=("native", "python"),
                     help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
     lm.set_defaults(func=cmd_limits)
+    ck = sub.add_parser("check", help="run named checks with requirements (co-simulations, sweeps, limits, an FMU "
+                        "against its reference results); exit 1 when one fails (needs hgadapt[cosim])")
+    ck.add_argument("checks", nargs="?", help="CHECKS.toml: the loop (target or design_file, fmu_dir, runtime, "
+                    "[plant_fmu], [reference_fmu]), then [checks.NAME] tables with kind = cosim | sweep | limits | "
+                    "regression and their requirements (docs/ci.md)")
+    ck.add_argument("--fmu", action="append", help="an FMU's regression check against the reference results "
+                    "hgadapt build wrote beside it (repeatable)")
+    ck.add_argument("--junit", help="write a JUnit XML report (one testcase per check) to this file")
+    ck.add_argument("--out", default="check", help="folder for each check's files, report.json and summary.md "
+                    "(default check/)")
+    ck.set_defaults(func=cmd_check)
     return p
 
 
