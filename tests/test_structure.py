@@ -3,7 +3,8 @@
 Floors, bottom up (:data:`FLOORS`): the mathematics (hgadapt's top-level modules and the
 examples); what both FMU builds start from (``hgadapt.staging``); the FMU adapters and their
 two builders, peers (``hgadapt.fmu``: pythonfmu, ``hgadapt.native``: C); the build front end
-that dispatches between them (``hgadapt.build``); co-simulation (``hgadapt.cosim``); the
+that dispatches between them (``hgadapt.build``); co-simulation (``hgadapt.cosim``, and beside it
+``hgadapt.testing``, the helpers of a user's co-simulation tests); the
 command line (``hgadapt.cli``).  A module imports only from its own floor or below; no two
 modules import each other, directly or through others (no import circle, at module level or
 inside functions); nothing imports the command line; the mathematics imports neither pythonfmu
@@ -24,13 +25,14 @@ import warnings
 import pytest
 
 PKG = pathlib.Path(__file__).resolve().parent.parent / "hgadapt"
-FLOORS = {"core": 0, "staging": 1, "fmu": 2, "native": 2, "build": 3, "cosim": 4, "cli": 5}
+FLOORS = {"core": 0, "staging": 1, "fmu": 2, "native": 2, "build": 3, "cosim": 4, "testing": 4, "cli": 5}
 # The mathematics' helpers that are not mathematics: reproduction (figures) and target resolution
 # sit on the core floor too, since both fmu and cosim use them.
 # staging (a target designed into its FMUs' data, the default step, validation) has a floor of its own
 # between the mathematics and the two builders: both build from it, and it imports fmpy (validation),
 # which the mathematics may not.  build (the front end) sits above both builders, below cosim (which
-# builds stale FMUs through it).
+# builds stale FMUs through it).  testing (helpers and a pytest plugin for a user's co-simulation tests)
+# sits on the cosim floor: it runs loops through hgadapt.cosim and, like everything, never the CLI.
 
 
 def _module_name(path):
