@@ -183,14 +183,19 @@ def _check_typed(value, kind):
     return _typed(value, kind)
 
 
-def _check_keys(data, schema, where):
-    """Unknown keys and values of the wrong type in one table of a check (one line naming the key)."""
+def _check_keys(data, schema, where, table=""):
+    """Unknown keys and values of the wrong type in one table of a check (one line naming the key).
+
+    ``table``: the table's dotted name inside the check (``require.largest_T``), put before each key.
+    """
+    dot = f"{table}." if table else ""
     unknown = sorted(set(data) - set(schema))
     if unknown:
-        raise HgadaptError(f"{where}: unknown key {unknown[0]}; known: {', '.join(schema)}")
+        raise HgadaptError(f"{where}: unknown key {dot}{unknown[0]}; known: {', '.join(schema)}")
     for key, kind in schema.items():
         if key in data and not _check_typed(data[key], kind):
-            raise HgadaptError(f"{where}: {key} = {data[key]!r} must be {_CHECK_KINDS_TEXT.get(kind) or _KINDS[kind]}")
+            raise HgadaptError(f"{where}: {dot}{key} = {data[key]!r} must be "
+                               f"{_CHECK_KINDS_TEXT.get(kind) or _KINDS[kind]}")
 
 
 def _bound(value, where):
@@ -258,13 +263,14 @@ def _sweep_check(c, where):
     if not req:
         raise HgadaptError(f"{where}: require is missing: give [checks.NAME.require] with all_pass, eps_window "
                            "or largest_T")
-    _check_keys(req, SWEEP_REQUIRE_SCHEMA, f"{where}: require")
+    _check_keys(req, SWEEP_REQUIRE_SCHEMA, where, "require")
     for key in ("eps_window", "largest_T"):
         if isinstance(req.get(key), dict):
             req[key] = [req[key]]
     for i, w in enumerate(req.get("eps_window", [])):
-        at = f"{where}: require.eps_window" + (f"[{i}]" if len(req["eps_window"]) > 1 else "")
-        _check_keys(w, EPS_WINDOW_SCHEMA, at)
+        name = "require.eps_window" + (f"[{i}]" if len(req["eps_window"]) > 1 else "")
+        at = f"{where}: {name}"
+        _check_keys(w, EPS_WINDOW_SCHEMA, where, name)
         for key in ("T", "contains"):
             if key not in w:
                 raise HgadaptError(f"{at}: {key} is missing (eps_window = {{ T = ..., contains = [lo, hi] }})")
@@ -280,8 +286,9 @@ def _sweep_check(c, where):
             raise HgadaptError(f"{at}.contains = {lo_hi!r} reaches beyond the sweep's epsilon grid "
                                f"({min(c['epsilon']):g} .. {max(c['epsilon']):g}): the sweep cannot show it")
     for i, r in enumerate(req.get("largest_T", [])):
-        at = f"{where}: require.largest_T" + (f"[{i}]" if len(req["largest_T"]) > 1 else "")
-        _check_keys(r, LARGEST_T_SCHEMA, at)
+        name = "require.largest_T" + (f"[{i}]" if len(req["largest_T"]) > 1 else "")
+        at = f"{where}: {name}"
+        _check_keys(r, LARGEST_T_SCHEMA, where, name)
         for key in ("epsilon", "at_least"):
             if key not in r:
                 raise HgadaptError(f"{at}: {key} is missing (largest_T = {{ epsilon = ..., at_least = ... }})")
