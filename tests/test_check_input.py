@@ -139,3 +139,23 @@ def test_a_folder_hgadapt_check_did_not_write_is_not_replaced(tmp_path, capsys):
 def test_load_checks_raises_hgadapt_error(tmp_path):
     with pytest.raises(HgadaptError, match=r"check 'x': kind = 'nope'"):
         load_checks(str(_write(tmp_path, '[checks.x]\nkind = "nope"\n')))
+
+
+def test_the_projects_ci_runs_the_readme_test_command_and_the_checks_of_the_three_examples():
+    import os
+    import re
+
+    from conftest import REPO
+    run = open(os.path.join(REPO, ".ci", "run")).read()
+    readme = open(os.path.join(REPO, "README.md")).read()
+    (test_command,) = [c for c in re.findall(r"^```bash\n(.*?)\n```", readme, re.S | re.M) if "pytest" in c]
+    assert test_command + " || status=$?" in run.splitlines()
+    assert ".venv/bin/hgadapt check .ci/checks.toml --junit .ci/out/hgadapt-check.xml --out .ci/out/check" in run
+    loop, checks = load_checks(os.path.join(REPO, ".ci", "checks.toml"))
+    assert loop["runtime"] == "native"
+    targets = {c["loop"]["target"] for c in checks}
+    assert targets == {"example1", "example2", "example3"}
+    for ex in targets:
+        kinds = {c["fmu"] for c in checks if c["kind"] == "regression" and c["loop"]["target"] == ex}
+        assert kinds == {"controller", "plant", "reference"}, ex
+        assert any(c["kind"] == "cosim" and c["loop"]["target"] == ex for c in checks), ex
