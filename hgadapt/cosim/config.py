@@ -252,6 +252,18 @@ def _cosim_check(c, where, third):
         c["transient"] = _bound(c["transient"], f"{where}: transient")
 
 
+def _requirement_tables(req, key, schema, where, form):
+    """(table, "where: require.KEY[i]") for each table of a sweep requirement, its keys checked, none missing."""
+    tables = req.get(key, [])
+    for i, t in enumerate(tables):
+        name = f"require.{key}" + (f"[{i}]" if len(tables) > 1 else "")
+        _check_keys(t, schema, where, name)
+        for k in schema:
+            if k not in t:
+                raise HgadaptError(f"{where}: {name}: {k} is missing ({key} = {form})")
+        yield t, f"{where}: {name}"
+
+
 def _sweep_check(c, where):
     for key, kind in (("epsilon", float), ("T", float), ("noise", float), ("y0", float)):
         if key in c:
@@ -267,13 +279,7 @@ def _sweep_check(c, where):
     for key in ("eps_window", "largest_T"):
         if isinstance(req.get(key), dict):
             req[key] = [req[key]]
-    for i, w in enumerate(req.get("eps_window", [])):
-        name = "require.eps_window" + (f"[{i}]" if len(req["eps_window"]) > 1 else "")
-        at = f"{where}: {name}"
-        _check_keys(w, EPS_WINDOW_SCHEMA, where, name)
-        for key in ("T", "contains"):
-            if key not in w:
-                raise HgadaptError(f"{at}: {key} is missing (eps_window = {{ T = ..., contains = [lo, hi] }})")
+    for w, at in _requirement_tables(req, "eps_window", EPS_WINDOW_SCHEMA, where, "{ T = ..., contains = [lo, hi] }"):
         T = _on_grid(_bound(w["T"], f"{at}.T"), c["T"])
         if T is None:
             raise HgadaptError(f"{at}.T = {w['T']!r} is not on the sweep's T grid ({', '.join(f'{v:g}' for v in c['T'])})")
@@ -285,13 +291,7 @@ def _sweep_check(c, where):
         if lo_hi[0] < min(c["epsilon"]) * (1 - 1e-9) or lo_hi[1] > max(c["epsilon"]) * (1 + 1e-9):
             raise HgadaptError(f"{at}.contains = {lo_hi!r} reaches beyond the sweep's epsilon grid "
                                f"({min(c['epsilon']):g} .. {max(c['epsilon']):g}): the sweep cannot show it")
-    for i, r in enumerate(req.get("largest_T", [])):
-        name = "require.largest_T" + (f"[{i}]" if len(req["largest_T"]) > 1 else "")
-        at = f"{where}: {name}"
-        _check_keys(r, LARGEST_T_SCHEMA, where, name)
-        for key in ("epsilon", "at_least"):
-            if key not in r:
-                raise HgadaptError(f"{at}: {key} is missing (largest_T = {{ epsilon = ..., at_least = ... }})")
+    for r, at in _requirement_tables(req, "largest_T", LARGEST_T_SCHEMA, where, "{ epsilon = ..., at_least = ... }"):
         eps = _on_grid(_bound(r["epsilon"], f"{at}.epsilon"), c["epsilon"])
         if eps is None:
             raise HgadaptError(f"{at}.epsilon = {r['epsilon']!r} is not on the sweep's epsilon grid "
