@@ -159,3 +159,14 @@ def test_the_projects_ci_runs_the_readme_test_command_and_the_checks_of_the_thre
         kinds = {c["fmu"] for c in checks if c["kind"] == "regression" and c["loop"]["target"] == ex}
         assert kinds == {"controller", "plant", "reference"}, ex
         assert any(c["kind"] == "cosim" and c["loop"]["target"] == ex for c in checks), ex
+
+
+def test_out_naming_a_file_and_junit_naming_a_folder_are_refused(tmp_path, capsys):
+    path = _write(tmp_path, '[checks.reg]\nkind = "regression"\nfmu = "controller"\n')
+    f = tmp_path / "a_file"
+    f.write_text("keep me")
+    assert main(["check", str(path), "--out", str(f)]) == 2
+    assert f"--out {f}: is a file, not a folder" in capsys.readouterr().err
+    assert main(["check", str(path), "--out", str(tmp_path / "o"), "--junit", str(tmp_path)]) == 2
+    assert f"--junit {tmp_path}: is a folder; name a file" in capsys.readouterr().err
+    assert f.read_text() == "keep me"

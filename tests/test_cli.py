@@ -106,13 +106,16 @@ def test_build_command_writes_valid_fmus(tmp_path, capsys):
     assert main(["build", "example2", user, "--kind", "controller", "--out", str(tmp_path / "py"),
                  "--runtime", "python"]) == 0
     out = capsys.readouterr().out
-    assert sorted(os.listdir(tmp_path / "py")) == ["controller_example2.fmu", "controller_user_pendulum.fmu"]
+    stems = ["controller_example2", "controller_user_pendulum"]
+    # each FMU with its reference results beside it (hgadapt/cross_check.py)
+    assert sorted(os.listdir(tmp_path / "py")) == sorted(f"{s}{x}" for s in stems
+                                                         for x in (".fmu", "_in.csv", "_ref.csv", "_ref.opt"))
     assert out.count("fmpy validate: 0 problems") == 2
     # the default, with a C compiler on this machine: native FMUs
     assert main(["build", "example2", "--out", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out
-    assert sorted(os.listdir(tmp_path / "c")) == ["controller_example2_native.fmu", "plant_example2_native.fmu",
-                                                   "reference_example2_native.fmu"]
+    assert sorted(n for n in os.listdir(tmp_path / "c") if n.endswith(".fmu")) == [
+        "controller_example2_native.fmu", "plant_example2_native.fmu", "reference_example2_native.fmu"]
     assert out.count("fmpy validate: 0 problems") == 3 and out.count(", native linux64,") == 3
 
 
