@@ -151,8 +151,9 @@ def _write_reference_results(prep, results):
         run = run_for(prep.example, prep.payload)
         for r in results:
             r["reference_files"] = write_reference_files(r["path"], r["kind"], run)
-    except HgadaptError as exc:
-        note = f"no reference results for {prep.name}: {exc}"
+    except Exception as exc:          # the specification's run is the design file's code too: never lose the FMUs
+        why = str(exc) if isinstance(exc, HgadaptError) else f"the run raised {type(exc).__name__}: {exc}"
+        note = f"no reference results for {prep.name}: {why}"
         for r in results:
             r.setdefault("reference_files", [])
             r["note"] = note if not r.get("note") else f"{r['note']}; {note}"

@@ -114,8 +114,6 @@ class SpecRun:
 
 def _reference_step(ref, w, t, h, disc):
     """The reference FMU's step: w from t to t + h, split at the command's switching times."""
-    if not ref.n_states:
-        return w
     edges = [t] + ref.breakpoints(t, t + h) + [t + h]
     if len(edges) == 2:
         return ref.advance(w, disc, ref.command(t + 0.5 * h))
@@ -161,8 +159,13 @@ def spec_run(example, design_data, step, steps, internal_step):
     xi = [float(v) for v in ph.initial_state(0.0)]
     n_sub = max(1, math.ceil(step / float(internal_step) - 1e-9))
     hs = step / n_sub
-    w = list(ref.initial_state())
-    disc = ref.discrete(step) if ref.n_states else None
+    n_states = getattr(ref, "n_states", 0)
+    w = list(ref.initial_state()) if n_states else []
+    disc = ref.discrete(step) if n_states else None
+
+    def ref_output(t, w):
+        # As the reference FMU asks it (a user's class too): output(t, w, None), as floats.
+        return [float(v) for v in ref.output(t, w, None)]
     yr_names = ["yr"] + [f"yr_d{k}" for k in range(1, n + 1)]
     yd_names = [f"y_d{k}" for k in range(1, n)]
 
@@ -196,7 +199,7 @@ def spec_run(example, design_data, step, steps, internal_step):
     for k in range(steps + 1):
         t = 0.0 + k * step
         times.append(t)
-        yR = ref.output(t, w)
+        yR = ref_output(t, w)
         y = ph.output(xi)
         if k:
             # Row k >= 1: what each FMU shows after the step to t_k, before the inputs of t_k are set.
@@ -223,7 +226,8 @@ def spec_run(example, design_data, step, steps, internal_step):
             raise HgadaptError(f"the reference run of {example.name} blew up at t = {t:g} s: the plant state "
                                "became non-finite (a design whose loop does not hold at its own defaults)")
         ctrl.advance()
-        w = _reference_step(ref, w, t, step, disc)
+        if n_states:
+            w = _reference_step(ref, w, t, step, disc)
         u_prev = u
     return SpecRun(step, steps, times, cols)
 

@@ -374,3 +374,16 @@ def test_docs_quote_the_reference_run_as_written():
     assert f"over the first {REF_STEPS} steps" in text
     assert float(re.search(r"`RelTol` is (\S+)\)", text).group(1)) == REL_TOL
     assert MAX_BYTES == 1_000_000 and "at most 1 MB" in text
+
+
+def test_a_specification_run_that_raises_leaves_the_fmus_and_says_why(tmp_path, monkeypatch):
+    import hgadapt.cross_check as cc
+    from hgadapt.build import build_target
+
+    def broken(example, payload, steps=None):
+        raise ZeroDivisionError("float division by zero")
+    monkeypatch.setattr(cc, "run_for", broken)
+    (r,) = build_target("example2", tmp_path, kinds=["reference"], runtime="python", validate=False)
+    assert os.path.isfile(r["path"]) and r["reference_files"] == []
+    assert r["note"] == ("no reference results for example2: the run raised ZeroDivisionError: float division "
+                         "by zero")
