@@ -119,6 +119,31 @@ def test_a_check_whose_run_fails_is_a_failure_with_the_reason_and_the_rest_still
     assert os.path.isfile(tmp_path / "out" / "escapes" / "cosim_failed.csv")      # the partial result is kept
 
 
+def test_a_check_that_cannot_run_as_written_is_an_error_and_the_rest_still_run(tmp_path, fmu_dir, capsys):
+    path = _checks(tmp_path, fmu_dir, """
+        [checks.typo]
+        kind = "cosim"
+        T = 1e-3
+        stop = 1
+        plant = { thetaa = 2.0 }
+        max = { rms_e = 1 }
+
+        [checks.after]
+        kind = "cosim"
+        T = 1e-3
+        stop = 1
+        max = { rms_e = 1 }
+    """)
+    code = main(["check", str(path), "--junit", str(tmp_path / "j.xml"), "--out", str(tmp_path / "out")])
+    printed = capsys.readouterr().out
+    assert code == 2
+    cases, suite = _junit(tmp_path / "j.xml")
+    error = cases["typo"].find("error")
+    assert suite.get("errors") == "1" and error.get("type") == "bad input" and "thetaa" in error.get("message")
+    assert [ln for ln in printed.splitlines() if ln.startswith("ERROR typo: bad input: ")]
+    assert "pass after" in printed
+
+
 # ------------------------------------------------------------------------- reference results
 CASES = [(t, k) for t in ("example1", "example2", "example3", "pendulum") for k in ("controller", "plant", "reference")]
 
@@ -150,7 +175,7 @@ def test_reference_files_follow_the_cross_check_rules_and_replay_bit_identically
         if os.path.exists(f):
             assert os.path.getsize(f) <= MAX_BYTES
             assert open(f).readline().startswith('"time"') or f.endswith(".opt")
-    rep = regression(fmu)
+    rep = regression(fmu, rel_tol=0.0)           # a tube of width zero: bit for bit
     assert rep["passed"] and rep["identical"], rep["message"]
     assert rep["rows"] == len(ref) > 100
 

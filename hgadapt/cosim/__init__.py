@@ -18,10 +18,14 @@ The modules:
 - :mod:`hgadapt.cosim.closed_loop`: the standard controller + plant + reference loop
   of a design, wired and run (:func:`run_loop`).
 - :mod:`hgadapt.cosim.metrics`: a run's metrics and the state-feedback benchmark.
-- :mod:`hgadapt.cosim.config`: the TOML configuration of ``cosim``, ``sweep`` and ``limits``.
+- :mod:`hgadapt.cosim.config`: the TOML configuration of ``cosim``, ``sweep``, ``limits`` and ``check``.
 - :mod:`hgadapt.cosim.sweep`: ``hgadapt sweep`` over epsilon x T and more;
   :mod:`hgadapt.cosim.verdicts` (a row's verdicts) and :mod:`hgadapt.cosim.sweep_figures`.
 - :mod:`hgadapt.cosim.limits`: the measuring side of ``hgadapt limits``.
+- :mod:`hgadapt.cosim.regression`: an FMU replayed through its reference results
+  (:mod:`hgadapt.cross_check`) and compared within the tube.
+- :mod:`hgadapt.cosim.checks`: ``hgadapt check``'s named checks and their requirements;
+  :mod:`hgadapt.cosim.check_report` (JUnit XML, the Markdown table, report.json).
 
 The names are loaded on first use: importing :mod:`hgadapt.cosim` (or one of its
 modules) imports neither fmpy nor the builders.  ``hgadapt.cosim.sweep`` is the function
