@@ -277,6 +277,7 @@ def test_a_limits_check_requires_its_verdicts_to_agree(tmp_path, fmu_dir, capsys
         kind = "limits"
         methods = ["forward_euler"]
         parts = ["limit"]
+        scan_eps = [0.001, 0.003, 0.01, 0.03, 0.1]
         agree = ["forward_euler", "upper_edge", "noise_free_error"]
     """, runtime="native")
     code = main(["check", str(path), "--out", str(tmp_path / "out")])

@@ -327,9 +327,8 @@ def _run_limits(check, res, folder):
     seen = set()
     for key, v in wanted:
         if id(v) in seen or v["status"] == "agree":
-            seen.add(id(v))
             continue
-        seen.add(id(v))
+        seen.add(id(v))                     # a verdict named twice (by "all" and by its name) fails once
         word = "DISAGREE" if v["status"] == "disagree" else "untestable (a gate that cannot test does not pass)"
         res.failures.append(Failure(v["prediction"], v["status"], "agree",
                                     f"{v['prediction']}: {word}: {v['line']}"))
