@@ -122,6 +122,40 @@ def test_failure_stops_cleanly_keeps_the_rows_and_says_who(fmu_dir):
                for m in run.report["messages"])
 
 
+_LOGGER_SCRIPT = r"""
+import gc, glob, os, sys
+import fmpy
+from hgadapt.cosim import LoopSpec, run_loop
+fmu_dir, runtime = sys.argv[1], sys.argv[2]
+spec = dict(target="example3", fmu_dir=fmu_dir, epsilon=0.01, T=0.01, runtime=runtime)
+run_loop(LoopSpec(stop=0.1, **spec))                    # hgadapt's instances registered their logger
+reference = [p for p in glob.glob(os.path.join(fmu_dir, "reference_example3*.fmu"))
+             if p.endswith("_native.fmu") == (runtime == "native")][0]
+heard = []
+fmpy.simulate_fmu(reference, stop_time=0.01, logger=lambda *a: heard.append(a))   # registers its own ...
+gc.collect()                                            # ... and drops it when it returns
+run, _ = run_loop(LoopSpec(stop=15.0, **spec))          # the plant logs as it fails: to whom?
+assert run.failed and run.report["failure"]["fmu"] == "plant", run.report.get("failure")
+assert any("became non-finite" in line for line in run.report["failure"]["log"]), run.report["failure"]
+print("messages heard:", len(run.report["failure"]["log"]))
+"""
+
+
+@pytest.mark.parametrize("runtime", ["native", "python"])
+def test_a_logger_that_fmpy_registered_and_dropped_does_not_take_the_messages(fmu_dir, runtime, tmp_path):
+    """fmpy.simulate_fmu(logger=...) repoints fmpy's process-wide logger proxy at a callback it then
+    frees; an FMU that logs afterwards crashed the process (SIGSEGV in the CI run of 2026-12-18).
+    hgadapt points the proxy back at its own callback, so the failing plant's messages still arrive."""
+    import subprocess
+    import sys
+    script = tmp_path / "logger_after_fmpy.py"
+    script.write_text(_LOGGER_SCRIPT)
+    proc = subprocess.run([sys.executable, str(script), fmu_dir, runtime], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, f"exit {proc.returncode}\n{proc.stdout}\n{proc.stderr[-3000:]}"
+    assert "messages heard:" in proc.stdout
+
+
 def test_third_party_plant_by_mapping_and_a_non_finite_output(fmu_dir, prepared, third_party):
     mapping = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"],
                "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5}}

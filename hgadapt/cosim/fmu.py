@@ -31,13 +31,17 @@ import os
 import weakref
 from ctypes import byref
 
-__all__ = ["FMUInstance", "PreparedCall", "STATUS_NAMES", "message_count"]
+__all__ = ["FMUInstance", "PreparedCall", "STATUS_NAMES", "claim_logger", "message_count"]
 
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 # fmpy's logger proxy (which formats the variadic message) keeps one Python callback per
 # process, not one per FMU: the last one registered receives every FMU's messages.  So one
-# callback serves all instances and hands each message to the instance it names.
+# callback serves all instances and hands each message to the instance it names.  Anyone else
+# who registers one (``fmpy.simulate_fmu(logger=...)`` does, and then drops its callback when it
+# returns) leaves the proxy pointing at freed memory, and the next message of any FMU in the
+# process crashes it.  So :func:`claim_logger` points the proxy back at ours: at every
+# instantiation, at the start of every run, and after every fmpy call that registers its own.
 _REGISTRY = weakref.WeakValueDictionary()
 _COUNTER = itertools.count()
 _CALLBACKS = None
@@ -49,6 +53,14 @@ def message_count():
     return _RECEIVED[0]
 
 
+def _on_log(env, name, status, category, message):
+    inst = _REGISTRY.get(name.decode("utf-8", "replace") if name else "")
+    text = message.decode("utf-8", "replace") if message else ""
+    if inst is not None:
+        inst.messages.append((int(status), text))
+        _RECEIVED[0] += 1
+
+
 def _callbacks():
     global _CALLBACKS
     if _CALLBACKS is None:
@@ -57,20 +69,29 @@ def _callbacks():
                                fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
         from fmpy.logging import addLoggerProxy
 
-        def on_log(env, name, status, category, message):
-            inst = _REGISTRY.get(name.decode("utf-8", "replace") if name else "")
-            text = message.decode("utf-8", "replace") if message else ""
-            if inst is not None:
-                inst.messages.append((int(status), text))
-                _RECEIVED[0] += 1
-
         cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(on_log)
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(cb))
-        _CALLBACKS = (cb, on_log)          # kept for the life of the process: the C side points here
+        # kept for the life of the process: the C side points here
+        _CALLBACKS = (cb, fmi2CallbackLoggerTYPE(_on_log), addLoggerProxy)
+        claim_logger()
     return _CALLBACKS[0]
+
+
+def claim_logger():
+    """Point fmpy's process-wide logger proxy at hgadapt's callback (again).
+
+    Cheap (one C call) and idempotent.  Call it after anything that may have registered
+    another callback with ``fmpy.logging.addLoggerProxy``, such as ``fmpy.simulate_fmu``
+    with a ``logger``: hgadapt's instances then keep receiving their messages, and no FMU
+    of the process calls a callback that Python has freed.
+    """
+    if _CALLBACKS is None:
+        _callbacks()
+        return
+    cb, logger, add_proxy = _CALLBACKS
+    cb.logger = logger          # the proxy reads the callback it forwards to from here ...
+    add_proxy(byref(cb))        # ... and puts itself in its place: the FMUs call the proxy
 
 
 _CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Enumeration": ctypes.c_int,
@@ -170,6 +191,7 @@ class FMUInstance:
             # Every message reaches us through the logger: hgadapt's FMUs need not copy errors to stderr.
             os.environ["HGADAPT_FMU_STDERR"] = "0"
         cb = _callbacks()
+        claim_logger()
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=self.name)

@@ -290,7 +290,9 @@ class Master:
         """
 
         from ..result import Result
+        from .fmu import claim_logger
 
+        claim_logger()          # the FMUs' messages reach this run, whatever registered a logger since
         h, t0 = self.step, float(start_time)
         n_steps = int(round((float(stop_time) - t0) / h))
         if n_steps < 0 or abs(t0 + n_steps * h - stop_time) > 1e-9 * max(1.0, abs(stop_time)):

@@ -133,6 +133,8 @@ def regression(fmu_path, files=None, rel_tol=None, out=None):
     """
     from fmpy import simulate_fmu
 
+    from .fmu import claim_logger
+
     inp, ref, opts = read_reference(fmu_path, files)
     tol = float(opts["RelTol"]) if rel_tol is None else float(rel_tol)
     abs_tol = float(opts.get("AbsTol", 0.0))
@@ -151,6 +153,9 @@ def regression(fmu_path, files=None, rel_tol=None, out=None):
                               output_interval=opts["StepSize"], input=inp, output=names, logger=logger)
     except Exception as exc:
         failed = f"{type(exc).__name__}: {exc}" + (f" (the FMU said: {log[-1]})" if log else "")
+    finally:
+        # simulate_fmu registered `logger` as fmpy's process-wide log target and drops it now
+        claim_logger()
     report = {"fmu": str(fmu_path), "files": reference_files(files if files is not None else fmu_path),
               "rel_tol": tol, "abs_tol": abs_tol, "failed_run": failed}
     if result is None:
