@@ -135,12 +135,17 @@ def test_peaking_kick_on_estimates_is_bounded_by_gamma_S_times_saturation_time(e
 
 @pytest.mark.parametrize("method", ["forward_euler", "backward_euler", "bilinear", "zoh"])
 def test_sampled_controller_converges_to_continuous_as_T_shrinks(ex2, d2, method):
+    """First order in T: halving T halves the largest deviation from the continuous loop.
+
+    Over the first 4 s (the transient, the observer's peak and the adaptation's fast part,
+    where the deviation is largest: at t = 2-3 s for every method)."""
     kw = dict(y0=0.0, theta_hat0=[0.0, 1.1], adapt=[True, True], params={"a": -1.0, "c": 2.0})
-    tg = np.arange(0, 12.00001, 1e-2)
-    cont = simulate(d2, ex2.physical, ex2.theta, ex2.reference, t_end=12, t_eval=tg, **kw)
+    t_end = 4.0
+    tg = np.arange(0, t_end + 1e-5, 1e-2)
+    cont = simulate(d2, ex2.physical, ex2.theta, ex2.reference, t_end=t_end, t_eval=tg, **kw)
     errs = []
     for T in (1e-3, 5e-4, 2.5e-4):
-        s = simulate_sampled(d2, ex2.physical, ex2.theta, ex2.reference, T=T, t_end=12,
+        s = simulate_sampled(d2, ex2.physical, ex2.theta, ex2.reference, T=T, t_end=t_end,
                              method=method, substeps=1, **kw)
         s = s.data[::int(round(1e-2 / T))]
         errs.append(np.max(np.abs(s["y"] - cont["y"])))

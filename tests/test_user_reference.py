@@ -13,6 +13,7 @@ from hgadapt.cli import main
 from hgadapt.targets import load_example
 from hgadapt.cosim.closed_loop import run_loop
 from hgadapt.cosim.loop_spec import LoopSpec
+from hgadapt.cross_check import reference_files
 from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.errors import DesignError, HgadaptError
 from hgadapt.reference import ExpressionReference, math_functions, outside_reference_set
@@ -100,13 +101,18 @@ def test_build_refuses_a_reference_outside_its_reference_set_and_writes_no_fmu(t
     assert not out.exists() or os.listdir(out) == []
 
 
+
 def _build_both(tmp_path_factory, target, name):
     """The three FMUs of ``target`` in both runtimes, in one new folder (checked there); its path."""
     out = tmp_path_factory.mktemp(name)
     for runtime in ("python", "native"):
         assert main(["build", target, "--runtime", runtime, "--out", str(out)]) == 0
-    assert sorted(os.listdir(out)) == sorted(f"{kind}_user_{name}{suffix}.fmu" for kind in ("controller", "plant",
-                                             "reference") for suffix in ("", "_native"))
+    fmus = sorted(f"{kind}_user_{name}{suffix}.fmu" for kind in ("controller", "plant", "reference")
+                  for suffix in ("", "_native"))
+    # each FMU with its Cross-Check reference files (an input file where the FMU has inputs)
+    beside = [os.path.basename(f) for fmu in fmus for key, f in reference_files(fmu).items()
+              if key != "in" or not fmu.startswith("reference_")]
+    assert sorted(os.listdir(out)) == sorted(fmus + beside)
     return str(out)
 
 
