@@ -18,6 +18,7 @@ load modules by name too (lazily; the FMUs' own copy of the package).
 """
 
 import ast
+import functools
 import importlib
 import pathlib
 import warnings
@@ -60,12 +61,17 @@ def _from_target(path, module, node):
     return ".".join(base + ([node.module] if node.module else []))
 
 
-def _imports(path, source=None, module=None):
-    """(imported module, line) for every import in the file, relative ones resolved."""
+@functools.lru_cache(maxsize=None)
+def _tree(path, source=None):
+    """The parsed file (or ``source`` in its place); each parsed once per test session."""
+    return ast.parse(path.read_text() if source is None else source, str(path))
+
+
+@functools.lru_cache(maxsize=None)
+def _imports_cached(path, source, module):
     mod = module or _module_name(path)
-    tree = ast.parse(path.read_text() if source is None else source, str(path))
     out = []
-    for node in ast.walk(tree):
+    for node in ast.walk(_tree(path, source)):
         if isinstance(node, ast.Import):
             out += [(a.name, node.lineno) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -73,7 +79,12 @@ def _imports(path, source=None, module=None):
             out.append((target, node.lineno))
             # "from . import x" and "from hgadapt import cli" may import a submodule
             out += [(f"{target}.{a.name}", node.lineno) for a in node.names]
-    return out
+    return tuple(out)
+
+
+def _imports(path, source=None, module=None):
+    """(imported module, line) for every import in the file, relative ones resolved."""
+    return list(_imports_cached(path, source, module))
 
 
 FILES = sorted(p for p in PKG.rglob("*.py") if "__pycache__" not in p.parts)
@@ -230,7 +241,7 @@ def test_no_module_uses_fmpys_private_attributes():
     private = {"_functions", "_fmi2Function", "_fmi2Functions", "_preamble", "_log_fmi_args"}
     bad = []
     for p in FILES:
-        tree = ast.parse(p.read_text())
+        tree = _tree(p)
         bad += [(_module_name(p), node.lineno) for node in ast.walk(tree)
                 if isinstance(node, ast.Attribute) and node.attr in private]
         bad += [(_module_name(p), node.lineno) for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
@@ -242,7 +253,7 @@ def test_no_module_imports_another_modules_private_names():
     """``from .x import _name`` across modules (a private module, ``from . import _linalg``, is fine)."""
     bad = []
     for p in FILES:
-        for node in ast.walk(ast.parse(p.read_text())):
+        for node in ast.walk(_tree(p)):
             if not isinstance(node, ast.ImportFrom):
                 continue
             target = _from_target(p, _module_name(p), node)
