@@ -24,6 +24,43 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.integration)
 
 
+# ------------------------------------------------------------------ background work
+# The limits reports of tests/test_limits.py (limits_targets.py) take about two minutes of CPU.  The
+# suite runs in one process, so the second core of a 2-core machine is free: the reports start there
+# (two spawned processes) as soon as collection shows a test that needs them, and the tests that
+# come first run meanwhile.
+_BACKGROUND = {}
+
+
+def pytest_collection_finish(session):
+    if not any("reports" in getattr(item, "fixturenames", ()) and os.path.basename(str(item.fspath)) ==
+               "test_limits.py" for item in session.items):
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import limits_targets
+    pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+    _BACKGROUND["pool"] = pool
+    _BACKGROUND["limits"] = [pool.submit(limits_targets.report, name) for name in limits_targets.TARGETS]
+
+
+def limits_reports():
+    """name -> ``hgadapt limits`` report of every target of limits_targets (waits for the background run,
+    or computes them here when the session did not start it)."""
+    futures = _BACKGROUND.get("limits")
+    if futures is None:
+        import limits_targets
+        return dict(limits_targets.report(name) for name in limits_targets.TARGETS)
+    return dict(f.result() for f in futures)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    pool = _BACKGROUND.pop("pool", None)
+    if pool is not None:
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
 @pytest.fixture(scope="session")
 def ex2():
     return get_example("example2")

@@ -94,29 +94,15 @@ def test_a_limit_row_that_fails_below_r_star_disagrees():
 
 
 # ------------------------------------------------------ measured (in-process)
-PLANTS = os.path.join(os.path.dirname(__file__), "plants")
-#: Every target of the checks: the paper's examples and plants of our own making (tests/plants/README.md).
-TARGETS = ["example1", "example2", "example3", "first_order", "duffing", "unknown_gain", "third_order_zero",
-           "fourth_order"]
-#: Our plants whose high-gain edge lies inside the default grids.
-EDGE_INSIDE = ["duffing", "unknown_gain", "third_order_zero", "fourth_order"]
-
-
-def _target(name):
-    return name if name.startswith("example") else os.path.join(PLANTS, f"{name}.py")
-
-
-def _limits_report(name):
-    return name, CL.limits(CL.LimitsSpec(_target(name), backend="inprocess"))
+from limits_targets import EDGE_INSIDE, TARGETS  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def reports():
-    """``hgadapt limits`` (all four methods, default grids) of every target, in-process, on two processes."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as ex:
-        return dict(ex.map(_limits_report, TARGETS))
+    """``hgadapt limits`` (all four methods, default grids) of every target, in-process, on two background
+    processes that the session started when it collected this test (conftest.limits_reports)."""
+    from conftest import limits_reports
+    return limits_reports()
 
 
 @pytest.fixture(scope="module", params=["example3", "example2"])
