@@ -198,14 +198,14 @@ def test_default_grids_scale_with_the_designs_epsilon():
         CL.LimitsSpec("example3", backend="inprocess", scan_eps=[0.01, 0.02])
 
 
-def test_example1_forward_euler_limit_is_measured_where_predicted():
+def test_example1_forward_euler_limit_is_measured_where_predicted(reports):
     """Example 1 (n = 4, r* = 2): its limit row at T = 0.1 eps_d, the observer started at the true error,
     is stable up to 1.7 and unstable from 2.1 on (with the observer started at zero the peaking kick,
     which its saturation levels of order 1e9 let through to u, failed every run of the row).  At 1.9
     = 0.95 r* the observer is stable (spectral radius 0.9) but amplifies the loop's error more than
-    the row's 100x criterion allows; the verdict allows the one grid step that is."""
-    spec = CL.LimitsSpec("example1", backend="inprocess", methods=["forward_euler"])
-    rep = CL.limits(spec, parts=("limit",))
+    the row's 100x criterion allows; the verdict allows the one grid step that is.  (The limit row
+    of the default ``hgadapt limits example1``, the session's report.)"""
+    rep = reports["example1"]
     row = rep["measured"]["limit"]["forward_euler"]["rows"]["0.0001"]
     assert rep["predicted"]["forward_euler_r_star"] == pytest.approx(2.0, rel=1e-9)
     stable = dict(zip(row["ratios"], row["stable"]))
