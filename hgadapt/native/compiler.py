@@ -9,6 +9,8 @@ the native FMU computes what the Python controller computes, operation by operat
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib.metadata
 import importlib.util
 import os
@@ -17,6 +19,7 @@ import subprocess
 import sys
 import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 from ..errors import HgadaptError
 
@@ -65,9 +68,18 @@ class Compiler:
             cmd += ["-target", PLATFORMS[platform][0]]
         cmd += FLAGS + ["-shared"] + (["-fPIC"] if platform != "win64" else [])
         cmd += [f"-I{d}" for d in include_dirs] + [str(s) for s in sources] + list(extra)
-        cmd += ["-o", str(output)]
         if platform != "win64":
-            cmd += ["-lm"]
+            extra_libs = ["-lm"]
+        else:
+            extra_libs = []
+        cache_key = None
+        if os.environ.get("HGADAPT_COMPILE_CACHE", "1").strip() != "0":
+            cache_key = self._cache_key(cmd + extra_libs, sources, include_dirs, platform)
+            hit = _compile_cache_path(cache_key, output)
+            if hit.is_file():
+                shutil.copyfile(hit, output)
+                return output
+        cmd += ["-o", str(output)] + extra_libs
         env = dict(os.environ)
         if self.zig:
             for key, value in zig_environment().items():
@@ -79,13 +91,63 @@ class Compiler:
         if res.returncode != 0:
             raise HgadaptError(f"the C compiler ({self.name}) failed for {platform}:\n"
                                f"{(res.stderr or res.stdout).strip()}")
+        if cache_key is not None:
+            _store(output, _compile_cache_path(cache_key, output))
         return output
+
+    def identity(self):
+        """What names this compiler's output: its version text (zig: the ziglang version)."""
+        if self.zig:
+            return f"zig {zig_version()}"
+        return _cc_version(tuple(self.argv))
+
+    def _cache_key(self, cmd, sources, include_dirs, platform):
+        digest = hashlib.sha256()
+        flags = cmd[len(self.argv):]          # the compiler itself is named by its identity
+        for part in [self.identity(), platform] + [c for c in flags if not c.startswith("-I")
+                                                   and c not in {str(s) for s in sources}]:
+            digest.update(part.encode() + b"\0")
+        for src in sources:
+            digest.update(b"source\0" + Path(src).read_bytes() + b"\0")
+        for folder in include_dirs:            # the headers a source may include, by content
+            for header in sorted(Path(folder).glob("*.h")):
+                digest.update(header.name.encode() + b"\0" + header.read_bytes() + b"\0")
+        return digest.hexdigest()
+
+
+@functools.lru_cache(maxsize=None)
+def _cc_version(argv):
+    try:
+        res = subprocess.run(list(argv) + ["--version"], capture_output=True, text=True, timeout=60)
+    except OSError:
+        return argv[0]
+    return f"{argv[0]}: {res.stdout.strip()}"
+
+
+def _compile_cache_path(key, output):
+    """Where the library compiled under ``key`` is kept: ``<cache>/native/<key><suffix>``."""
+    return Path(cache_root()) / "native" / (key + Path(output).suffix)
+
+
+def _store(built, dest):
+    """Put a copy of ``built`` at ``dest`` whole or not at all (a temporary file, then renamed)."""
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=".part-")
+        os.close(fd)
+        shutil.copyfile(built, tmp)
+        os.replace(tmp, dest)
+    except OSError:                 # a cache that cannot be written only costs the next compile
+        pass
 
 
 def cache_root():
     """hgadapt's cache folder: ``$HGADAPT_CACHE_DIR``, else ``$XDG_CACHE_HOME/hgadapt``, else ``~/.cache/hgadapt``.
 
-    It holds zig's cache and the compiled status shims (:mod:`hgadapt.native.pyshim`);
+    It holds zig's cache, the compiled status shims (:mod:`hgadapt.native.pyshim`) and
+    the native FMUs' compiled libraries (``native/``: one per compiler, platform, flags and
+    source and header content, so a rebuild of unchanged C copies the library; set
+    ``HGADAPT_COMPILE_CACHE=0`` to compile every time);
     everything in it can be deleted at any time.  When it cannot be created (a read-only
     home), a folder of this user under the temporary directory stands in.
     """
