@@ -145,6 +145,48 @@ def _finite(value, name, minimum=None):
     return value
 
 
+def _epsilon_rule(target, values, name):
+    """Refuse, before anything runs, an epsilon the target's observer cannot compute with (the one epsilon
+    rule: :func:`hgadapt.observer.epsilon_problem`); ``name`` is how the user gave it (--epsilon, a key)."""
+    from .observer import epsilon_problem
+    from .targets import example_of
+    values = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    if not values:
+        return
+    n = example_of(target).plant.n
+    for v in values:
+        problem = epsilon_problem(v, n)
+        if problem:
+            raise HgadaptError(f"{name} {v!r}: {problem}")
+
+
+def _delay_steps(text):
+    """A computation delay: a whole number of steps >= 0 (argparse type of cosim --delay)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0 and value.is_integer()):
+        raise argparse.ArgumentTypeError(f"{text!r}: a delay is a whole number of steps (0, 1, 2, ...) of the "
+                                         "sampling period")
+    return int(value)
+
+
+def _delay_axis(text):
+    """The delays of a sweep (--delay a,b,c): each a whole number of steps >= 0."""
+    values = []
+    for item in str(text).split(","):
+        if item.strip() == "":
+            continue
+        try:
+            values.append(_delay_steps(item.strip()))
+        except argparse.ArgumentTypeError as exc:
+            raise HgadaptError(f"--delay {text!r}: {exc}; give a comma list such as 0,1,2") from None
+    if not values:
+        raise HgadaptError(f"--delay {text!r}: give a comma list of whole numbers of steps, such as 0,1,2")
+    return values
+
+
 def _check_cosim(kw, origin):
     """Refuse bad values before anything runs; ``origin[key]`` is how the user named it (--T or T in FILE)."""
     from .cosim.loop_spec import check_times
@@ -171,6 +213,11 @@ def _check_cosim(kw, origin):
                          ("observer_start", ("zero", "consistent")), ("record", ("full", "minimal"))):
         if kw.get(key) is not None and kw[key] not in allowed:
             raise HgadaptError(f"{name(key)} {kw[key]!r}: choose one of {', '.join(allowed)}")
+    if kw.get("epsilon") is not None:
+        _epsilon_rule(kw["target"], [kw["epsilon"]], name("epsilon"))
+    ctrl_eps = (kw.get("controller") or {}).get("epsilon")
+    if ctrl_eps is not None:
+        _epsilon_rule(kw["target"], [ctrl_eps], origin.get("controller.epsilon", "[controller] epsilon ="))
 
 
 PROGRESS_AFTER = 1.0
@@ -209,6 +256,7 @@ def cmd_cosim(args):
     if args.target.endswith(".toml"):
         kw = load_config(args.target)
         origin = {k: f"config {args.target}: {k} =" for k in kw}
+        origin["controller.epsilon"] = f"config {args.target}: [controller] epsilon ="
     else:
         kw = {"target": args.target}
     for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start"):
@@ -309,9 +357,9 @@ def cmd_sweep(args):
     kw = load_config(args.target, SWEEP_SCHEMA) if args.target.endswith(".toml") else {"target": args.target}
     fmus_name = "--fmus" if args.fmus or "fmu_dir" not in kw else f"config {args.target}: fmu_dir ="
     args.fmus = args.fmus or kw.get("fmu_dir") or "build"
-    spec = SweepSpec(kw.get("target", "example3"), epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
+    spec = SweepSpec(kw["target"], epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
                      method=parse_axis(args.method, str, "method"), noise=parse_axis(args.noise, name="noise"),
-                     delay=parse_axis(args.delay, int, "delay"), y0=parse_axis(args.y0, name="y0"),
+                     delay=_delay_axis(args.delay), y0=parse_axis(args.y0, name="y0"),
                      params=params, stop=args.stop, transient=args.transient, metric=args.metric,
                      tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
                      observer_start=args.observer_start, max_saturated=args.max_saturated,
@@ -319,6 +367,7 @@ def cmd_sweep(args):
                      reference_fmu=kw.get("reference_fmu"))
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
+    _epsilon_rule(spec.target, spec.epsilon, "--epsilon")
     out_dir(args.fmus, fmus_name)
     from .cosim.loop_spec import check_times
     from .cosim.sweep import plan_runs
@@ -533,7 +582,7 @@ def build_parser():
     c.add_argument("--T", type=_number, help="sampling period = communication step (default the FMU's)")
     c.add_argument("--stop", type=_number, help="stop time (default the FMU's)")
     c.add_argument("--method", help="observer discretization (default forward_euler)")
-    c.add_argument("--delay", type=_integer, help="computation delay in steps (default 0)")
+    c.add_argument("--delay", type=_delay_steps, help="computation delay, a whole number of steps (default 0)")
     c.add_argument("--noise", type=_number, help="measurement noise standard deviation (default 0)")
     c.add_argument("--seed", type=_integer, help="noise seed")
     c.add_argument("--y0", type=_number, help="initial plant output")
@@ -555,7 +604,7 @@ def build_parser():
     w.add_argument("--alpha", help="T / epsilon instead of T, AXIS (T = alpha epsilon)")
     w.add_argument("--method", default="forward_euler", help="observer discretizations, comma list")
     w.add_argument("--noise", default="0", help="measurement noise levels, AXIS")
-    w.add_argument("--delay", default="0", help="computation delays in steps, comma list")
+    w.add_argument("--delay", default="0", help="computation delays, whole numbers of steps, comma list")
     w.add_argument("--y0", default="0", help="initial outputs, comma list")
     w.add_argument("--param", action="append", help="plant parameter axis NAME=AXIS (repeatable)")
     w.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"), default="zero",

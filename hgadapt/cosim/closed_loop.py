@@ -65,15 +65,27 @@ def _controller_params(spec, n):
     return prm
 
 
+_VALUE_KINDS = {"Real": ("a number", lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)),
+                "Integer": ("an integer", lambda v: not isinstance(v, bool) and (isinstance(v, int) or (
+                    isinstance(v, float) and v.is_integer()))),
+                "Boolean": ("true or false", lambda v: isinstance(v, bool)),
+                "String": ("a string", lambda v: isinstance(v, str))}
+
+
 def _check_names(inst, values, what):
-    """Refuse, before running, a parameter the FMU does not have or cannot take (an output)."""
-    for name in values:
+    """Refuse, before running, a parameter the FMU does not have, cannot take (an output), or a value of
+    another type than the variable's (a string for a Real, a number for a Boolean, ...)."""
+    for name, value in values.items():
         var = inst.variables.get(name)
         if var is None or var.causality in ("output", "independent"):
             known = sorted(v.name for v in inst.variables.values() if v.causality == "parameter")
             why = "has no variable" if var is None else "cannot set the output"
             raise HgadaptError(f"{what}: {os.path.basename(inst.path)} {why} {name!r}; "
                                f"its parameters: {', '.join(known) or 'none'}")
+        kind = _VALUE_KINDS.get(var.type)
+        if kind is not None and not kind[1](value):
+            raise HgadaptError(f"{what} {name} = {value!r}: {os.path.basename(inst.path)}'s {name} is a {var.type}; "
+                               f"give {kind[0]}")
 
 
 def run_loop(spec, pool=None, timing=False, progress=None):

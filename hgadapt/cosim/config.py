@@ -19,7 +19,7 @@ import os
 from ..errors import HgadaptError
 from ..targets import is_design_file
 
-__all__ = ["load_config", "COSIM_SCHEMA", "SWEEP_SCHEMA", "PLANT_FMU_SCHEMA", "REFERENCE_FMU_SCHEMA", "COSIM_KEYS",
+__all__ = ["load_config", "NO_TARGET", "COSIM_SCHEMA", "SWEEP_SCHEMA", "PLANT_FMU_SCHEMA", "REFERENCE_FMU_SCHEMA", "COSIM_KEYS",
            "load_checks", "CHECK_KINDS", "CHECK_SCHEMAS", "CHECKS_SCHEMA", "LIMITS_VERDICTS"]
 
 # What a co-simulation CONFIG may hold, and the type of each value.
@@ -84,14 +84,21 @@ def _fmu_file(given, base, where):
     return full
 
 
-def load_config(path, schema=None):
+NO_TARGET = ('no target: name the loop with target = "example3" (a catalogue example: example1, example2, '
+             'example3) or design_file = "my_plant.py" (a design file, relative to the config)')
+"""The end of the refusal of a config that names no loop (a config never runs example3 unasked)."""
+
+
+def load_config(path, schema=None, need_target=True):
     """A co-simulation CONFIG (TOML; read as data, never executed) as LoopSpec keywords.
 
     Every table is checked: unknown keys and values of the wrong type are refused
     (HgadaptError naming the file, the table and the key).  A design file is Python
     code and runs, so it is named explicitly with ``design_file = "x.py"``; ``target``
     names a catalogue example only.  ``schema``: the keys allowed at the top level
-    (default :data:`COSIM_SCHEMA`; a sweep's is :data:`SWEEP_SCHEMA`).
+    (default :data:`COSIM_SCHEMA`; a sweep's is :data:`SWEEP_SCHEMA`).  ``need_target``:
+    refuse a config with neither ``target`` nor ``design_file`` (:data:`NO_TARGET`;
+    a CHECKS file, whose checks may each name their own, passes False).
     """
     import tomllib
     try:
@@ -108,6 +115,8 @@ def load_config(path, schema=None):
         raise HgadaptError(f"config {path}: runtime = {data['runtime']!r}: choose one of {', '.join(RUNTIMES)}")
     if "target" in data and "design_file" in data:
         raise HgadaptError(f"config {path}: give target (a catalogue example) or design_file, not both")
+    if need_target and "target" not in data and "design_file" not in data:
+        raise HgadaptError(f"config {path}: {NO_TARGET}")
     if "target" in data and is_design_file(data["target"]):
         raise HgadaptError(f"config {path}: target = {data['target']!r} names a file; a design file is Python "
                            f"code and runs, so name it with design_file = {data['target']!r}")
@@ -375,7 +384,7 @@ def load_checks(path):
         key or metric, a bound that is not a number, a sweep requirement naming a T (or an
         epsilon) that is not on the grid, a limits verdict the check does not measure.
     """
-    data = load_config(path, CHECKS_SCHEMA)
+    data = load_config(path, CHECKS_SCHEMA, need_target=False)
     base = os.path.dirname(os.path.abspath(path))
     table = data.pop("checks", None)
     if not table:
@@ -409,6 +418,9 @@ def load_checks(path):
                 loop["target"] = c.pop("target")
             loop.pop("plant_fmu", None)
             loop.pop("reference_fmu", None)
+        if "target" not in loop:
+            raise HgadaptError(f"{where}: no target: name the loop with target = \"example3\" or design_file = "
+                               "\"my_plant.py\", in the check's table or at the top of the file")
         third = bool(loop.get("plant_fmu") or loop.get("reference_fmu"))
         if kind == "cosim":
             _cosim_check(c, where, third)

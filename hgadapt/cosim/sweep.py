@@ -256,8 +256,10 @@ class SweepSpec:
         metrics = [k for k in _metric_keys() if k != "diverged"]
         if self.metric not in metrics:
             raise HgadaptError(f"--metric {self.metric!r}: choose one of {', '.join(metrics)}")
-        if not math.isfinite(self.tolerance):
-            raise HgadaptError(f"--tolerance {self.tolerance}: must be a finite number")
+        if not (math.isfinite(self.tolerance) and self.tolerance >= 0):
+            raise HgadaptError(f"--tolerance {self.tolerance:g}: must be a finite number >= 0 (an upper bound on "
+                               f"--metric {self.metric}; tolerance 0 with rms_e_excess asks a run to track as well "
+                               "as the state-feedback benchmark)")
         self.max_saturated = float(max_saturated)
         if not (math.isfinite(self.max_saturated) and 0 <= self.max_saturated <= 1):
             raise HgadaptError(f"--max-saturated {self.max_saturated}: must be a fraction in [0, 1]")
