@@ -170,3 +170,27 @@ def test_out_naming_a_file_and_junit_naming_a_folder_are_refused(tmp_path, capsy
     assert main(["check", str(path), "--out", str(tmp_path / "o"), "--junit", str(tmp_path)]) == 2
     assert f"--junit {tmp_path}: is a folder; name a file" in capsys.readouterr().err
     assert f.read_text() == "keep me"
+
+
+def test_a_check_without_a_target_is_refused_naming_target_and_design_file(tmp_path, capsys):
+    """Issue 18: no loop is chosen silently (before, a file without a target ran example3)."""
+    path = tmp_path / "CHECKS.toml"
+    path.write_text('fmu_dir = "fmus"\n[checks.reg]\nkind = "regression"\nfmu = "plant"\n')
+    code = main(["check", str(path), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert "check 'reg': no target: name the loop with target = \"example3\" or design_file" in err
+    assert not (tmp_path / "out").exists()
+    # a check naming its own target needs none at the top
+    path.write_text('fmu_dir = "fmus"\n[checks.reg]\nkind = "regression"\ntarget = "example2"\nfmu = "plant"\n')
+    (check,) = load_checks(str(path))[1]
+    assert check["loop"]["target"] == "example2"
+
+
+def test_a_config_without_a_target_is_refused(tmp_path):
+    from hgadapt.cosim.config import SWEEP_SCHEMA, load_config
+    path = tmp_path / "run.toml"
+    path.write_text('fmu_dir = "fmus"\n')
+    for schema in (None, SWEEP_SCHEMA):
+        with pytest.raises(HgadaptError, match="no target: name the loop with target = \"example3\""):
+            load_config(str(path), schema)

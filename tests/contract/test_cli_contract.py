@@ -54,6 +54,11 @@ COSIM_BAD_INPUT = [
     (["--y0", "inf"], "--y0 inf: must be a finite number"),
     (["--method", "rk4"], "--method 'rk4': choose one of"),
     (["--T", "abc"], "argument --T: invalid number value: 'abc'"),
+    # issue 18: the epsilon rule before anything runs, a delay in whole steps
+    (["--epsilon", "1e308"], "--epsilon 1e+308: epsilon = 1e+308 is refused: the observer scales its estimates"),
+    (["--epsilon", "1e-300"], "--epsilon 1e-300: epsilon = 1e-300 is refused"),
+    (["--delay", "1.5"], "argument --delay: '1.5': a delay is a whole number of steps"),
+    (["--delay", "-1"], "argument --delay: '-1': a delay is a whole number of steps"),
 ]
 
 
@@ -160,6 +165,16 @@ TOML_BAD = [
     ('target = "example3"\nT = 0.0\n', "run.toml: T = 0.0: the sampling period must be finite and > 0"),
     ('target = "example3"\nstop = 1e9\n', "at most 1,000,000 steps per run"),
     ('target = "example3"\ndesign_file = "x.py"\n', "give target (a catalogue example) or design_file, not both"),
+    # issue 18: no silent example3; parameter values typed against the FMU's variables; the epsilon rule
+    ('epsilon = 0.01\n', 'run.toml: no target: name the loop with target = "example3"'),
+    ('target = "example3"\n[controller]\nepsilon = "x"\n',
+     f"controller parameter epsilon = 'x': controller_example3{RT}.fmu's epsilon is a Real; give a number"),
+    ('target = "example3"\n[controller]\nstate_feedback = 1\n', "state_feedback is a Boolean; give true or false"),
+    ('target = "example3"\n[controller]\nobserver_method = 2.0\n', "observer_method is a String; give a string"),
+    ('target = "example3"\n[plant]\ny0 = true\n', "plant parameter y0 = True"),
+    ('target = "example3"\n[controller]\nepsilon = 1e308\n',
+     "run.toml: [controller] epsilon = 1e+308: epsilon = 1e+308 is refused"),
+    ('target = "example3"\nepsilon = 5e-324\n', "run.toml: epsilon = 5e-324: epsilon = 5e-324 is refused"),
 ]
 
 
@@ -266,6 +281,10 @@ def _sweep(fmu_dir, out, *extra):
 SWEEP_BAD_INPUT = [
     (["--metric", "bogus"], "--metric 'bogus': choose one of rms_e"),
     (["--tolerance", "nan"], "--tolerance nan: must be a finite number"),
+    (["--tolerance", "-1"], "--tolerance -1: must be a finite number >= 0"),
+    (["--delay", "1.5"], "--delay '1.5': '1.5': a delay is a whole number of steps"),
+    (["--delay", "0,x"], "--delay '0,x': 'x': a delay is a whole number of steps"),
+    (["--epsilon", "0.05,1e308"], "--epsilon 1e+308: epsilon = 1e+308 is refused"),
     (["--noise", "nan"], "every value must be finite and >= 0"),
     (["--param", "bogus=1,2"], f"--param bogus: plant_example3{RT}.fmu has no parameter 'bogus'"),
     (["--max-saturated", "2"], "--max-saturated 2.0: must be a fraction in [0, 1]"),
