@@ -409,7 +409,9 @@ def cmd_sweep(args):
     with open(os.path.join(args.out, "summary.json")) as fh:
         summary = json.load(fh)
     c = summary["counts"]
-    print(f"{c['runs']} runs in {os.path.abspath(args.out)}: {c['failed']} failed (stopped early), "
+    unmeasured = (f"; {c['not_measured']} before measuring anything, left out of the windows, limits and "
+                  "figures") if c.get("not_measured") else ""
+    print(f"{c['runs']} runs in {os.path.abspath(args.out)}: {c['failed']} failed (stopped early{unmeasured}), "
           f"{c['diverged']} diverged (ran to the end; |e| too large or v saturated more than half the time), "
           f"{c['passed']} met the criterion")
     print(f"criterion: not diverged, {summary['metric']} <= {summary['tolerance']:g} and saturated_fraction <= "
@@ -464,8 +466,10 @@ def _print_predictions(summary):
         lo, hi = m["largest_stable_ratio"], m["smallest_diverged_ratio"]
         verdict = {True: "brackets r*", False: "does not bracket r*", None: "cannot tell"}[m["limit_consistent"]]
         group = ", ".join(f"{k}={v}" for k, v in m["group"].items())
+        k = m.get("not_measured") or 0
+        left = f" ({k} failed run{'s' if k > 1 else ''} left out)" if k else ""
         print(f"measured ({group}): largest stable T/epsilon {'none' if lo is None else f'{lo:.4g}'}, smallest "
-              f"diverged {'none' if hi is None else f'{hi:.4g}'}: {verdict}")
+              f"diverged {'none' if hi is None else f'{hi:.4g}'}: {verdict}{left}")
     meas = {(str(m["group"]), str(m["sampling"])): m for m in summary.get("measured", [])}
     for e in pred.get("upper_edge") or []:
         m = meas.get((str(e["group"]), str(e["sampling"])), {})

@@ -91,7 +91,8 @@ def test_a_run_that_raises_is_recorded_not_fatal(fmu_dir):
            "y0": 0.0, "params": {"no_such_parameter": 1.0}, "run_id": "x"}
     common = {"target": "example3", "fmu_dir": fmu_dir, "stop": 1.0, "transient": 0.5, "seed": 0, "runtime": "python"}
     row = run_one(run, common)
-    assert row["status"] == "failed" and row["diverged"] is True and "no_such_parameter" in row["error"]
+    # failed before it measured anything: not a diverged run (issue 18)
+    assert row["status"] == "failed" and row["diverged"] is None and "no_such_parameter" in row["error"]
 
 
 def test_sweep_on_a_dask_cluster_gives_the_local_answer(fmu_dir, tmp_path):

@@ -17,11 +17,13 @@ ALPHA_STAR = 1 / 3
 
 
 def row(eps, T, rms_e=1e-3, sat=0.0, diverged=False, status="ok", noise=0.0, delay=0, y0=0.0, **extra):
-    """A parsed runs.csv row (the format sweep() returns), with the metrics the figures read."""
+    """A parsed runs.csv row (the format sweep() returns), with the metrics the figures read.
+
+    A failed run measured nothing (``diverged`` None) unless ``diverged`` says it blew up midway."""
     failed = status != "ok"
     r = {"run_id": f"{eps}_{T}_{noise}", "epsilon": eps, "T": T, "alpha": T / eps, "method": "forward_euler",
          "noise": noise, "delay": delay, "y0": y0, "status": status, "error": "stopped" if failed else "",
-         "diverged": diverged or failed, "rms_e": None if failed else rms_e, "max_e": None if failed else 3 * rms_e,
+         "diverged": diverged if (diverged or not failed) else None, "rms_e": None if failed else rms_e, "max_e": None if failed else 3 * rms_e,
          "peak_u": None if failed else 1.5, "peak_v": None if failed else 4.0,
          "saturated_fraction": None if failed else sat, "sf_distance_y": None if failed else 2 * rms_e,
          "sf_rms_distance_y": None if failed else rms_e / 2, "wall_s": 0.1}

@@ -12,7 +12,9 @@ Outputs in the sweep folder:
     did and resumes without redoing it): ``run_id``, the axis values (``epsilon``,
     ``T``, ``alpha``, ``method``, ``noise``, ``delay``, ``y0``, ``param_<name>``),
     ``status`` (ok or failed), ``error``, the metrics of
-    :func:`~hgadapt.cosim.metrics.loop_metrics` and ``wall_s``.
+    :func:`~hgadapt.cosim.metrics.loop_metrics` and ``wall_s``.  A run that failed before
+    it measured anything (it could not start, or recorded no step) has ``diverged``
+    empty: failed is not diverged (:func:`~hgadapt.cosim.verdicts.measured`).
     The file is hgadapt's alone: a folder holds one sweep, described by ``sweep.json``.
 ``sweep.json``
     The specification of the sweep and the CSV header.  Running a sweep into a folder
@@ -22,7 +24,8 @@ Outputs in the sweep folder:
     without a matching ``sweep.json`` is never touched.
 ``summary.json``
     ``axes``, ``metric``, ``tolerance``, ``max_saturated``, ``forward_euler_alpha_star``,
-    ``counts`` (``runs``, ``failed``: stopped early, ``diverged``: ran to the end but
+    ``counts`` (``runs``, ``failed``: stopped early, ``not_measured``: of those, the runs
+    that failed before they measured anything, ``diverged``: ran to the end but
     diverged, ``passed``: met the criterion) and, per group of the other axes, the same
     counts, ``eps_window_by_T`` (for each T the epsilons that meet the criterion, their
     min and max), ``largest_T_by_eps`` (with ``--alpha`` also ``eps_window_by_alpha``
@@ -67,7 +70,8 @@ Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_
     ``eps_star_interior`` and ``eps_star_slope`` (of log eps* against log noise,
     over the noise levels > 0 whose minimum lies inside the grid; None for fewer
     than two), ``largest_passing_eps`` (the largest epsilon of the panel that meets
-    the criterion) beside ``upper_edge_predicted``.
+    the criterion) beside ``upper_edge_predicted``, ``not_measured`` (the panel's runs
+    left out).
 ``measured_limit``
     The same limit fields (``limit_noise``, ``largest_stable_ratio``,
     ``smallest_diverged_ratio``, ``limit_consistent``) per group of the axes other
@@ -113,6 +117,7 @@ from .._moved import moved
 from ..errors import HgadaptError
 from .verdicts import (DEFAULT_MAX_SATURATED, DEFAULT_TOLERANCE, diverged, group_key, number, panel_measure,
                        panels, passes, shown_metric)
+from .verdicts import measured as was_measured
 
 __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS",
            "DEFAULT_METRIC", "EXTRA_METRICS", "benchmark_metrics", "sf_rms_distance", "predicted_vs_measured",
@@ -367,6 +372,8 @@ def run_one(run, common):
             sf = state_feedback_solution(spec.target, spec.y0, spec.plant, info["stop"])
         row.update(benchmark_metrics(res.result, sf, common["transient"]))
         row["status"] = "failed" if res.failed else "ok"
+        if res.failed and len(res.result.data) <= 1:
+            row["diverged"] = None          # it failed before it measured anything: not a diverged run
         f = res.report["failure"]
         row["error"] = "" if f is None else _failure_text(f)
     except Exception as exc:  # a run that fails is a result, not the end of the sweep
@@ -406,10 +413,10 @@ def _row_head(run):
 
 
 def _failed_row(run, error):
-    """The row of a run that produced no metrics."""
+    """The row of a run that produced no metrics (``diverged`` empty: it measured nothing)."""
     row = _row_head(run)
     row.update({k: None for k in _metric_keys()})
-    row.update({"diverged": True, "status": "failed", "error": error})
+    row.update({"diverged": None, "status": "failed", "error": error})
     return row
 
 
@@ -645,11 +652,13 @@ def _parse(row):
 
 
 def _counts(rows, metric, tol, max_saturated):
-    """runs, failed (stopped early), diverged (ran to the end but diverged), passed (met the criterion)."""
+    """runs, failed (stopped early), not_measured (of those, the runs that failed before they measured
+    anything: left out of every verdict), diverged (ran to the end but diverged), passed (met the criterion)."""
     failed = sum(1 for r in rows if r.get("status") != "ok")
     n_diverged = sum(1 for r in rows if r.get("status") == "ok" and diverged(r))
     passed = sum(1 for r in rows if passes(r, metric, tol, max_saturated))
-    return {"runs": len(rows), "failed": failed, "diverged": n_diverged, "passed": passed}
+    return {"runs": len(rows), "failed": failed, "not_measured": sum(1 for r in rows if not was_measured(r)),
+            "diverged": n_diverged, "passed": passed}
 
 
 def summarize(rows, spec):
@@ -723,7 +732,7 @@ def predicted_vs_measured(rows, spec):
 
     def limit(rs, method):
         quiet = min(number(r["noise"]) for r in rs)          # the limit from the least noisy runs only
-        rq = [r for r in rs if number(r["noise"]) == quiet]
+        rq = [r for r in rs if number(r["noise"]) == quiet and was_measured(r)]     # a failed run says nothing
         ratios_ok = [number(r["T"]) / number(r["epsilon"]) for r in rq if not diverged(r)]
         ratios_bad = [number(r["T"]) / number(r["epsilon"]) for r in rq if diverged(r)]
         r_pred = p["limit_by_method"].get(method)
@@ -744,7 +753,8 @@ def predicted_vs_measured(rows, spec):
     for key, rs in sorted(by_group.items(), key=lambda kv: str(kv[0])):
         quiet, lo, hi, consistent = limit(rs, dict(key).get("method"))
         measured_limit.append({"group": dict(key), "limit_noise": quiet, "largest_stable_ratio": lo,
-                               "smallest_diverged_ratio": hi, "limit_consistent": consistent})
+                               "smallest_diverged_ratio": hi, "limit_consistent": consistent,
+                               "not_measured": sum(1 for r in rs if not was_measured(r))})
     measured = []
     edges = _upper_edges(by_panel, spec, col)
     predicted["upper_edge"] = [{"group": dict(key), "sampling": {col: s}, **edges[(key, s)]}
@@ -757,6 +767,7 @@ def predicted_vs_measured(rows, spec):
                          "largest_stable_ratio": lo, "smallest_diverged_ratio": hi, "limit_consistent": consistent,
                          "fit": fit, "eps_star_by_noise": stars, "eps_star_interior": inside,
                          "eps_star_slope": slope, "largest_passing_eps": max(passing) if passing else None,
+                         "not_measured": sum(1 for r in rs if not was_measured(r)),
                          "upper_edge_predicted": edges[(key, s)]["edge"]})
     return {"predicted": predicted, "measured": measured, "measured_limit": measured_limit}
 

@@ -37,7 +37,7 @@ import re
 
 from ..physical import derivative_unit
 from ..targets import example_of
-from .verdicts import diverged, group_key, number, panel_measure, panels, passes, shown_metric
+from .verdicts import diverged, group_key, measured, number, panel_measure, panels, passes, shown_metric
 
 __all__ = ["HEATMAP_METRICS", "CATEGORIES", "MAX_ANNOTATED", "metric_units", "metric_label", "cell_category",
            "group_tag", "pass_boundary", "log_ticks", "format_value", "metric_map", "pass_fail_map",
@@ -111,7 +111,8 @@ def metric_label(metric, unit):
 def cell_category(row, metric, tol, max_saturated):
     """The pass/fail category of one run (a key of :data:`CATEGORIES`).
 
-    ``failed run`` when it stopped early (status not ok), ``diverged`` when it ran to the
+    ``failed run`` when it stopped early (status not ok; a run that failed before it measured
+    anything is one, never ``diverged``), ``diverged`` when it ran to the
     end but diverged, ``pass`` when it meets the criterion (:func:`hgadapt.cosim.sweep._ok`),
     otherwise ``fail: saturation`` when v was saturated more than ``max_saturated`` of the
     time after the transient (or that fraction is unknown while the metric passes) and
@@ -642,18 +643,25 @@ def error_vs_epsilon_figure(key, items, spec, n, col="T", edges=None):
         if edge is not None and eps and edge <= 10 * eps[-1]:
             ax.axvline(edge, color="#AD1457", ls="-.", lw=1.2, label=f"predicted upper edge {edge:.3g}",
                        gid="upper_edge")
+        left_out = sum(1 for r in rs if not measured(r))
         if positive:                  # a log axis needs a positive value (all runs may have failed)
             ax.set_xscale("log")
             ax.set_yscale("log")
+        elif not levels:
+            ax.text(0.5, 0.5, f"no run measured anything ({left_out} failed)", ha="center", va="center",
+                    transform=ax.transAxes)
         else:
             ax.text(0.5, 0.5, f"no positive {metric} to show", ha="center", va="center", transform=ax.transAxes)
         ax.set_xlabel("epsilon (s)")
         ax.set_ylabel(f"{metric} [{unit}]")
         t = f"{col} = {s:g}"
+        if left_out:
+            t += f"; {left_out} failed run{'s' if left_out > 1 else ''} left out"
         if slope is not None:
             t += f"; eps* slope {slope:.2f} (1/n = {1 / n:.2f})"
         ax.set_title(t, fontsize=8)
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.suptitle(f"{metric} against epsilon ({_group_label(key)})\ndotted: fitted c0 + c1 eps + c2 noise/eps^(n-1); "
                  "dashed: eps* per noise level", fontsize=9)
     return fig

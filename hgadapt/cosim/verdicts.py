@@ -4,6 +4,9 @@ A row is one run of ``runs.csv`` (numbers as floats or as the CSV's text):
 
 - :func:`number`: a cell as a float (NaN when empty or not a number);
 - :func:`diverged`: the run ran to the end but diverged;
+- :func:`measured`: the run measured something (it carries a diverged verdict, True or
+  False); a run that failed before it measured anything carries ``diverged`` empty and
+  is left out of every verdict (windows, limits, fits, figures), counted apart;
 - :func:`passes`: the criterion (not diverged, metric <= tolerance, v saturated at
   most ``max_saturated`` of the time after the transient);
 - :func:`group_key`, :func:`noise_free_key`: the group of a row (the axes other than
@@ -17,7 +20,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["number", "diverged", "passes", "group_key", "noise_free_key", "panels", "panel_measure",
+__all__ = ["number", "diverged", "measured", "passes", "group_key", "noise_free_key", "panels", "panel_measure",
            "shown_metric", "DEFAULT_TOLERANCE", "DEFAULT_MAX_SATURATED"]
 
 #: The default criterion's bound on the metric, and on the fraction of the window with v saturated.
@@ -38,10 +41,20 @@ def diverged(row):
     return str(row.get("diverged")) in ("True", "1", "true")
 
 
+def measured(row):
+    """True when the run measured something: ``diverged`` is True or False (as a bool or the CSV's text).
+
+    A run that failed before it measured anything (it could not start, or recorded no step)
+    carries ``diverged`` empty: it says nothing about stability or tracking.
+    """
+    return str(row.get("diverged")) in ("True", "False", "1", "0", "true", "false")
+
+
 def passes(row, metric, tol, max_saturated=DEFAULT_MAX_SATURATED):
-    """The criterion: not diverged, metric <= tol, and v saturated at most ``max_saturated`` of the time."""
+    """The criterion: measured, not diverged, metric <= tol, and v saturated at most ``max_saturated`` of
+    the time."""
     sat = number(row.get("saturated_fraction"))
-    return not diverged(row) and number(row.get(metric)) <= tol and not sat > max_saturated and sat == sat
+    return measured(row) and not diverged(row) and number(row.get(metric)) <= tol and not sat > max_saturated and sat == sat
 
 
 def group_key(row, names):
@@ -72,9 +85,11 @@ def panel_measure(rs, metric, n):
     the metric (None for a diverged run), ``fit`` the bound c0 + c1 eps + c2 noise /
     eps^(n-1) fitted over the panel (:func:`hgadapt.limits.fit_bound`), ``stars`` and
     ``inside`` eps* per noise level > 0 and whether it lies inside the grid, ``slope`` of
-    log eps* against log noise over the interior ones (None for fewer than two).
+    log eps* against log noise over the interior ones (None for fewer than two).  Runs
+    that measured nothing (:func:`measured`) are left out.
     """
     from .. import limits as L
+    rs = [r for r in rs if measured(r)]
     eps = sorted({number(r["epsilon"]) for r in rs})
     levels = sorted({number(r["noise"]) for r in rs})
     val = {(number(r["noise"]), number(r["epsilon"])): (None if diverged(r) else number(r.get(metric))) for r in rs}

@@ -323,6 +323,26 @@ def test_sweep_in_which_every_run_failed_exits_1_and_rows_keep_the_fmus_reason(f
     assert "plant logged:" in row["error"] and "non-finite" in row["error"].split("plant logged:")[1]
 
 
+def test_a_run_that_failed_before_it_measured_anything_is_not_diverged(fmu_dir, tmp_path, capsys):
+    """Issue 18: failed is not diverged.  The plant refuses internal_step = -1 at initialization: that run
+    carries diverged empty and is left out of the windows and the limit, counted apart."""
+    out = tmp_path / "s"
+    code, text, _ = _run(capsys, _sweep(fmu_dir, out, "--param", "internal_step=1e-3,-1"))
+    assert code == 0                                            # one run of two failed: not every run
+    rows = {r["param_internal_step"]: r for r in _rows(out / "runs.csv")}
+    bad, good = rows["-1.0"], rows["0.001"]
+    assert bad["status"] == "failed" and bad["diverged"] == "" and "internal_step = -1.0 is refused" in bad["error"]
+    assert good["status"] == "ok" and good["diverged"] == "False"
+    summary = json.load(open(out / "summary.json"))
+    assert summary["counts"] == {"runs": 2, "failed": 1, "not_measured": 1, "diverged": 0,
+                                 "passed": summary["counts"]["passed"]}
+    lim = {m["group"]["param_internal_step"]: m for m in summary["measured_limit"]}
+    assert lim[-1.0]["smallest_diverged_ratio"] is None and lim[-1.0]["not_measured"] == 1
+    assert lim[-1.0]["limit_consistent"] is None                # cannot tell, never "does not bracket r*"
+    assert "1 failed (stopped early; 1 before measuring anything, left out of the windows" in text
+    assert "smallest diverged none: cannot tell (1 failed run left out)" in text
+
+
 def test_a_sweep_folder_holds_one_sweep(fmu_dir, tmp_path, capsys):
     out = tmp_path / "s"
     assert _run(capsys, _sweep(fmu_dir, out, "--param", "theta=1.0"))[0] == 0
@@ -371,7 +391,7 @@ def test_summary_counts_failed_and_diverged_runs_separately():
     rows = [_row(0.01, 1e-3, "failed", True, None, None), _row(0.02, 1e-3, diverged=True, rms=3.2),
             _row(0.03, 1e-3, diverged=True, rms=2.0), _row(0.04, 1e-3, diverged=True), _row(0.05, 1e-3)]
     s = summarize(rows, _spec(epsilon=[0.01, 0.02, 0.03, 0.04, 0.05]))
-    assert s["counts"] == {"runs": 5, "failed": 1, "diverged": 3, "passed": 1}
+    assert s["counts"] == {"runs": 5, "failed": 1, "not_measured": 0, "diverged": 3, "passed": 1}   # it blew up midway
     assert {k: s["groups"][0][k] for k in ("runs", "failed", "diverged", "passed")} == s["counts"]
 
 
