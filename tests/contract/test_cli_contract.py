@@ -392,7 +392,7 @@ def test_summary_counts_failed_and_diverged_runs_separately():
             _row(0.03, 1e-3, diverged=True, rms=2.0), _row(0.04, 1e-3, diverged=True), _row(0.05, 1e-3)]
     s = summarize(rows, _spec(epsilon=[0.01, 0.02, 0.03, 0.04, 0.05]))
     assert s["counts"] == {"runs": 5, "failed": 1, "not_measured": 0, "diverged": 3, "passed": 1}   # it blew up midway
-    assert {k: s["groups"][0][k] for k in ("runs", "failed", "diverged", "passed")} == s["counts"]
+    assert {k: s["groups"][0][k] for k in ("runs", "failed", "not_measured", "diverged", "passed")} == s["counts"]
 
 
 def test_saturated_limit_cycle_is_diverged_and_saturation_fails_the_criterion():
