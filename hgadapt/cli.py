@@ -272,19 +272,25 @@ def cmd_cosim(args):
     spec = LoopSpec(**kw)
     out = args.out or f"cosim_{os.path.splitext(os.path.basename(spec.target))[0]}"
     out_dir(out)
-    progress = None
+    bar = None
     if sys.stderr.isatty() and not args.no_progress:
         try:
             import tqdm  # noqa: F401
-            progress = _Progress()
+            bar = _Progress()
         except ImportError:
             pass
+
+    def progress(k, steps):
+        _stop_if_signalled()           # an interrupt an FMU's callback swallowed ends the run all the same
+        if bar is not None:
+            bar(k, steps)
+
     t0 = time.perf_counter()
     try:
         run, info = run_loop(spec, progress=progress)
     finally:
-        if progress is not None:
-            progress.close()
+        if bar is not None:
+            bar.close()
     wall = time.perf_counter() - t0
     if info["note"]:
         print(f"note: {info['note']}", file=sys.stderr)
@@ -386,26 +392,21 @@ def cmd_sweep(args):
         print(f"note: stop = {spec.stop:g} is not a whole number of T for {len(notes)} sampling periods: each run "
               f"stops at the nearest whole step (T = {T:g}: {steps} steps, to t = {used:.9g})", file=sys.stderr)
     out_dir(args.out)
-    import signal
-    import threading
 
-    def terminated(signum, frame):
-        raise KeyboardInterrupt
-
-    main_thread = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGTERM, terminated) if main_thread else None
-    try:
-        rows = sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
-                     progress=not args.no_progress, scheduler_timeout=args.scheduler_timeout)
-    except KeyboardInterrupt:
+    def interrupted():
         from .cosim.sweep import done_count
         done, total = done_count(spec, args.out)
         print(f"interrupted: {done} of {total} runs are in {os.path.join(args.out, 'runs.csv')}; resume with: "
               f"hgadapt {shlex.join(args.argv)}", file=sys.stderr)
         return 130
-    finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, old)
+
+    try:
+        rows = sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
+                     progress=not args.no_progress, scheduler_timeout=args.scheduler_timeout)
+    except KeyboardInterrupt:
+        return interrupted()
+    if _SIGNALLED:                      # an interrupt some library swallowed: still interrupted
+        return interrupted()
     with open(os.path.join(args.out, "summary.json")) as fh:
         summary = json.load(fh)
     c = summary["counts"]
@@ -708,8 +709,65 @@ def _is_number(text):
         return False
 
 
+_SIGNALLED = []
+"""The SIGINT or SIGTERM received during the command :func:`main` runs (empty: none)."""
+
+
+def _on_signal(signum, frame):
+    _SIGNALLED.append(signum)
+    raise KeyboardInterrupt
+
+
+class _Interrupts:
+    """SIGINT and SIGTERM raise KeyboardInterrupt in the main thread and are remembered, while a command runs.
+
+    Remembered because a KeyboardInterrupt can be swallowed on its way up: raised inside a ctypes
+    callback (fmpy's logger: printed and ignored), or inside a Python FMU's code, which pythonfmu's C
+    side turns into a status.  :func:`main` then still exits 130, and a co-simulation's progress hook
+    stops the run (:func:`_stop_if_signalled`).
+    """
+
+    def __enter__(self):
+        import signal
+        import threading
+        del _SIGNALLED[:]
+        self.old = None
+        if threading.current_thread() is threading.main_thread():
+            # a signal the process was started ignoring (a background job's SIGINT) stays ignored
+            self.old = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+                        if signal.getsignal(sig) is not signal.SIG_IGN}
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+        for sig, handler in (self.old or {}).items():
+            signal.signal(sig, handler)
+        return False
+
+
+def _stop_if_signalled(k=None, steps=None):
+    """Raise KeyboardInterrupt when a signal arrived (a progress hook: the master calls it every 4096 steps)."""
+    if _SIGNALLED:
+        raise KeyboardInterrupt
+
+
 def main(argv=None):
-    """The console script; returns the exit status (0 success, 1 a run failed, 2 bad input, 130 interrupted)."""
+    """The console script; returns the exit status (0 success, 1 a run failed, 2 bad input, 130 interrupted).
+
+    SIGINT and SIGTERM end any command with 130, in every phase (see :class:`_Interrupts`).
+    """
+    try:
+        with _Interrupts():
+            code = _main(argv)
+    except KeyboardInterrupt:           # it arrived after the command ended, before the handlers were restored
+        code = None
+    if _SIGNALLED and code != 130:
+        print("hgadapt: interrupted", file=sys.stderr)
+        return 130
+    return code
+
+
+def _main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]

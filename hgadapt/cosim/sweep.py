@@ -391,11 +391,28 @@ def _failure_text(f):
     return " ".join(text.split())
 
 
+@contextlib.contextmanager
+def _sigint_held():
+    """SIGINT blocked in this thread while local workers are spawned (they inherit the mask, so a Ctrl-C
+    cannot reach one before :func:`_worker_init` ignores it); one that arrives meanwhile is delivered after."""
+    import signal
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def _worker_init(parent):
     """In a local worker: leave Ctrl-C to the main process, and exit as soon as the main process is gone."""
     import signal
     import threading
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):          # spawned with SIGINT blocked (_sigint_held): now ignored
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
     def watch():
         while os.getppid() == parent:
@@ -620,7 +637,8 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
                 ex = stack.enter_context(ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx,
                                                              initializer=_worker_init, initargs=(os.getpid(),)))
                 stop = lambda: _stop_pool(ex)  # noqa: E731
-                futures = {ex.submit(run_one, r, common): r for r in todo}
+                with _sigint_held():                          # the workers are spawned by the submits
+                    futures = {ex.submit(run_one, r, common): r for r in todo}
                 finished = as_completed(futures)
             for fut in finished:
                 try:
