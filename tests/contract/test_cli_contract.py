@@ -457,32 +457,125 @@ def _alive(pid):
         return False
 
 
+def _wait_for(what, condition, proc, seconds):
+    """Poll ``condition`` every 0.1 s for at most ``seconds`` (a bounded wait that holds under load); fail naming
+    ``what`` if the process ended first or the time ran out."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        if proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    raise AssertionError(f"{what} (exit status {proc.poll()})")
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=["SIGINT", "SIGTERM", "SIGKILL"])
 def test_killing_a_sweep_leaves_no_worker_alive(fmu_dir, tmp_path, sig):
     out = tmp_path / "s"
-    argv = ["sweep", "example3", "--epsilon", "0.01,0.02,0.03,0.04,0.05,0.06", "--T", "1e-4", "--stop", "60",
+    # 1,000,000 steps a run (the most a run may take): each lasts seconds even on an idle machine, so the
+    # signal comes while the workers are inside their runs, however slowly the machine reaches that point
+    argv = ["sweep", "example3", "--epsilon", "0.01,0.02,0.03,0.04,0.05,0.06", "--T", "1e-4", "--stop", "100",
             "--workers", "2", "--no-progress", "--fmus", fmu_dir, "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.monotonic() + 60
-    while sum(map(_running_an_fmu, _children(proc.pid))) < 2 and time.monotonic() < deadline:
-        time.sleep(0.1)
-    kids = _children(proc.pid)                   # the 2 workers, inside a run, and the resource tracker
-    assert len(kids) >= 3 and sum(map(_running_an_fmu, kids)) == 2, "the workers did not start"
-    if sig == signal.SIGINT:
-        os.killpg(proc.pid, sig)              # Ctrl-C reaches the whole foreground process group
-    else:
-        os.kill(proc.pid, sig)
-    out_text, err = proc.communicate(timeout=30)     # returns only when nobody holds the output pipes any more
-    deadline = time.monotonic() + 10
+    try:
+        # ready: both workers inside a run (an FMU's library loaded); bounded, and failing if the sweep ended
+        _wait_for("the workers did not start", lambda: sum(map(_running_an_fmu, _children(proc.pid))) >= 2,
+                  proc, 180)
+        kids = _children(proc.pid)                   # the 2 workers, inside a run, and the resource tracker
+        assert len(kids) >= 3 and sum(map(_running_an_fmu, kids)) == 2, "the workers did not start"
+        if sig == signal.SIGINT:
+            os.killpg(proc.pid, sig)              # Ctrl-C reaches the whole foreground process group
+        else:
+            os.kill(proc.pid, sig)
+        out_text, err = proc.communicate(timeout=120)    # returns only when nobody holds the output pipes any more
+    finally:
+        if proc.poll() is None:                       # a failed wait: leave nothing behind
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    deadline = time.monotonic() + 30
     while any(_alive(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not [k for k in kids if _alive(k)]
     if sig != signal.SIGKILL:
-        assert proc.returncode == 130 and "Traceback" not in err
+        assert proc.returncode == 130 and "Traceback" not in err, err
         lines = [ln for ln in err.splitlines() if ln.strip()]
-        assert len(lines) == 1 and lines[0].startswith("interrupted: 0 of 6 runs are in")
-        assert f"resume with: hgadapt {' '.join(argv)}" in lines[0]
+        done = len(_rows(out / "runs.csv"))
+        assert len(lines) == 1 and lines[0].startswith(f"interrupted: {done} of 6 runs are in"), err
+        assert done < 6 and f"resume with: hgadapt {' '.join(argv)}" in lines[0]
+
+
+@pytest.mark.parametrize("phase", ["design", "runs", "figures"])
+def test_sigint_exits_130_in_every_phase_of_a_sweep(fmu_dir, tmp_path, phase):
+    """Issue 18: Ctrl-C while the loop is designed and checked, while the runs run, and while the figures are
+    drawn: exit 130 and one line naming what is kept and the command that resumes."""
+    out = tmp_path / "s"
+    argv = ["sweep", "example3", "--epsilon", "0.02,0.05", "--T", "2e-3", "--stop", "2", "--transient", "1",
+            "--workers", "2", "--no-progress", "--fmus", fmu_dir, "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        if phase == "design":         # the folder is prepared (sweep.json) before the workers start
+            _wait_for("the sweep did not start", lambda: (out / "sweep.json").exists(), proc, 120)
+        elif phase == "runs":
+            _wait_for("the workers did not start", lambda: any(map(_running_an_fmu, _children(proc.pid))), proc, 120)
+        else:                         # the summary is written before the figures, which take seconds to draw
+            _wait_for("the sweep did not reach its summary", lambda: (out / "summary.json").exists(), proc, 180)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    done = len(_rows(out / "runs.csv")) if (out / "runs.csv").exists() else 0
+    assert len(lines) == 1 and lines[0].startswith(f"interrupted: {done} of 2 runs are in"), err
+    if phase == "figures":
+        assert done == 2
+
+
+@pytest.mark.parametrize("runtime", ["native", "python"])
+def test_sigint_in_the_middle_of_a_cosim_exits_130(fmu_dir, tmp_path, runtime):
+    """Issue 18: the FMUs run in this process; an interrupt that lands in a Python FMU's code (which pythonfmu's
+    C side turns into a status) or in fmpy's logger callback (ctypes ignores it) still ends with 130."""
+    argv = ["cosim", "example3", "--T", "1e-4", "--stop", "100", "--runtime", runtime, "--fmus", fmu_dir,
+            "--no-progress", "--out", str(tmp_path / "c")]
+    proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _wait_for("the FMUs did not load", lambda: _running_an_fmu(proc.pid), proc, 180)
+        time.sleep(1.0)                                 # inside the run: 1,000,000 steps take far longer
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
+
+
+def test_sigint_in_the_middle_of_limits_exits_130_and_leaves_no_worker(fmu_dir, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli", "limits", "example3", "--fmus", fmu_dir, "--out",
+                             str(tmp_path / "l")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        _wait_for("the workers did not start", lambda: any(map(_running_an_fmu, _children(proc.pid))), proc, 180)
+        kids = _children(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
+    deadline = time.monotonic() + 30
+    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [k for k in kids if _alive(k)]
 
 
 # ----------------------------------------------------------------------------- rule 11: small ones
