@@ -741,7 +741,9 @@ class _Interrupts:
     def __exit__(self, *exc):
         import signal
         for sig, handler in (self.old or {}).items():
-            signal.signal(sig, handler)
+            # interrupted: the command ends with 130 now, and a late repeat of the signal must not turn that
+            # into a KeyboardInterrupt at the top level (or death by the signal while Python shuts down)
+            signal.signal(sig, signal.SIG_IGN if _SIGNALLED else handler)
         return False
 
 

@@ -399,11 +399,17 @@ def _sigint_held():
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    old = None
     try:
+        # inside the try: pthread_sigmask runs a handler already due, whose KeyboardInterrupt must not leave
+        # SIGINT blocked
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        if old is None:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        else:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _worker_init(parent):

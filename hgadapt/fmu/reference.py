@@ -205,10 +205,12 @@ class ReferenceSlave(HgadaptSlave):
         return True
 
     def _save(self):
-        return {"w": list(self.w)}
+        return {"w": list(self.w), "ref": self.ref is not None}
 
     def _restore(self, data):
-        self.ref = self._build()
+        # a state taken before initialization, or of a run whose parameters were refused, has no model to
+        # rebuild (its values may be ones _configure refuses): as the controller's state without ctrl
+        self.ref = self._build() if data.get("ref", True) else None
         self.w = list(data["w"])
         self._disc = None
         self._cache = (None, None)

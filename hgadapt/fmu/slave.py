@@ -293,7 +293,19 @@ class HgadaptSlave(Fmi2Slave):
     def set_string(self, vrs, values):
         self._set_other(vrs, [str(v) for v in values], "string", "fmi2SetString")
 
+    def _unknown_reference(self, vr, what):
+        """Why ``vr`` cannot be read by ``what`` (fmi2GetReal, ...), worded as the native FMUs word it."""
+        var = getattr(self, "vars", {}).get(vr)
+        if var is None:
+            return f"{what}: unknown value reference {vr}"
+        return (f"{what}: value reference {vr} ({var.name}) is a {type(var).__name__} variable, "
+                f"not a {what[len('fmi2Get'):]}")
+
     def _get(self, table, vrs, convert, bad, what):
+        unknown = [vr for vr in vrs if vr not in table]
+        if unknown:                           # refused before anything is computed: the FMU is unchanged
+            self.log_error(self._unknown_reference(unknown[0], what))      # the first, as the native FMUs
+            return [bad] * len(vrs)
         try:
             self._before_get()
         except Exception as exc:

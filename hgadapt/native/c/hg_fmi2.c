@@ -16,7 +16,9 @@
 /* ------------------------------------------------------------------ logging */
 
 void hg_log(hg_instance *inst, fmi2Status status, const char *fmt, ...) {
-    if (!inst || !inst->cb.logger) return;
+    if (!inst) return;
+    if (status == fmi2Warning) inst->warned = 1;    /* the call says so, whether or not the message is shown */
+    if (!inst->cb.logger) return;
     if (status < fmi2Discard && !inst->logging_on) return;
     char msg[2 * HG_MSG], esc[4 * HG_MSG];
     va_list ap;
@@ -158,7 +160,12 @@ static int allowed(hg_instance *inst, const char *fn, int phases) {
 #define CHECK_INSTANCE(c, fn)                                                     \
     hg_instance *inst = (hg_instance *)(c);                                       \
     if (!inst) return fmi2Error;                                                  \
+    inst->warned = 0;                                                             \
     (void)fn
+
+/* The status of a call that did its work: fmi2Warning when it logged a Warning (FMI 2.0: the model called
+ * the logger and the environment is expected to show the message), else fmi2OK. */
+#define DONE(inst) ((inst)->warned ? fmi2Warning : fmi2OK)
 
 #define CHECK_ARRAY(ptr, count, fn, what)                                         \
     if ((count) > 0 && !(ptr)) {                                                  \
@@ -270,7 +277,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
                inst->core.refused_msg);
         return fmi2Error;
     }
-    return fmi2OK;
+    return DONE(inst);
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
@@ -432,7 +439,7 @@ static int value_of_int(hg_instance *inst, const hg_variable *var, int pos) {
         (void)var;                                                                           \
         LOAD;                                                                                \
     }                                                                                        \
-    return fmi2OK
+    return DONE(inst)
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     GET_BODY("fmi2GetReal", HG_REAL, value[i] = value_of_real(inst, var, pos));
@@ -544,7 +551,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     }
     core->k++;
     inst->step_refused = 0;
-    return fmi2OK;
+    return DONE(inst);
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {

@@ -75,6 +75,7 @@ typedef struct hg_instance {
     void *model;                          /* hg_model_state_size() bytes of plain data */
     /* not part of the FMU state */
     int step_refused;                     /* the last fmi2DoStep was refused (fmi2Terminated) */
+    int warned;                           /* a Warning was logged during the current call (it returns fmi2Warning) */
     void *scratch;                        /* hg_model_state_size() bytes: a copy being checked or kept */
     hg_core saved_core;                   /* the core kept over a first fmi2DoStep */
     void **states;                        /* the FMUstates this instance handed out and not yet freed */
