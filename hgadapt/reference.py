@@ -40,6 +40,14 @@ __all__ = ["Sinusoid", "ReferenceModel", "SquareWave", "ExpressionReference", "m
 DEFAULT_WINDOW = (0.0, 100.0)
 
 
+def _ipow(x, k):
+    """x ** k for a whole k >= 0, infinite where it overflows (as C's pow; Python's ** raises instead)."""
+    try:
+        return x ** k
+    except OverflowError:
+        return -math.inf if (x < 0 and k % 2) else math.inf
+
+
 class Sinusoid:
     """y_r = amplitude sin(omega t + phase) + offset, with n derivatives."""
 
@@ -62,7 +70,7 @@ class Sinusoid:
         out = []
         for k in range(self.n + 1):
             # d^k/dt^k sin(s) = om^k sin(s + k pi/2)
-            out.append(a * om ** k * math.sin(s + 0.5 * math.pi * k))
+            out.append(a * _ipow(om, k) * math.sin(s + 0.5 * math.pi * k))
         out[0] += self.offset
         return out
 
@@ -70,7 +78,7 @@ class Sinusoid:
         return []
 
     def bounds(self):
-        h = [abs(self.amplitude) * abs(self.omega) ** k for k in range(self.n + 1)]
+        h = [abs(self.amplitude) * _ipow(abs(self.omega), k) for k in range(self.n + 1)]
         lo = [-v for v in h]
         lo[0] += self.offset
         h[0] += self.offset

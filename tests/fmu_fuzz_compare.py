@@ -87,6 +87,7 @@ def compare(native_fmu, python_fmu, seed, n_calls, workdir=None, trace=None):
 
     ``trace``: (first, last) call index whose statuses and messages are printed to standard error.
     """
+    os.environ.setdefault("HGADAPT_FMU_STDERR", "0")    # the Python FMUs' errors reach the logger; no echo
     work = workdir or tempfile.mkdtemp(prefix="fuzz_compare_")
     lib_n, md_n, res_n = unzip(native_fmu, os.path.join(work, "native"))
     lib_p, md_p, res_p = unzip(python_fmu, os.path.join(work, "python"))

@@ -361,9 +361,18 @@ class ControllerSlave(HgadaptSlave):
         if data["ctrl"] is None:
             self.ctrl = None
         else:
-            self.ctrl = self._make_controller(data["T"])
-            self._config_key = self.fixed_key()
-            self.ctrl.set_state(data["ctrl"])
+            try:
+                self.ctrl = self._make_controller(data["T"])
+            except DesignError:
+                # a state taken before initialization ended, or of a run whose parameters were refused, may
+                # hold values the design refuses (set after its controller was made): it restores without a
+                # controller, remade at initialization (as the native FMU's); a running state may not
+                if self.phase == "stepping" and not self.refused:
+                    raise
+                self.ctrl, self._config_key = None, None
+            else:
+                self._config_key = self.fixed_key()
+                self.ctrl.set_state(data["ctrl"])
         self.N, self.sampled_at, self.warned = data["N"], data["sampled_at"], data["warned"]
         self.theta_out, self.u_state_out = list(data["theta_out"]), data["u_state_out"]
         out = data["out"]

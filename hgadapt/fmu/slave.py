@@ -398,9 +398,14 @@ class HgadaptSlave(Fmi2Slave):
             if not (math.isfinite(h) and h > 0.0):
                 self.log_error(f"doStep refused: communication step size {step_size!r} must be finite and > 0")
                 return False
+            backup = None
             if first:
+                # a refused first step changes nothing, the model's part included (as hg_fmi2.c keeps and
+                # puts back its state): the first sample it took, a warning flag, the controller remade
+                backup = self._raw_state()
                 msg = self._first_step(h)
                 if msg:
+                    self._apply_state(backup)
                     self.log_error(f"doStep refused: {msg}")
                     return False
                 self.h = h
@@ -413,13 +418,13 @@ class HgadaptSlave(Fmi2Slave):
                 self.log_error(f"doStep refused: the run has reached its end: {self.k} steps of {self.h!r} from "
                                f"t = {self.t0!r} (at most {MAX_STEPS} steps, ending at a finite time)")
                 if first:
-                    self.h = None
+                    self._apply_state(backup)
                 return False
             ok = self._step(expected, self.h)
             if ok:
                 self.k += 1
             elif first:
-                self.h = None                 # a refused first step fixes no step size
+                self._apply_state(backup)     # a refused first step fixes no step size and takes no sample
             return bool(ok)
         except Exception as exc:
             self.h = h_before
