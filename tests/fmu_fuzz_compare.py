@@ -1,6 +1,6 @@
 """Play one :mod:`fmu_fuzz` sequence on a native FMU and on the pythonfmu FMU of the same design, in lockstep.
 
-``python fmu_fuzz_compare.py NATIVE.fmu PYTHON.fmu SEED N_CALLS`` (or :func:`compare`) unzips both
+``python fmu_fuzz_compare.py NATIVE.fmu PYTHON.fmu SEED N_CALLS [WORKDIR]`` (or :func:`compare`) unzips both
 FMUs, loads both binaries with ctypes in this one process (the pythonfmu FMU through its status
 shim) and plays every call of ``fmu_fuzz.generate(variables_of(native modelDescription), SEED,
 N_CALLS)`` on each (value references mapped by variable name; a value reference neither FMU has
@@ -168,7 +168,7 @@ def compare(native_fmu, python_fmu, seed, n_calls, workdir=None, trace=None):
 
 
 def main(argv):
-    report = compare(argv[1], argv[2], int(argv[3]), int(argv[4]))
+    report = compare(argv[1], argv[2], int(argv[3]), int(argv[4]), workdir=argv[5] if len(argv) > 5 else None)
     print(json.dumps(report))
     return 0
 
