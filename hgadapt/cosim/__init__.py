@@ -22,6 +22,8 @@ The modules:
 - :mod:`hgadapt.cosim.sweep`: ``hgadapt sweep`` over epsilon x T and more;
   :mod:`hgadapt.cosim.verdicts` (a row's verdicts) and :mod:`hgadapt.cosim.sweep_figures`.
 - :mod:`hgadapt.cosim.limits`: the measuring side of ``hgadapt limits``.
+- :mod:`hgadapt.cosim.workers`: the local worker processes of both (started with Ctrl-C held,
+  stopped at once on an interrupt).
 - :mod:`hgadapt.cosim.regression`: an FMU replayed through its reference results
   (:mod:`hgadapt.cross_check`) and compared within the tube.
 - :mod:`hgadapt.cosim.checks`: ``hgadapt check``'s named checks and their requirements;

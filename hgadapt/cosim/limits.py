@@ -390,20 +390,20 @@ def _run_all(jobs, spec):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        from .sweep import _sigint_held, _stop_pool, _worker_init
+        from .workers import sigint_held, stop_pool, worker_init
         ctx = multiprocessing.get_context("spawn")
         # The workers leave Ctrl-C to this process and exit when it is gone (as a sweep's); on an interrupt they
         # are terminated at once, not left to finish the queued jobs.
-        with ProcessPoolExecutor(max_workers=spec.workers, mp_context=ctx, initializer=_worker_init,
+        with ProcessPoolExecutor(max_workers=spec.workers, mp_context=ctx, initializer=worker_init,
                                  initargs=(os.getpid(),)) as ex:
             try:
                 # Longest first (by steps), so the two processes finish together.
                 order = sorted(range(len(jobs)), key=lambda k: -jobs[k]["stop"] / jobs[k]["T"])
-                with _sigint_held():                      # the workers are spawned by the submits
+                with sigint_held():                       # the workers are spawned by the submits
                     futs = {k: ex.submit(run_job, jobs[k]) for k in order}
                 return [futs[k].result() for k in range(len(jobs))]
             except BaseException:
-                _stop_pool(ex)
+                stop_pool(ex)
                 raise
     return [run_job(j) for j in jobs]
 

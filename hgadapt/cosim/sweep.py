@@ -118,6 +118,9 @@ from ..errors import HgadaptError
 from .verdicts import (DEFAULT_MAX_SATURATED, DEFAULT_TOLERANCE, diverged, group_key, number, panel_measure,
                        panels, passes, shown_metric)
 from .verdicts import measured as was_measured
+from .workers import sigint_held as _sigint_held
+from .workers import stop_pool as _stop_pool
+from .workers import worker_init as _worker_init
 
 __all__ = ["parse_axis", "SweepSpec", "plan_runs", "run_one", "sweep", "summarize", "CSV_FIELDS",
            "DEFAULT_METRIC", "EXTRA_METRICS", "benchmark_metrics", "sf_rms_distance", "predicted_vs_measured",
@@ -391,43 +394,6 @@ def _failure_text(f):
     return " ".join(text.split())
 
 
-@contextlib.contextmanager
-def _sigint_held():
-    """SIGINT blocked in this thread while local workers are spawned (they inherit the mask, so a Ctrl-C
-    cannot reach one before :func:`_worker_init` ignores it); one that arrives meanwhile is delivered after."""
-    import signal
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    old = None
-    try:
-        # inside the try: pthread_sigmask runs a handler already due, whose KeyboardInterrupt must not leave
-        # SIGINT blocked
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        yield
-    finally:
-        if old is None:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-        else:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
-def _worker_init(parent):
-    """In a local worker: leave Ctrl-C to the main process, and exit as soon as the main process is gone."""
-    import signal
-    import threading
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if hasattr(signal, "pthread_sigmask"):          # spawned with SIGINT blocked (_sigint_held): now ignored
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(0.2)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="hgadapt-parent-watch", daemon=True).start()
-
-
 def _row_head(run):
     """The axis values of a run, as the first columns of its row."""
     row = {k: run[k] for k in CSV_FIELDS_HEAD if k in run}
@@ -604,22 +570,6 @@ def _connect(scheduler, timeout):
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
         raise HgadaptError(f"--scheduler {scheduler}: cannot reach it within {float(timeout):g} s "
                            f"({type(exc).__name__}: {exc})") from None
-
-
-def _stop_pool(ex):
-    """Terminate a ProcessPoolExecutor's workers now (they would otherwise finish every queued run)."""
-    procs = list(getattr(ex, "_processes", {}).values())
-    for proc in procs:
-        try:
-            proc.terminate()
-        except Exception:
-            pass
-    ex.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        proc.join(2.0)
-        if proc.is_alive():
-            proc.kill()
-            proc.join(1.0)
 
 
 def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):

@@ -1,0 +1,70 @@
+"""The local worker processes of ``hgadapt sweep`` and ``hgadapt limits``: started, interrupted, stopped.
+
+- :func:`sigint_held`: SIGINT blocked while the workers are spawned, so that a Ctrl-C cannot reach
+  one before it ignores Ctrl-C (it would print a traceback); one that arrives meanwhile is
+  delivered to the main process afterwards.
+- :func:`worker_init`: the initializer of each worker: ignore Ctrl-C (the main process handles
+  it) and exit as soon as the main process is gone (also after SIGKILL).
+- :func:`stop_pool`: terminate a ProcessPoolExecutor's workers now, on an interrupt.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+
+__all__ = ["sigint_held", "worker_init", "stop_pool"]
+
+
+@contextlib.contextmanager
+def sigint_held():
+    """SIGINT blocked in this thread while local workers are spawned (they inherit the mask, so a Ctrl-C
+    cannot reach one before :func:`worker_init` ignores it); one that arrives meanwhile is delivered after."""
+    import signal
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = None
+    try:
+        # inside the try: pthread_sigmask runs a handler already due, whose KeyboardInterrupt must not leave
+        # SIGINT blocked
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        yield
+    finally:
+        if old is None:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        else:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def worker_init(parent):
+    """In a local worker: leave Ctrl-C to the main process, and exit as soon as the main process is gone."""
+    import signal
+    import threading
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):          # spawned with SIGINT blocked (sigint_held): now ignored
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="hgadapt-parent-watch", daemon=True).start()
+
+
+def stop_pool(ex):
+    """Terminate a ProcessPoolExecutor's workers now (they would otherwise finish every queued run)."""
+    procs = list(getattr(ex, "_processes", {}).values())
+    for proc in procs:
+        try:
+            proc.terminate()
+        except Exception:
+            pass
+    ex.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.join(2.0)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
