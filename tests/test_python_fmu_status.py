@@ -831,3 +831,43 @@ def test_an_instance_takes_back_only_the_states_it_made(binaries):
     assert b.fmi2FreeFMUstate(one, ctypes.byref(st)) == OK   # *st is NULL now: nothing to free
     b.fmi2FreeInstance(one)
     b.fmi2FreeInstance(two)                                  # frees `moved`, which the host left
+
+
+# ------------------------------------------------------------------ issue 18: both runtimes answer alike
+
+@pytest.mark.parametrize("runtime", ["python", "native"])
+def test_a_refused_get_computes_nothing_and_a_warning_is_the_calls_status(fmus, native_fmus, runtime):
+    """A get with an unknown value reference is refused before the outputs are brought up to date (the
+    Python FMU sampled first, so the step after it no longer warned); a call that logs a Warning returns
+    fmi2Warning with logging off too (the native FMU returned fmi2OK)."""
+    recs = fmus if runtime == "python" else native_fmus
+    c = FMUInstance(recs["controller"]["path"], f"refused_get_{runtime}", logging=False)
+    c.initialize(parameters={"epsilon": 0.02})
+    c.set({"y": float("nan")})
+    assert _refused(c.fmu.getReal, [c.vr["u"], 99999]) == ERROR
+    assert "unknown value reference 99999" in _last(c)[1]
+    assert c.do_step(0.0, H) == WARNING             # the refused sample is this step's, and it says so
+    c.set({"y": 0.3})
+    assert c.do_step(H, H) == WARNING               # samples accepted again: a Warning
+    assert c.do_step(2 * H, H) == OK
+    c.free()
+
+
+@pytest.mark.parametrize("runtime", ["python", "native"])
+def test_a_state_taken_in_initialization_with_values_the_design_refuses_restores(fmus, native_fmus, runtime):
+    """Values may be anything until fmi2ExitInitializationMode: a state taken then is a state of this FMU
+    and restores (the Python controller rebuilt its controller from them and refused the state)."""
+    recs = fmus if runtime == "python" else native_fmus
+    c = FMUInstance(recs["controller"]["path"], f"init_state_{runtime}", logging=False)
+    c.fmu.setupExperiment(startTime=0.0)
+    c.fmu.enterInitializationMode()
+    c.get(["u"])                                    # the outputs of the values so far (a controller made)
+    c.fmu.setReal([c.vr["gamma_1"]], [-math.inf])   # refused only when initialization ends
+    state = c.fmu.getFMUstate()
+    c.fmu.setReal([c.vr["gamma_1"]], [10.0])
+    c.fmu.setFMUstate(state)                        # raises on a refusal
+    assert c.get(["gamma_1"]) == [-math.inf]
+    assert _refused(c.fmu.exitInitializationMode) == ERROR
+    assert "gamma_1 = -inf is refused" in _last(c)[1]
+    c.fmu.freeFMUstate(state)
+    c.free(terminate=False)
