@@ -25,6 +25,10 @@ def sigint_held():
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
+    # multiprocessing starts its resource tracker at the first spawn with the same mask trick, and unblocks
+    # SIGINT after it whatever it was: started first, it leaves the mask held here alone
+    from multiprocessing import resource_tracker
+    resource_tracker.ensure_running()
     old = None
     try:
         # inside the try: pthread_sigmask runs a handler already due, whose KeyboardInterrupt must not leave
