@@ -194,3 +194,10 @@ def test_a_config_without_a_target_is_refused(tmp_path):
     for schema in (None, SWEEP_SCHEMA):
         with pytest.raises(HgadaptError, match="no target: name the loop with target = \"example3\""):
             load_config(str(path), schema)
+
+
+def test_a_regression_check_of_an_fmu_file_needs_no_target(tmp_path):
+    path = tmp_path / "CHECKS.toml"
+    path.write_text('[checks.reg]\nkind = "regression"\nfmu = "mine.fmu"\n')
+    (check,) = load_checks(str(path))[1]
+    assert check["fmu"] == str(tmp_path / "mine.fmu") and "target" not in check["loop"]

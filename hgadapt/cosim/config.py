@@ -418,9 +418,6 @@ def load_checks(path):
                 loop["target"] = c.pop("target")
             loop.pop("plant_fmu", None)
             loop.pop("reference_fmu", None)
-        if "target" not in loop:
-            raise HgadaptError(f"{where}: no target: name the loop with target = \"example3\" or design_file = "
-                               "\"my_plant.py\", in the check's table or at the top of the file")
         third = bool(loop.get("plant_fmu") or loop.get("reference_fmu"))
         if kind == "cosim":
             _cosim_check(c, where, third)
@@ -430,6 +427,10 @@ def load_checks(path):
             _limits_check(c, where, third)
         else:
             _regression_check(c, where, base)
+        from ..targets import KINDS
+        if "target" not in loop and (kind != "regression" or c["fmu"] in KINDS):   # an FMU file needs no loop
+            raise HgadaptError(f"{where}: no target: name the loop with target = \"example3\" or design_file = "
+                               "\"my_plant.py\", in the check's table or at the top of the file")
         c.pop("kind")
         checks.append({"name": name, "kind": kind, "loop": loop, **c})
     return data, checks
