@@ -145,6 +145,48 @@ def _finite(value, name, minimum=None):
     return value
 
 
+def _epsilon_rule(target, values, name):
+    """Refuse, before anything runs, an epsilon the target's observer cannot compute with (the one epsilon
+    rule: :func:`hgadapt.observer.epsilon_problem`); ``name`` is how the user gave it (--epsilon, a key)."""
+    from .observer import epsilon_problem
+    from .targets import example_of
+    values = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    if not values:
+        return
+    n = example_of(target).plant.n
+    for v in values:
+        problem = epsilon_problem(v, n)
+        if problem:
+            raise HgadaptError(f"{name} {v!r}: {problem}")
+
+
+def _delay_steps(text):
+    """A computation delay: a whole number of steps >= 0 (argparse type of cosim --delay)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0 and value.is_integer()):
+        raise argparse.ArgumentTypeError(f"{text!r}: a delay is a whole number of steps (0, 1, 2, ...) of the "
+                                         "sampling period")
+    return int(value)
+
+
+def _delay_axis(text):
+    """The delays of a sweep (--delay a,b,c): each a whole number of steps >= 0."""
+    values = []
+    for item in str(text).split(","):
+        if item.strip() == "":
+            continue
+        try:
+            values.append(_delay_steps(item.strip()))
+        except argparse.ArgumentTypeError as exc:
+            raise HgadaptError(f"--delay {text!r}: {exc}; give a comma list such as 0,1,2") from None
+    if not values:
+        raise HgadaptError(f"--delay {text!r}: give a comma list of whole numbers of steps, such as 0,1,2")
+    return values
+
+
 def _check_cosim(kw, origin):
     """Refuse bad values before anything runs; ``origin[key]`` is how the user named it (--T or T in FILE)."""
     from .cosim.loop_spec import check_times
@@ -171,6 +213,11 @@ def _check_cosim(kw, origin):
                          ("observer_start", ("zero", "consistent")), ("record", ("full", "minimal"))):
         if kw.get(key) is not None and kw[key] not in allowed:
             raise HgadaptError(f"{name(key)} {kw[key]!r}: choose one of {', '.join(allowed)}")
+    if kw.get("epsilon") is not None:
+        _epsilon_rule(kw["target"], [kw["epsilon"]], name("epsilon"))
+    ctrl_eps = (kw.get("controller") or {}).get("epsilon")
+    if ctrl_eps is not None:
+        _epsilon_rule(kw["target"], [ctrl_eps], origin.get("controller.epsilon", "[controller] epsilon ="))
 
 
 PROGRESS_AFTER = 1.0
@@ -209,6 +256,7 @@ def cmd_cosim(args):
     if args.target.endswith(".toml"):
         kw = load_config(args.target)
         origin = {k: f"config {args.target}: {k} =" for k in kw}
+        origin["controller.epsilon"] = f"config {args.target}: [controller] epsilon ="
     else:
         kw = {"target": args.target}
     for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start"):
@@ -224,19 +272,25 @@ def cmd_cosim(args):
     spec = LoopSpec(**kw)
     out = args.out or f"cosim_{os.path.splitext(os.path.basename(spec.target))[0]}"
     out_dir(out)
-    progress = None
+    bar = None
     if sys.stderr.isatty() and not args.no_progress:
         try:
             import tqdm  # noqa: F401
-            progress = _Progress()
+            bar = _Progress()
         except ImportError:
             pass
+
+    def progress(k, steps):
+        _stop_if_signalled()           # an interrupt an FMU's callback swallowed ends the run all the same
+        if bar is not None:
+            bar(k, steps)
+
     t0 = time.perf_counter()
     try:
         run, info = run_loop(spec, progress=progress)
     finally:
-        if progress is not None:
-            progress.close()
+        if bar is not None:
+            bar.close()
     wall = time.perf_counter() - t0
     if info["note"]:
         print(f"note: {info['note']}", file=sys.stderr)
@@ -309,9 +363,9 @@ def cmd_sweep(args):
     kw = load_config(args.target, SWEEP_SCHEMA) if args.target.endswith(".toml") else {"target": args.target}
     fmus_name = "--fmus" if args.fmus or "fmu_dir" not in kw else f"config {args.target}: fmu_dir ="
     args.fmus = args.fmus or kw.get("fmu_dir") or "build"
-    spec = SweepSpec(kw.get("target", "example3"), epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
+    spec = SweepSpec(kw["target"], epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
                      method=parse_axis(args.method, str, "method"), noise=parse_axis(args.noise, name="noise"),
-                     delay=parse_axis(args.delay, int, "delay"), y0=parse_axis(args.y0, name="y0"),
+                     delay=_delay_axis(args.delay), y0=parse_axis(args.y0, name="y0"),
                      params=params, stop=args.stop, transient=args.transient, metric=args.metric,
                      tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
                      observer_start=args.observer_start, max_saturated=args.max_saturated,
@@ -319,6 +373,7 @@ def cmd_sweep(args):
                      reference_fmu=kw.get("reference_fmu"))
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
+    _epsilon_rule(spec.target, spec.epsilon, "--epsilon")
     out_dir(args.fmus, fmus_name)
     from .cosim.loop_spec import check_times
     from .cosim.sweep import plan_runs
@@ -337,30 +392,27 @@ def cmd_sweep(args):
         print(f"note: stop = {spec.stop:g} is not a whole number of T for {len(notes)} sampling periods: each run "
               f"stops at the nearest whole step (T = {T:g}: {steps} steps, to t = {used:.9g})", file=sys.stderr)
     out_dir(args.out)
-    import signal
-    import threading
 
-    def terminated(signum, frame):
-        raise KeyboardInterrupt
-
-    main_thread = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGTERM, terminated) if main_thread else None
-    try:
-        rows = sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
-                     progress=not args.no_progress, scheduler_timeout=args.scheduler_timeout)
-    except KeyboardInterrupt:
+    def interrupted():
         from .cosim.sweep import done_count
         done, total = done_count(spec, args.out)
         print(f"interrupted: {done} of {total} runs are in {os.path.join(args.out, 'runs.csv')}; resume with: "
               f"hgadapt {shlex.join(args.argv)}", file=sys.stderr)
         return 130
-    finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, old)
+
+    try:
+        rows = sweep(spec, args.out, scheduler=args.scheduler, workers=args.workers,
+                     progress=not args.no_progress, scheduler_timeout=args.scheduler_timeout)
+    except KeyboardInterrupt:
+        return interrupted()
+    if _SIGNALLED:                      # an interrupt some library swallowed: still interrupted
+        return interrupted()
     with open(os.path.join(args.out, "summary.json")) as fh:
         summary = json.load(fh)
     c = summary["counts"]
-    print(f"{c['runs']} runs in {os.path.abspath(args.out)}: {c['failed']} failed (stopped early), "
+    unmeasured = (f"; {c['not_measured']} before measuring anything, left out of the windows, limits and "
+                  "figures") if c.get("not_measured") else ""
+    print(f"{c['runs']} runs in {os.path.abspath(args.out)}: {c['failed']} failed (stopped early{unmeasured}), "
           f"{c['diverged']} diverged (ran to the end; |e| too large or v saturated more than half the time), "
           f"{c['passed']} met the criterion")
     print(f"criterion: not diverged, {summary['metric']} <= {summary['tolerance']:g} and saturated_fraction <= "
@@ -415,8 +467,10 @@ def _print_predictions(summary):
         lo, hi = m["largest_stable_ratio"], m["smallest_diverged_ratio"]
         verdict = {True: "brackets r*", False: "does not bracket r*", None: "cannot tell"}[m["limit_consistent"]]
         group = ", ".join(f"{k}={v}" for k, v in m["group"].items())
+        k = m.get("not_measured") or 0
+        left = f" ({k} failed run{'s' if k > 1 else ''} left out)" if k else ""
         print(f"measured ({group}): largest stable T/epsilon {'none' if lo is None else f'{lo:.4g}'}, smallest "
-              f"diverged {'none' if hi is None else f'{hi:.4g}'}: {verdict}")
+              f"diverged {'none' if hi is None else f'{hi:.4g}'}: {verdict}{left}")
     meas = {(str(m["group"]), str(m["sampling"])): m for m in summary.get("measured", [])}
     for e in pred.get("upper_edge") or []:
         m = meas.get((str(e["group"]), str(e["sampling"])), {})
@@ -533,7 +587,7 @@ def build_parser():
     c.add_argument("--T", type=_number, help="sampling period = communication step (default the FMU's)")
     c.add_argument("--stop", type=_number, help="stop time (default the FMU's)")
     c.add_argument("--method", help="observer discretization (default forward_euler)")
-    c.add_argument("--delay", type=_integer, help="computation delay in steps (default 0)")
+    c.add_argument("--delay", type=_delay_steps, help="computation delay, a whole number of steps (default 0)")
     c.add_argument("--noise", type=_number, help="measurement noise standard deviation (default 0)")
     c.add_argument("--seed", type=_integer, help="noise seed")
     c.add_argument("--y0", type=_number, help="initial plant output")
@@ -555,7 +609,7 @@ def build_parser():
     w.add_argument("--alpha", help="T / epsilon instead of T, AXIS (T = alpha epsilon)")
     w.add_argument("--method", default="forward_euler", help="observer discretizations, comma list")
     w.add_argument("--noise", default="0", help="measurement noise levels, AXIS")
-    w.add_argument("--delay", default="0", help="computation delays in steps, comma list")
+    w.add_argument("--delay", default="0", help="computation delays, whole numbers of steps, comma list")
     w.add_argument("--y0", default="0", help="initial outputs, comma list")
     w.add_argument("--param", action="append", help="plant parameter axis NAME=AXIS (repeatable)")
     w.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"), default="zero",
@@ -655,8 +709,67 @@ def _is_number(text):
         return False
 
 
+_SIGNALLED = []
+"""The SIGINT or SIGTERM received during the command :func:`main` runs (empty: none)."""
+
+
+def _on_signal(signum, frame):
+    _SIGNALLED.append(signum)
+    raise KeyboardInterrupt
+
+
+class _Interrupts:
+    """SIGINT and SIGTERM raise KeyboardInterrupt in the main thread and are remembered, while a command runs.
+
+    Remembered because a KeyboardInterrupt can be swallowed on its way up: raised inside a ctypes
+    callback (fmpy's logger: printed and ignored), or inside a Python FMU's code, which pythonfmu's C
+    side turns into a status.  :func:`main` then still exits 130, and a co-simulation's progress hook
+    stops the run (:func:`_stop_if_signalled`).
+    """
+
+    def __enter__(self):
+        import signal
+        import threading
+        del _SIGNALLED[:]
+        self.old = None
+        if threading.current_thread() is threading.main_thread():
+            # a signal the process was started ignoring (a background job's SIGINT) stays ignored
+            self.old = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
+                        if signal.getsignal(sig) is not signal.SIG_IGN}
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+        for sig, handler in (self.old or {}).items():
+            # interrupted: the command ends with 130 now, and a late repeat of the signal must not turn that
+            # into a KeyboardInterrupt at the top level (or death by the signal while Python shuts down)
+            signal.signal(sig, signal.SIG_IGN if _SIGNALLED else handler)
+        return False
+
+
+def _stop_if_signalled(k=None, steps=None):
+    """Raise KeyboardInterrupt when a signal arrived (a progress hook: the master calls it every 4096 steps)."""
+    if _SIGNALLED:
+        raise KeyboardInterrupt
+
+
 def main(argv=None):
-    """The console script; returns the exit status (0 success, 1 a run failed, 2 bad input, 130 interrupted)."""
+    """The console script; returns the exit status (0 success, 1 a run failed, 2 bad input, 130 interrupted).
+
+    SIGINT and SIGTERM end any command with 130, in every phase (see :class:`_Interrupts`).
+    """
+    try:
+        with _Interrupts():
+            code = _main(argv)
+    except KeyboardInterrupt:           # it arrived after the command ended, before the handlers were restored
+        code = None
+    if _SIGNALLED and code != 130:
+        print("hgadapt: interrupted", file=sys.stderr)
+        return 130
+    return code
+
+
+def _main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]

@@ -293,7 +293,19 @@ class HgadaptSlave(Fmi2Slave):
     def set_string(self, vrs, values):
         self._set_other(vrs, [str(v) for v in values], "string", "fmi2SetString")
 
+    def _unknown_reference(self, vr, what):
+        """Why ``vr`` cannot be read by ``what`` (fmi2GetReal, ...), worded as the native FMUs word it."""
+        var = getattr(self, "vars", {}).get(vr)
+        if var is None:
+            return f"{what}: unknown value reference {vr}"
+        return (f"{what}: value reference {vr} ({var.name}) is a {type(var).__name__} variable, "
+                f"not a {what[len('fmi2Get'):]}")
+
     def _get(self, table, vrs, convert, bad, what):
+        unknown = [vr for vr in vrs if vr not in table]
+        if unknown:                           # refused before anything is computed: the FMU is unchanged
+            self.log_error(self._unknown_reference(unknown[0], what))      # the first, as the native FMUs
+            return [bad] * len(vrs)
         try:
             self._before_get()
         except Exception as exc:
@@ -386,9 +398,14 @@ class HgadaptSlave(Fmi2Slave):
             if not (math.isfinite(h) and h > 0.0):
                 self.log_error(f"doStep refused: communication step size {step_size!r} must be finite and > 0")
                 return False
+            backup = None
             if first:
+                # a refused first step changes nothing, the model's part included (as hg_fmi2.c keeps and
+                # puts back its state): the first sample it took, a warning flag, the controller remade
+                backup = self._raw_state()
                 msg = self._first_step(h)
                 if msg:
+                    self._apply_state(backup)
                     self.log_error(f"doStep refused: {msg}")
                     return False
                 self.h = h
@@ -401,13 +418,13 @@ class HgadaptSlave(Fmi2Slave):
                 self.log_error(f"doStep refused: the run has reached its end: {self.k} steps of {self.h!r} from "
                                f"t = {self.t0!r} (at most {MAX_STEPS} steps, ending at a finite time)")
                 if first:
-                    self.h = None
+                    self._apply_state(backup)
                 return False
             ok = self._step(expected, self.h)
             if ok:
                 self.k += 1
             elif first:
-                self.h = None                 # a refused first step fixes no step size
+                self._apply_state(backup)     # a refused first step fixes no step size and takes no sample
             return bool(ok)
         except Exception as exc:
             self.h = h_before

@@ -54,6 +54,11 @@ COSIM_BAD_INPUT = [
     (["--y0", "inf"], "--y0 inf: must be a finite number"),
     (["--method", "rk4"], "--method 'rk4': choose one of"),
     (["--T", "abc"], "argument --T: invalid number value: 'abc'"),
+    # issue 18: the epsilon rule before anything runs, a delay in whole steps
+    (["--epsilon", "1e308"], "--epsilon 1e+308: epsilon = 1e+308 is refused: the observer scales its estimates"),
+    (["--epsilon", "1e-300"], "--epsilon 1e-300: epsilon = 1e-300 is refused"),
+    (["--delay", "1.5"], "argument --delay: '1.5': a delay is a whole number of steps"),
+    (["--delay", "-1"], "argument --delay: '-1': a delay is a whole number of steps"),
 ]
 
 
@@ -160,6 +165,16 @@ TOML_BAD = [
     ('target = "example3"\nT = 0.0\n', "run.toml: T = 0.0: the sampling period must be finite and > 0"),
     ('target = "example3"\nstop = 1e9\n', "at most 1,000,000 steps per run"),
     ('target = "example3"\ndesign_file = "x.py"\n', "give target (a catalogue example) or design_file, not both"),
+    # issue 18: no silent example3; parameter values typed against the FMU's variables; the epsilon rule
+    ('epsilon = 0.01\n', 'run.toml: no target: name the loop with target = "example3"'),
+    ('target = "example3"\n[controller]\nepsilon = "x"\n',
+     f"controller parameter epsilon = 'x': controller_example3{RT}.fmu's epsilon is a Real; give a number"),
+    ('target = "example3"\n[controller]\nstate_feedback = 1\n', "state_feedback is a Boolean; give true or false"),
+    ('target = "example3"\n[controller]\nobserver_method = 2.0\n', "observer_method is a String; give a string"),
+    ('target = "example3"\n[plant]\ny0 = true\n', "plant parameter y0 = True"),
+    ('target = "example3"\n[controller]\nepsilon = 1e308\n',
+     "run.toml: [controller] epsilon = 1e+308: epsilon = 1e+308 is refused"),
+    ('target = "example3"\nepsilon = 5e-324\n', "run.toml: epsilon = 5e-324: epsilon = 5e-324 is refused"),
 ]
 
 
@@ -266,6 +281,10 @@ def _sweep(fmu_dir, out, *extra):
 SWEEP_BAD_INPUT = [
     (["--metric", "bogus"], "--metric 'bogus': choose one of rms_e"),
     (["--tolerance", "nan"], "--tolerance nan: must be a finite number"),
+    (["--tolerance", "-1"], "--tolerance -1: must be a finite number >= 0"),
+    (["--delay", "1.5"], "--delay '1.5': '1.5': a delay is a whole number of steps"),
+    (["--delay", "0,x"], "--delay '0,x': 'x': a delay is a whole number of steps"),
+    (["--epsilon", "0.05,1e308"], "--epsilon 1e+308: epsilon = 1e+308 is refused"),
     (["--noise", "nan"], "every value must be finite and >= 0"),
     (["--param", "bogus=1,2"], f"--param bogus: plant_example3{RT}.fmu has no parameter 'bogus'"),
     (["--max-saturated", "2"], "--max-saturated 2.0: must be a fraction in [0, 1]"),
@@ -302,6 +321,26 @@ def test_sweep_in_which_every_run_failed_exits_1_and_rows_keep_the_fmus_reason(f
     row, = _rows(tmp_path / "s" / "runs.csv")
     assert row["status"] == "failed" and "plant at t = 5.66" in row["error"]
     assert "plant logged:" in row["error"] and "non-finite" in row["error"].split("plant logged:")[1]
+
+
+def test_a_run_that_failed_before_it_measured_anything_is_not_diverged(fmu_dir, tmp_path, capsys):
+    """Issue 18: failed is not diverged.  The plant refuses internal_step = -1 at initialization: that run
+    carries diverged empty and is left out of the windows and the limit, counted apart."""
+    out = tmp_path / "s"
+    code, text, _ = _run(capsys, _sweep(fmu_dir, out, "--param", "internal_step=1e-3,-1"))
+    assert code == 0                                            # one run of two failed: not every run
+    rows = {r["param_internal_step"]: r for r in _rows(out / "runs.csv")}
+    bad, good = rows["-1.0"], rows["0.001"]
+    assert bad["status"] == "failed" and bad["diverged"] == "" and "internal_step = -1.0 is refused" in bad["error"]
+    assert good["status"] == "ok" and good["diverged"] == "False"
+    summary = json.load(open(out / "summary.json"))
+    assert summary["counts"] == {"runs": 2, "failed": 1, "not_measured": 1, "diverged": 0,
+                                 "passed": summary["counts"]["passed"]}
+    lim = {m["group"]["param_internal_step"]: m for m in summary["measured_limit"]}
+    assert lim[-1.0]["smallest_diverged_ratio"] is None and lim[-1.0]["not_measured"] == 1
+    assert lim[-1.0]["limit_consistent"] is None                # cannot tell, never "does not bracket r*"
+    assert "1 failed (stopped early; 1 before measuring anything, left out of the windows" in text
+    assert "smallest diverged none: cannot tell (1 failed run left out)" in text
 
 
 def test_a_sweep_folder_holds_one_sweep(fmu_dir, tmp_path, capsys):
@@ -352,8 +391,8 @@ def test_summary_counts_failed_and_diverged_runs_separately():
     rows = [_row(0.01, 1e-3, "failed", True, None, None), _row(0.02, 1e-3, diverged=True, rms=3.2),
             _row(0.03, 1e-3, diverged=True, rms=2.0), _row(0.04, 1e-3, diverged=True), _row(0.05, 1e-3)]
     s = summarize(rows, _spec(epsilon=[0.01, 0.02, 0.03, 0.04, 0.05]))
-    assert s["counts"] == {"runs": 5, "failed": 1, "diverged": 3, "passed": 1}
-    assert {k: s["groups"][0][k] for k in ("runs", "failed", "diverged", "passed")} == s["counts"]
+    assert s["counts"] == {"runs": 5, "failed": 1, "not_measured": 0, "diverged": 3, "passed": 1}   # it blew up midway
+    assert {k: s["groups"][0][k] for k in ("runs", "failed", "not_measured", "diverged", "passed")} == s["counts"]
 
 
 def test_saturated_limit_cycle_is_diverged_and_saturation_fails_the_criterion():
@@ -418,32 +457,125 @@ def _alive(pid):
         return False
 
 
+def _wait_for(what, condition, proc, seconds):
+    """Poll ``condition`` every 0.1 s for at most ``seconds`` (a bounded wait that holds under load); fail naming
+    ``what`` if the process ended first or the time ran out."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        if proc.poll() is not None:
+            break
+        time.sleep(0.1)
+    raise AssertionError(f"{what} (exit status {proc.poll()})")
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=["SIGINT", "SIGTERM", "SIGKILL"])
 def test_killing_a_sweep_leaves_no_worker_alive(fmu_dir, tmp_path, sig):
     out = tmp_path / "s"
-    argv = ["sweep", "example3", "--epsilon", "0.01,0.02,0.03,0.04,0.05,0.06", "--T", "1e-4", "--stop", "60",
+    # 1,000,000 steps a run (the most a run may take): each lasts seconds even on an idle machine, so the
+    # signal comes while the workers are inside their runs, however slowly the machine reaches that point
+    argv = ["sweep", "example3", "--epsilon", "0.01,0.02,0.03,0.04,0.05,0.06", "--T", "1e-4", "--stop", "100",
             "--workers", "2", "--no-progress", "--fmus", fmu_dir, "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.monotonic() + 60
-    while sum(map(_running_an_fmu, _children(proc.pid))) < 2 and time.monotonic() < deadline:
-        time.sleep(0.1)
-    kids = _children(proc.pid)                   # the 2 workers, inside a run, and the resource tracker
-    assert len(kids) >= 3 and sum(map(_running_an_fmu, kids)) == 2, "the workers did not start"
-    if sig == signal.SIGINT:
-        os.killpg(proc.pid, sig)              # Ctrl-C reaches the whole foreground process group
-    else:
-        os.kill(proc.pid, sig)
-    out_text, err = proc.communicate(timeout=30)     # returns only when nobody holds the output pipes any more
-    deadline = time.monotonic() + 10
+    try:
+        # ready: both workers inside a run (an FMU's library loaded); bounded, and failing if the sweep ended
+        _wait_for("the workers did not start", lambda: sum(map(_running_an_fmu, _children(proc.pid))) >= 2,
+                  proc, 180)
+        kids = _children(proc.pid)                   # the 2 workers, inside a run, and the resource tracker
+        assert len(kids) >= 3 and sum(map(_running_an_fmu, kids)) == 2, "the workers did not start"
+        if sig == signal.SIGINT:
+            os.killpg(proc.pid, sig)              # Ctrl-C reaches the whole foreground process group
+        else:
+            os.kill(proc.pid, sig)
+        out_text, err = proc.communicate(timeout=120)    # returns only when nobody holds the output pipes any more
+    finally:
+        if proc.poll() is None:                       # a failed wait: leave nothing behind
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    deadline = time.monotonic() + 30
     while any(_alive(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not [k for k in kids if _alive(k)]
     if sig != signal.SIGKILL:
-        assert proc.returncode == 130 and "Traceback" not in err
+        assert proc.returncode == 130 and "Traceback" not in err, err
         lines = [ln for ln in err.splitlines() if ln.strip()]
-        assert len(lines) == 1 and lines[0].startswith("interrupted: 0 of 6 runs are in")
-        assert f"resume with: hgadapt {' '.join(argv)}" in lines[0]
+        done = len(_rows(out / "runs.csv"))
+        assert len(lines) == 1 and lines[0].startswith(f"interrupted: {done} of 6 runs are in"), err
+        assert done < 6 and f"resume with: hgadapt {' '.join(argv)}" in lines[0]
+
+
+@pytest.mark.parametrize("phase", ["design", "runs", "figures"])
+def test_sigint_exits_130_in_every_phase_of_a_sweep(fmu_dir, tmp_path, phase):
+    """Issue 18: Ctrl-C while the loop is designed and checked, while the runs run, and while the figures are
+    drawn: exit 130 and one line naming what is kept and the command that resumes."""
+    out = tmp_path / "s"
+    argv = ["sweep", "example3", "--epsilon", "0.02,0.05", "--T", "2e-3", "--stop", "2", "--transient", "1",
+            "--workers", "2", "--no-progress", "--fmus", fmu_dir, "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        if phase == "design":         # the folder is prepared (sweep.json) before the workers start
+            _wait_for("the sweep did not start", lambda: (out / "sweep.json").exists(), proc, 120)
+        elif phase == "runs":
+            _wait_for("the workers did not start", lambda: any(map(_running_an_fmu, _children(proc.pid))), proc, 120)
+        else:                         # the summary is written before the figures, which take seconds to draw
+            _wait_for("the sweep did not reach its summary", lambda: (out / "summary.json").exists(), proc, 180)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    done = len(_rows(out / "runs.csv")) if (out / "runs.csv").exists() else 0
+    assert len(lines) == 1 and lines[0].startswith(f"interrupted: {done} of 2 runs are in"), err
+    if phase == "figures":
+        assert done == 2
+
+
+@pytest.mark.parametrize("runtime", ["native", "python"])
+def test_sigint_in_the_middle_of_a_cosim_exits_130(fmu_dir, tmp_path, runtime):
+    """Issue 18: the FMUs run in this process; an interrupt that lands in a Python FMU's code (which pythonfmu's
+    C side turns into a status) or in fmpy's logger callback (ctypes ignores it) still ends with 130."""
+    argv = ["cosim", "example3", "--T", "1e-4", "--stop", "100", "--runtime", runtime, "--fmus", fmu_dir,
+            "--no-progress", "--out", str(tmp_path / "c")]
+    proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _wait_for("the FMUs did not load", lambda: _running_an_fmu(proc.pid), proc, 180)
+        time.sleep(1.0)                                 # inside the run: 1,000,000 steps take far longer
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
+
+
+def test_sigint_in_the_middle_of_limits_exits_130_and_leaves_no_worker(fmu_dir, tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli", "limits", "example3", "--fmus", fmu_dir, "--out",
+                             str(tmp_path / "l")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        _wait_for("the workers did not start", lambda: any(map(_running_an_fmu, _children(proc.pid))), proc, 180)
+        kids = _children(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
+    deadline = time.monotonic() + 30
+    while any(_alive(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [k for k in kids if _alive(k)]
 
 
 # ----------------------------------------------------------------------------- rule 11: small ones
