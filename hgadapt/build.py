@@ -58,7 +58,7 @@ def resolve_runtime(runtime=None):
 
 
 def build_target(target, out="build", kinds=KINDS, design_overrides=None, validate=True, runtime=None,
-                 platforms=("linux64",), reference_results=True):
+                 platforms=("linux64",), reference_results=True, fmi_version=2):
     """Build the FMUs of one target.
 
     Parameters
@@ -78,6 +78,9 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
         :func:`resolve_runtime`'s choice, native when a C compiler is available.
     platforms : sequence of str
         Native only: ``linux64``, ``win64``, ``darwin64`` (the last two need zig).
+    fmi_version : {2, 3}
+        Native only: FMI 2.0 (``<kind>_<name>_native.fmu``, the default) or FMI 3.0
+        (``<kind>_<name>_native_fmi3.fmu``), from the same C.
     reference_results : bool
         Write each FMU's FMI Cross-Check files beside it (``<name>_in.csv``,
         ``<name>_ref.csv``, ``<name>_ref.opt``: :mod:`hgadapt.cross_check`), from one
@@ -109,6 +112,10 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
         raise HgadaptError(f"unknown FMU kind {bad[0]!r}: choose from {', '.join(KINDS)}")
     if runtime not in RUNTIMES:
         raise HgadaptError(f"unknown runtime {runtime!r}: choose from {', '.join(RUNTIMES)}")
+    from .native.build import check_fmi_version
+    fmi_version = check_fmi_version(fmi_version)
+    if fmi_version == 3 and runtime != "native":
+        raise HgadaptError("--fmi-version 3 builds the native (C) FMUs only: add --runtime native")
     if runtime == "native":
         from .native.build import check_platforms
         from .native.compiler import find_compiler
@@ -126,7 +133,8 @@ def build_target(target, out="build", kinds=KINDS, design_overrides=None, valida
     for kind in kinds:
         if runtime == "native" and kind in NATIVE_KINDS:
             from .native.build import build_native
-            results.append(build_native(prep, kind, out, platforms=platforms, compiler=compiler, validate=validate))
+            results.append(build_native(prep, kind, out, platforms=platforms, compiler=compiler, validate=validate,
+                                        fmi_version=fmi_version))
             continue
         from .fmu.build import build_pythonfmu
         with tempfile.TemporaryDirectory(prefix="hgadapt_build_") as tmp:

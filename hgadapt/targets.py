@@ -110,9 +110,12 @@ def resolve(target, load=None):
     return ex, ex.name, {"kind": "example", "name": ex.name}, None
 
 
-def fmu_file_name(name, kind, runtime="python"):
-    """The file name of an FMU: ``<kind>_<name>.fmu`` (Python), ``<kind>_<name>_native.fmu`` (C)."""
-    return f"{kind}_{name}.fmu" if runtime == "python" else f"{kind}_{name}_native.fmu"
+def fmu_file_name(name, kind, runtime="python", fmi_version=2):
+    """The file name of an FMU: ``<kind>_<name>.fmu`` (Python), ``<kind>_<name>_native.fmu`` (C),
+    ``<kind>_<name>_native_fmi3.fmu`` (C, FMI 3.0)."""
+    if runtime == "python":
+        return f"{kind}_{name}.fmu"
+    return f"{kind}_{name}_native{'_fmi3' if int(fmi_version) == 3 else ''}.fmu"
 
 
 def code_id(pkg_dir):

@@ -89,7 +89,7 @@ def run_loop(spec, pool=None, timing=False, progress=None):
     """
     if spec.mode not in ("output", "state"):
         raise HgadaptError(f"mode must be 'output' or 'state', got {spec.mode!r}")
-    paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)
+    paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime, getattr(spec, "fmi_version", 2))
     own = pool is None
     pool = pool or FMUPool()
     ctrl = pool.acquire(paths["controller"], "controller")

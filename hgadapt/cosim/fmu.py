@@ -1,4 +1,4 @@
-"""One co-simulation FMU instance on fmpy's ``FMU2Slave``: names resolved once, log messages kept.
+"""One co-simulation FMU instance on fmpy's ``FMU2Slave`` or ``FMU3Slave``: names resolved once, log messages kept.
 
 The explicit-loop level of fmpy's API, with what a master needs around it:
 value references and types resolved once by name, parameters and start values
@@ -20,6 +20,16 @@ Two levels of value access:
 The prepared calls go through the FMU's shared library (fmpy's public ``dll`` and
 ``component``) with ctypes function objects of their own, so nothing here uses
 fmpy's private attributes.
+
+FMI 3.0 FMUs (``fmiVersion="3.0"``) run on ``FMU3Slave`` with the same interface, so a
+master drives either version alike: their variable types are presented under the FMI
+2.0 names (``Float64`` as ``Real``, ``Int32`` as ``Integer``; :attr:`FMUInstance.fmi_types`
+keeps FMI 3.0's), ``initialize`` is ``fmi3EnterInitializationMode`` with the start time,
+a prepared call is the fmi3Get*/fmi3Set* of the type (with ``nValues``) and a step is
+``fmi3DoStep`` (its status returned as for FMI 2.0: fmi3Discard with terminateSimulation
+is what fmi2Discard with fmi2Terminated is).  FMI 3.0 Booleans are one byte: a prepared
+Boolean get of an FMI 3.0 FMU reads into a buffer of its own and copies into the
+caller's int buffer.
 """
 
 from __future__ import annotations
@@ -73,9 +83,24 @@ def _callbacks():
     return _CALLBACKS[0]
 
 
+def _fmi3_logger(inst):
+    """The logMessage callback of one FMI 3.0 instance (FMI 3.0 passes no instance name: one per instance)."""
+    ref = weakref.ref(inst)
+
+    def on_log(env, status, category, message):
+        target = ref()
+        if target is not None:
+            target.messages.append((int(status), message.decode("utf-8", "replace") if message else ""))
+            _RECEIVED[0] += 1
+    return on_log
+
+
 _CTYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Enumeration": ctypes.c_int,
            "Boolean": ctypes.c_int}          # fmi2Boolean is an int
 _FUNCTION = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean"}
+# FMI 3.0 type -> the FMI 2.0 name it is presented under, and the fmi3 function suffix of each
+_AS_FMI2 = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String", "Enumeration": "Enumeration"}
+_FMI3_FUNCTION = {"Real": "Float64", "Integer": "Int32", "Enumeration": "Int64", "Boolean": "Boolean"}
 
 
 class PreparedCall:
@@ -133,7 +158,12 @@ class FMUInstance:
 
     Attributes
     ----------
-    fmu : fmpy.fmi2.FMU2Slave
+    fmu : fmpy.fmi2.FMU2Slave or fmpy.fmi3.FMU3Slave
+    fmi_version : int
+        2 or 3.
+    fmi_types : dict
+        name -> the variable's type as its FMI version names it (``variables[name].type`` is
+        the FMI 2.0 name for both versions).
     md : fmpy.model_description.ModelDescription
     vr : dict
         name -> value reference.
@@ -155,29 +185,39 @@ class FMUInstance:
 
     def __init__(self, path, instance_name=None, logging=True, unzip_dir=None):
         from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
 
         self.path = str(path)
         self.md = read_model_description(self.path)
+        self.fmi_version = 3 if str(self.md.fmiVersion).startswith("3") else 2
         self.unzip_dir = unzip_dir or extract(self.path)
         base = instance_name or self.md.coSimulation.modelIdentifier
         self.name = base if base not in _REGISTRY else f"{base}#{next(_COUNTER)}"
         self.variables = {v.name: v for v in self.md.modelVariables}
+        self.fmi_types = {n: v.type for n, v in self.variables.items()}
+        if self.fmi_version == 3:
+            for v in self.variables.values():       # this instance's own description: presented as FMI 2.0 names
+                v.type = _AS_FMI2.get(v.type, v.type)
         self.vr = {n: v.valueReference for n, v in self.variables.items()}
         self.messages = []
         _REGISTRY[self.name] = self
         if logging:
             # Every message reaches us through the logger: hgadapt's FMUs need not copy errors to stderr.
             os.environ["HGADAPT_FMU_STDERR"] = "0"
-        cb = _callbacks()
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip_dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=self.name)
+        kwargs = dict(guid=self.md.guid, unzipDirectory=self.unzip_dir,
+                      modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
         try:
-            self.fmu.instantiate(callbacks=cb, loggingOn=logging)
+            if self.fmi_version == 3:
+                from fmpy.fmi3 import FMU3Slave
+                self.fmu = FMU3Slave(**kwargs)
+                self.fmu.instantiate(loggingOn=logging, logMessage=_fmi3_logger(self))
+            else:
+                from fmpy.fmi2 import FMU2Slave
+                self.fmu = FMU2Slave(**kwargs)
+                self.fmu.instantiate(callbacks=_callbacks(), loggingOn=logging)
         except Exception as exc:
             said = "; ".join(m for _, m in self.messages) or "no message"
-            raise RuntimeError(f"{self.path}: fmi2Instantiate failed ({said})") from exc
+            what = "fmi3InstantiateCoSimulation" if self.fmi_version == 3 else "fmi2Instantiate"
+            raise RuntimeError(f"{self.path}: {what} failed ({said})") from exc
         self.freed = False
         self.broken = False     # returned fmi2Fatal (or failed to reset): never call it again
         self._do_step = None
@@ -197,11 +237,27 @@ class FMUInstance:
             by_type.setdefault(var.type, ([], []))
             by_type[var.type][0].append(var.valueReference)
             by_type[var.type][1].append(value)
+        if self.fmi_version == 3:
+            self._set3(by_type)
+            return
         for typ, (vrs, vals) in by_type.items():
             if typ == "Real":
                 self.fmu.setReal(vrs, [float(v) for v in vals])
             elif typ in ("Integer", "Enumeration"):
                 self.fmu.setInteger(vrs, [int(v) for v in vals])
+            elif typ == "Boolean":
+                self.fmu.setBoolean(vrs, [bool(v) for v in vals])
+            elif typ == "String":
+                self.fmu.setString(vrs, [str(v) for v in vals])
+
+    def _set3(self, by_type):
+        for typ, (vrs, vals) in by_type.items():
+            if typ == "Real":
+                self.fmu.setFloat64(vrs, [float(v) for v in vals])
+            elif typ == "Integer":
+                self.fmu.setInt32(vrs, [int(v) for v in vals])
+            elif typ == "Enumeration":
+                self.fmu.setInt64(vrs, [int(v) for v in vals])
             elif typ == "Boolean":
                 self.fmu.setBoolean(vrs, [bool(v) for v in vals])
             elif typ == "String":
@@ -236,9 +292,28 @@ class FMUInstance:
             raise TypeError(f"{self.name}: the buffer of a prepared {direction} of {n} {typ} values "
                             f"must be a ctypes array of {n} {ctype.__name__}")
         vr = (ctypes.c_uint * n)(*[v.valueReference for v in variables])
-        function = f"fmi2{direction.capitalize()}{typ}"
         component = ctypes.c_void_p(self.fmu.component)
         count = ctypes.c_size_t(n)
+        if self.fmi_version == 3:
+            function = f"fmi3{direction.capitalize()}{_FMI3_FUNCTION[typ]}"
+            fn = self._c_function(function)
+            if typ == "Boolean":                 # fmi3Boolean is a bool: through a buffer of its own
+                own = (ctypes.c_bool * n)()
+                if direction == "get":
+                    def call(fn=fn, own=own, values=values):
+                        status = fn(component, vr, count, own, count)
+                        values[:] = own[:]
+                        return status
+                else:
+                    def call(fn=fn, own=own, values=values):
+                        own[:] = [bool(x) for x in values]
+                        return fn(component, vr, count, own, count)
+                return PreparedCall(names, typ, function, vr, values, call, (component, count, own))
+            if typ == "Enumeration":
+                raise TypeError(f"{self.name}: FMI 3.0 Enumeration variables (Int64) have no prepared {direction}")
+            call = functools.partial(fn, component, vr, count, values, count)
+            return PreparedCall(names, typ, function, vr, values, call, (component, count))
+        function = f"fmi2{direction.capitalize()}{typ}"
         call = functools.partial(self._c_function(function), component, vr, count, values)
         return PreparedCall(names, typ, function, vr, values, call, (component, count))
 
@@ -268,11 +343,28 @@ class FMUInstance:
         time = ctypes.c_double() if time is None else time
         if not isinstance(time, ctypes.c_double):
             raise TypeError("prepare_do_step: time must be a ctypes.c_double")
+        if self.fmi_version == 3:
+            return functools.partial(self._c_function("fmi3DoStep"), ctypes.c_void_p(self.fmu.component), time,
+                                     ctypes.c_double(float(step)), ctypes.c_bool(True), *self._step_outputs())
         return functools.partial(self._c_function("fmi2DoStep"), ctypes.c_void_p(self.fmu.component), time,
                                  ctypes.c_double(float(step)), ctypes.c_int(1))
 
+    def _step_outputs(self):
+        """fmi3DoStep's four output arguments (eventHandlingNeeded, terminateSimulation, earlyReturn,
+        lastSuccessfulTime), kept as :attr:`step_outputs` for a look after a refused step."""
+        cells = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
+        self.step_outputs = cells
+        return tuple(ctypes.pointer(c) for c in cells)
+
     def do_step(self, time, step):
-        """One ``fmi2DoStep(time, step, fmi2True)``; returns the fmi2Status as an int (never raises)."""
+        """One ``fmi2DoStep(time, step, fmi2True)`` (FMI 3.0: ``fmi3DoStep``); returns the status as an int
+        (never raises)."""
+        if self.fmi_version == 3:
+            if self._do_step is None:
+                self._do_step = (self._c_function("fmi3DoStep"), self._step_outputs())
+            fn, outs = self._do_step
+            return fn(ctypes.c_void_p(self.fmu.component), ctypes.c_double(float(time)),
+                      ctypes.c_double(float(step)), ctypes.c_bool(True), *outs)
         if self._do_step is None:
             self._do_step = self._c_function("fmi2DoStep")
         return self._do_step(ctypes.c_void_p(self.fmu.component), ctypes.c_double(float(time)),
@@ -289,6 +381,14 @@ class FMUInstance:
     def get(self, names):
         """Values by name (list), in the order given."""
         out = []
+        if self.fmi_version == 3:
+            get = {"Real": self.fmu.getFloat64, "Integer": self.fmu.getInt32, "Enumeration": self.fmu.getInt64,
+                   "Boolean": self.fmu.getBoolean, "String": self.fmu.getString}
+            for name in names:
+                var = self._variable(name)
+                value = get[var.type]([var.valueReference])[0]
+                out.append(bool(value) if var.type == "Boolean" else value)
+            return out
         for name in names:
             var = self._variable(name)
             if var.type == "Real":
@@ -304,8 +404,11 @@ class FMUInstance:
     # ------------------------------------------------------------- lifecycle
     def initialize(self, start_time=0.0, parameters=None, inputs=None):
         """setupExperiment, the parameters and inputs in initialization mode, exitInitializationMode."""
-        self.fmu.setupExperiment(startTime=start_time)
-        self.fmu.enterInitializationMode()
+        if self.fmi_version == 3:
+            self.fmu.enterInitializationMode(startTime=start_time)
+        else:
+            self.fmu.setupExperiment(startTime=start_time)
+            self.fmu.enterInitializationMode()
         if parameters:
             self.set(parameters)
         if inputs:

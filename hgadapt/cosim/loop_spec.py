@@ -92,6 +92,8 @@ class LoopSpec:
         with no native FMU yet runs its Python one).  None (the default) is resolved when
         the LoopSpec is made, by :func:`hgadapt.build.resolve_runtime` (the command line's
         choice too): native when a C compiler is available, else python.
+    fmi_version : {2, 3}
+        Which FMI version the native FMUs are (3: ``*_native_fmi3.fmu``, native runtime only).
     record : {"full", "minimal"}
         ``full``: every signal, the true errors e_2.. and all flags; ``minimal`` (what a
         sweep's metrics need, and faster: no Boolean reads): y, yr, u, v, theta_hat;
@@ -117,6 +119,7 @@ class LoopSpec:
     record: str = "full"
     observer_start: str = "zero"
     runtime: str = None
+    fmi_version: int = 2
 
     def __post_init__(self):
         if self.runtime is None:

@@ -36,27 +36,32 @@ def _built_by_this_version(path):
     return carried_code_id(path) == current_code_id()
 
 
-def ensure_fmus(target, fmu_dir="build", runtime=None):
+def ensure_fmus(target, fmu_dir="build", runtime=None, fmi_version=2):
     """Paths of the controller, plant and reference FMUs of ``target``, built when missing or stale.
 
     An FMU counts as stale when it carries other code than this process runs (its
     code id: a hash of the hgadapt package it was built from).  With
     ``runtime = "native"`` the kinds that have a native FMU use it; None (the default):
     :func:`hgadapt.build.resolve_runtime`'s choice, native when a C compiler is available.
+    ``fmi_version = 3``: the native FMI 3.0 FMUs (``*_native_fmi3.fmu``; native only).
     """
     if runtime is None:
         runtime = resolve_runtime(None)[0]
     if runtime not in RUNTIMES:
         raise HgadaptError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+    from ..native.build import check_fmi_version
+    fmi_version = check_fmi_version(fmi_version)
+    if fmi_version == 3 and runtime != "native":
+        raise HgadaptError("the FMI 3.0 FMUs are native (C) only: use runtime = \"native\" with fmi_version = 3")
     name = _names(target)
     runtimes = {k: ("native" if runtime == "native" and k in NATIVE_KINDS else "python") for k in KINDS}
-    paths = {k: os.path.join(fmu_dir, fmu_file_name(name, k, rt)) for k, rt in runtimes.items()}
+    paths = {k: os.path.join(fmu_dir, fmu_file_name(name, k, rt, fmi_version)) for k, rt in runtimes.items()}
     stale = {}
     for kind, path in paths.items():
         if not (os.path.isfile(path) and _built_by_this_version(path)):
             stale.setdefault(runtimes[kind], []).append(kind)
     for rt, kinds in stale.items():
-        build_target(target, fmu_dir, kinds=kinds, validate=False, runtime=rt)
+        build_target(target, fmu_dir, kinds=kinds, validate=False, runtime=rt, fmi_version=fmi_version)
     return paths
 
 

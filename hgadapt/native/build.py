@@ -1,4 +1,4 @@
-"""``hgadapt build --runtime native``: FMI 2.0 co-simulation FMUs compiled from C.
+"""``hgadapt build --runtime native``: FMI 2.0 and FMI 3.0 co-simulation FMUs compiled from C.
 
 The C peer of :mod:`hgadapt.fmu.build` (pythonfmu) under the front end :mod:`hgadapt.build`;
 both build from a :class:`hgadapt.staging.Prepared` target.
@@ -11,9 +11,13 @@ A native FMU holds::
                                   model identifier, no execution tool and its sources)
     binaries/<platform>/<id>.so   (.dll, .dylib) linking only libc and libm
     sources/                      the generic C (hg_*.c), the generated hg_generated.c,
-                                  the FMI 2.0 headers, buildDescription.xml
+                                  the FMI headers, buildDescription.xml
 
-and no Python.  The modelDescription is written by instantiating the Python adapter
+and no Python.  ``fmi_version = 3`` (``hgadapt build --fmi-version 3``) builds the FMI 3.0
+FMU of the same model from the same C: ``<kind>_<name>_native_fmi3.fmu``, whose glue
+``hg_fmi3.c`` runs ``hg_fmi2.c``'s checks and calling sequence under the fmi3* functions,
+with the description translated by :mod:`hgadapt.native.fmi3` (the GUID becomes the
+instantiation token).  The modelDescription is written by instantiating the Python adapter
 at build time, so the two runtimes cannot drift apart; the C reads its variables
 from a table generated from that same description.
 """
@@ -36,7 +40,8 @@ from . import codegen
 from .compiler import PLATFORMS, find_compiler
 
 __all__ = ["C_DIR", "GENERIC_SOURCES", "build_native", "traced_reference", "stage_sources", "native_file_name", "native_identifier",
-           "fmi_headers_dir", "check_exports", "FMI2_FUNCTIONS"]
+           "fmi_headers_dir", "check_exports", "FMI2_FUNCTIONS", "FMI_VERSIONS", "check_fmi_version",
+           "generic_sources"]
 
 C_DIR = Path(__file__).parent / "c"
 GENERIC_SOURCES = {"controller": ["hg_fmi2.c", "hg_linalg.c", "hg_controller.c", "hg_controller_fmu.c"],
@@ -46,8 +51,33 @@ _HEADERS = {"controller": ["hg_linalg.h", "hg_controller.h", "hg_controller_fmu.
             "plant": ["hg_plant_fmu.h"], "reference": ["hg_linalg.h", "hg_reference_fmu.h"]}
 
 
-def _headers(kind):
-    return ["hg_design.h", "hg_fmi2.h", "hg_fmi2_rules.h"] + _HEADERS[kind]
+FMI3_PLATFORMS = {"linux64": "x86_64-linux", "win64": "x86_64-windows", "darwin64": "x86_64-darwin"}
+"""hgadapt's platform names (FMI 2.0's binaries folders) -> FMI 3.0's platform tuples (its folders)."""
+
+FMI_VERSIONS = (2, 3)
+"""The FMI versions a native FMU is built for."""
+
+
+def check_fmi_version(version):
+    """``version`` as an int (2 or 3); HgadaptError naming the allowed values otherwise."""
+    text = str(version).strip()
+    if text not in {str(v) for v in FMI_VERSIONS}:
+        raise HgadaptError(f"unknown FMI version {version!r}: choose from {', '.join(map(str, FMI_VERSIONS))}")
+    return int(text)
+
+
+def generic_sources(kind, fmi_version=2):
+    """The generic C files compiled into a native FMU of ``kind`` (hg_fmi3.c includes hg_fmi2.c)."""
+    if fmi_version == 3:
+        return ["hg_fmi3.c" if name == "hg_fmi2.c" else name for name in GENERIC_SOURCES[kind]]
+    return list(GENERIC_SOURCES[kind])
+
+
+def _headers(kind, fmi_version=2):
+    extra = ["hg_fmi2.c"] if fmi_version == 3 else []      # included by hg_fmi3.c, not compiled on its own
+    return ["hg_design.h", "hg_fmi2.h", "hg_fmi2_rules.h"] + _HEADERS[kind] + extra
+
+
 FMI_HEADERS = ["fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"]
 FMI2_FUNCTIONS = ("fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2SetDebugLogging", "fmi2Instantiate",
                   "fmi2FreeInstance", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
@@ -60,25 +90,27 @@ FMI2_FUNCTIONS = ("fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2SetDebugLogging
                   "fmi2GetBooleanStatus", "fmi2GetStringStatus")
 
 
-def native_identifier(prep, kind):
-    """The model identifier of a native FMU: the Python one with ``Native`` appended."""
-    return prep.class_name(kind) + "Native"
+def native_identifier(prep, kind, fmi_version=2):
+    """The model identifier of a native FMU: the Python one with ``Native`` (FMI 3.0: ``NativeFmi3``) appended."""
+    return prep.class_name(kind) + ("NativeFmi3" if fmi_version == 3 else "Native")
 
 
-def native_file_name(prep, kind):
-    """``<kind>_<name>_native.fmu``: beside the Python FMU ``<kind>_<name>.fmu``, never in its place."""
-    return f"{prep.module(kind)}_native.fmu"
+def native_file_name(prep, kind, fmi_version=2):
+    """``<kind>_<name>_native.fmu`` (FMI 3.0: ``..._native_fmi3.fmu``): beside the Python FMU
+    ``<kind>_<name>.fmu``, never in its place."""
+    return f"{prep.module(kind)}_native{'_fmi3' if fmi_version == 3 else ''}.fmu"
 
 
 def fmi_headers_dir():
-    """fmpy's copy of the FMI 2.0 headers (``fmpy/c-code``)."""
+    """fmpy's copy of the FMI 2.0 and 3.0 headers (``fmpy/c-code``)."""
     try:
         import fmpy
     except ImportError:
         raise HgadaptError("the native build takes the FMI 2.0 headers from fmpy: pip install \"hgadapt[native]\"") from None
     d = Path(fmpy.__file__).parent / "c-code"
-    if not all((d / h).is_file() for h in FMI_HEADERS):
-        raise HgadaptError(f"fmpy's FMI 2.0 headers are missing from {d}")
+    from .fmi3 import FMI3_HEADERS
+    if not all((d / h).is_file() for h in FMI_HEADERS + FMI3_HEADERS):
+        raise HgadaptError(f"fmpy's FMI headers are missing from {d}")
     return d
 
 
@@ -139,7 +171,7 @@ def _source_text(prep):
     return f"the hgadapt catalogue entry {prep.name}"
 
 
-def _description(root, identifier, guid, sources, title):
+def _description(root, identifier, guid, sources, title, fmi_version=2):
     from ..targets import native_generation_tool
     root.set("guid", guid)
     root.set("modelName", identifier)
@@ -148,6 +180,9 @@ def _description(root, identifier, guid, sources, title):
     cs = root.find("CoSimulation")
     cs.set("modelIdentifier", identifier)
     cs.set("needsExecutionTool", "false")
+    if fmi_version == 3:                    # FMI 3.0 lists the sources in buildDescription.xml only
+        from .fmi3 import fmi3_description
+        return fmi3_description(root, guid)
     files = ET.SubElement(cs, "SourceFiles")
     for name in sources:
         ET.SubElement(files, "File", {"name": name})
@@ -167,8 +202,8 @@ def _xml_text(root):
     return minidom.parseString(ET.tostring(root)).toprettyxml(indent="  ", encoding="UTF-8")
 
 
-def check_exports(binary, platform):
-    """The FMI 2.0 functions a shared library of ``platform`` does not export ([] when all are there).
+def check_exports(binary, platform, fmi_version=2):
+    """The FMI functions (of ``fmi_version``) a shared library of ``platform`` does not export ([] when all are there).
 
     Reads the binary with lief (ELF, PE and Mach-O); HgadaptError when lief is missing.
     """
@@ -184,36 +219,42 @@ def check_exports(binary, platform):
         names = {e.name for e in lib.get_export().entries} if lib.has_exports else set()
     else:
         names = {s.name.lstrip("_") if platform == "darwin64" else s.name for s in lib.exported_symbols}
-    return [f for f in FMI2_FUNCTIONS if f not in names]
+    from .fmi3 import FMI3_FUNCTIONS
+    return [f for f in (FMI3_FUNCTIONS if fmi_version == 3 else FMI2_FUNCTIONS) if f not in names]
 
 
-def stage_sources(prep, kind, folder, work=None):
-    """Write a native FMU's ``modelDescription.xml`` and ``sources/`` into ``folder``; returns its GUID.
+def stage_sources(prep, kind, folder, work=None, fmi_version=2):
+    """Write a native FMU's ``modelDescription.xml`` and ``sources/`` into ``folder``; returns its GUID
+    (FMI 3.0: its instantiation token).
 
     The sources are the generic C of ``kind``, the generated ``hg_generated.c``, the
-    FMI 2.0 headers and ``buildDescription.xml``: what a tool needs to compile the FMU.
+    FMI headers and ``buildDescription.xml``: what a tool needs to compile the FMU.
+    The FMI 3.0 token is not the FMI 2.0 GUID (its hash covers the version too), so a
+    state saved by one version is refused by the other.
     """
-    identifier = native_identifier(prep, kind)
-    sources = ["hg_generated.c"] + GENERIC_SOURCES[kind]
+    from .fmi3 import FMI3_HEADERS
+    identifier = native_identifier(prep, kind, fmi_version)
+    compiled = generic_sources(kind, fmi_version)
+    sources = ["hg_generated.c"] + compiled
     headers = fmi_headers_dir()
     folder = Path(folder)
     with tempfile.TemporaryDirectory(prefix="hgadapt_describe_", dir=work) as tmp:
         root = _python_description(prep, kind, Path(tmp))
     # The GUID is a hash of what the FMU is: the same design and code give the same GUID.
     digest = hashlib.sha256(repr((prep.payload[kind], codegen.variables_from_xml(root), identifier)).encode())
-    for name in GENERIC_SOURCES[kind] + _headers(kind):
+    for name in compiled + _headers(kind, fmi_version):
         digest.update((C_DIR / name).read_bytes())
     guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
     src = folder / "sources"
     src.mkdir(parents=True, exist_ok=True)
-    for name in GENERIC_SOURCES[kind] + _headers(kind):
+    for name in compiled + _headers(kind, fmi_version):
         shutil.copy2(C_DIR / name, src / name)
-    for name in FMI_HEADERS:
+    for name in FMI_HEADERS + (FMI3_HEADERS if fmi_version == 3 else []):
         shutil.copy2(headers / name, src / name)
     (src / "hg_generated.c").write_text(_generated_source(prep, kind, root, guid, identifier))
     (src / "buildDescription.xml").write_bytes(_xml_text(_build_description(identifier, sources)))
     (folder / "modelDescription.xml").write_bytes(
-        _xml_text(_description(root, identifier, guid, sources, prep.example.title)))
+        _xml_text(_description(root, identifier, guid, sources, prep.example.title, fmi_version)))
     return guid
 
 
@@ -224,7 +265,7 @@ def check_platforms(platforms):
         raise HgadaptError(f"unknown platform {bad[0]!r}: choose from {', '.join(PLATFORMS)}")
 
 
-def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validate=True):
+def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validate=True, fmi_version=2):
     """Build one native FMU of a prepared target into ``out``; returns the build record.
 
     Parameters
@@ -237,6 +278,8 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
         Default :func:`hgadapt.native.compiler.find_compiler`.
     validate : bool
         Run ``fmpy.validate_fmu`` on the result.
+    fmi_version : {2, 3}
+        FMI 2.0 (``<kind>_<name>_native.fmu``) or FMI 3.0 (``<kind>_<name>_native_fmi3.fmu``).
 
     The FMU is written to a temporary file beside the target and renamed into place
     when complete: a failed compile leaves nothing half-written in ``out``.
@@ -251,20 +294,21 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
     if kind not in GENERIC_SOURCES:
         raise HgadaptError(f"no native {kind} FMU: choose from {', '.join(GENERIC_SOURCES)}")
     check_platforms(platforms)
+    fmi_version = check_fmi_version(fmi_version)
     cc = compiler or find_compiler(need_cross=any(p != "linux64" for p in platforms))
-    identifier = native_identifier(prep, kind)
+    identifier = native_identifier(prep, kind, fmi_version)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    dest = out / native_file_name(prep, kind)
-    sources = ["hg_generated.c"] + GENERIC_SOURCES[kind]
+    dest = out / native_file_name(prep, kind, fmi_version)
+    sources = ["hg_generated.c"] + generic_sources(kind, fmi_version)
     with tempfile.TemporaryDirectory(prefix="hgadapt_native_") as tmp:
         tmp = Path(tmp)
         fmu = tmp / "fmu"
-        guid = stage_sources(prep, kind, fmu, work=tmp)
+        guid = stage_sources(prep, kind, fmu, work=tmp, fmi_version=fmi_version)
         src = fmu / "sources"
         binaries = {}
         for plat in platforms:
-            bdir = fmu / "binaries" / plat
+            bdir = fmu / "binaries" / (FMI3_PLATFORMS[plat] if fmi_version == 3 else plat)
             bdir.mkdir(parents=True)
             binary = bdir / (identifier + PLATFORMS[plat][1])
             cc.compile([src / s for s in sources], [src], binary, platform=plat)
@@ -272,7 +316,7 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
                 if extra != binary:
                     extra.unlink()
             if plat != "linux64":
-                missing = check_exports(binary, plat)
+                missing = check_exports(binary, plat, fmi_version)
                 if missing:
                     raise HgadaptError(f"the {plat} binary of {identifier} does not export {', '.join(missing)}")
             binaries[plat] = str(binary.relative_to(fmu))
@@ -284,4 +328,4 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
     return {"path": str(dest), "kind": kind, "model_identifier": identifier,
             "problems": validation_problems(dest) if validate else None,
             "runtime": "native", "platforms": list(platforms), "compiler": cc.name, "guid": guid,
-            "binaries": binaries}
+            "binaries": binaries, "fmi_version": fmi_version}

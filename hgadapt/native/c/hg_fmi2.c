@@ -15,16 +15,35 @@
 
 /* ------------------------------------------------------------------ logging */
 
+#ifdef HG_FMI3
+/* In an FMI 3.0 FMU the componentEnvironment is hg_fmi3.c's record of the host's logMessage callback. */
+typedef struct {
+    fmi3InstanceEnvironment env;
+    fmi3LogMessageCallback log;
+} hg3_logger;
+#endif
+
 void hg_log(hg_instance *inst, fmi2Status status, const char *fmt, ...) {
+#ifdef HG_FMI3
+    const hg3_logger *to = inst ? (const hg3_logger *)inst->cb.componentEnvironment : NULL;
+    if (!to || !to->log) return;
+#else
     if (!inst || !inst->cb.logger) return;
+#endif
     if (status < fmi2Discard && !inst->logging_on) return;
-    char msg[2 * HG_MSG], esc[4 * HG_MSG];
+    char msg[2 * HG_MSG];
     va_list ap;
     va_start(ap, fmt);
     vsnprintf(msg, sizeof msg, fmt, ap);
     va_end(ap);
+#ifdef HG_FMI3
+    /* FMI 3.0's logMessage takes the message as it is, not as a format */
+    to->log(to->env, (fmi3Status)status, hg_status_category(status), msg);
+#else
+    char esc[4 * HG_MSG];
     hg_escape_percent(msg, esc, sizeof esc);   /* the message is a format string to the host's logger */
     inst->cb.logger(inst->cb.componentEnvironment, inst->name, status, hg_status_category(status), esc);
+#endif
 }
 
 const char *hg_repr(double v, char *buf, size_t size) {
@@ -168,23 +187,29 @@ static int allowed(hg_instance *inst, const char *fn, int phases) {
 
 /* ------------------------------------------------------------ common functions */
 
+#ifndef HG_FMI3
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
+#endif
 
-fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+fmi2Status HG_FN(fmi2SetDebugLogging)(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[]) {
-    CHECK_INSTANCE(c, "fmi2SetDebugLogging");
-    CHECK_ARRAY(categories, nCategories, "fmi2SetDebugLogging", "categories");
+    CHECK_INSTANCE(c, HG_API("fmi2SetDebugLogging", "fmi3SetDebugLogging"));
+    CHECK_ARRAY(categories, nCategories, HG_API("fmi2SetDebugLogging", "fmi3SetDebugLogging"), "categories");
     inst->logging_on = loggingOn != fmi2False;
     return fmi2OK;
 }
 
-fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+fmi2Component HG_FN(fmi2Instantiate)(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     (void)fmuResourceLocation;
     (void)visible;
+#ifdef HG_FMI3
+    if (!functions) return NULL;                         /* hg_fmi3.c passes its logger record, whose callback may be NULL */
+#else
     if (!functions || !functions->logger) return NULL;   /* nobody to tell */
+#endif
     hg_instance probe;
     memset(&probe, 0, sizeof probe);
     probe.cb = *functions;
@@ -201,7 +226,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         free(inst);
         free(model);
         free(scratch);
-        hg_log(&probe, fmi2Error, "fmi2Instantiate: out of memory");
+        hg_log(&probe, fmi2Error, HG_API("fmi2Instantiate", "fmi3InstantiateCoSimulation") ": out of memory");
         return NULL;
     }
     *inst = probe;
@@ -223,7 +248,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     return inst;
 }
 
-void fmi2FreeInstance(fmi2Component c) {
+void HG_FN(fmi2FreeInstance)(fmi2Component c) {
     hg_instance *inst = (hg_instance *)c;
     if (!inst) return;
     /* "frees all the allocated memory": the FMUstates the host did not free too */
@@ -234,13 +259,13 @@ void fmi2FreeInstance(fmi2Component c) {
     free(inst);
 }
 
-fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+fmi2Status HG_FN(fmi2SetupExperiment)(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    CHECK_INSTANCE(c, "fmi2SetupExperiment");
+    CHECK_INSTANCE(c, HG_API("fmi2SetupExperiment", "fmi3EnterInitializationMode"));
     (void)toleranceDefined;
     (void)tolerance;
     char why[HG_MSG];
-    if (!allowed(inst, "fmi2SetupExperiment", HG_SEQ_SETUP_EXPERIMENT)) return fmi2Error;
+    if (!allowed(inst, HG_API("fmi2SetupExperiment", "fmi3EnterInitializationMode"), HG_SEQ_SETUP_EXPERIMENT)) return fmi2Error;
     if (hg_setup_refusal(startTime, stopTimeDefined, stopTime, hg_repr, why, sizeof why)) {
         hg_log(inst, fmi2Error, "%s", why);
         return fmi2Error;
@@ -249,16 +274,16 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
     return fmi2OK;
 }
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    CHECK_INSTANCE(c, "fmi2EnterInitializationMode");
-    if (!allowed(inst, "fmi2EnterInitializationMode", HG_SEQ_ENTER_INITIALIZATION)) return fmi2Error;
+fmi2Status HG_FN(fmi2EnterInitializationMode)(fmi2Component c) {
+    CHECK_INSTANCE(c, HG_API("fmi2EnterInitializationMode", "fmi3EnterInitializationMode"));
+    if (!allowed(inst, HG_API("fmi2EnterInitializationMode", "fmi3EnterInitializationMode"), HG_SEQ_ENTER_INITIALIZATION)) return fmi2Error;
     inst->core.phase = HG_INITIALIZATION;
     return fmi2OK;
 }
 
-fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    CHECK_INSTANCE(c, "fmi2ExitInitializationMode");
-    if (!allowed(inst, "fmi2ExitInitializationMode", HG_SEQ_EXIT_INITIALIZATION)) return fmi2Error;
+fmi2Status HG_FN(fmi2ExitInitializationMode)(fmi2Component c) {
+    CHECK_INSTANCE(c, HG_API("fmi2ExitInitializationMode", "fmi3ExitInitializationMode"));
+    if (!allowed(inst, HG_API("fmi2ExitInitializationMode", "fmi3ExitInitializationMode"), HG_SEQ_EXIT_INITIALIZATION)) return fmi2Error;
     inst->core.phase = HG_STEPPING;
     const char *why = hg_model_configure(inst);
     inst->core.params_dirty = 0;
@@ -266,22 +291,22 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     if (why) {
         inst->core.refused = 1;
         snprintf(inst->core.refused_msg, sizeof inst->core.refused_msg, "%s", why);
-        hg_log(inst, fmi2Error, "parameters refused: %s. The FMU will not step; set valid values after fmi2Reset.",
+        hg_log(inst, fmi2Error, "parameters refused: %s. The FMU will not step; set valid values after " HG_API("fmi2Reset", "fmi3Reset") ".",
                inst->core.refused_msg);
         return fmi2Error;
     }
     return fmi2OK;
 }
 
-fmi2Status fmi2Terminate(fmi2Component c) {
-    CHECK_INSTANCE(c, "fmi2Terminate");
-    if (!allowed(inst, "fmi2Terminate", HG_SEQ_TERMINATE)) return fmi2Error;
+fmi2Status HG_FN(fmi2Terminate)(fmi2Component c) {
+    CHECK_INSTANCE(c, HG_API("fmi2Terminate", "fmi3Terminate"));
+    if (!allowed(inst, HG_API("fmi2Terminate", "fmi3Terminate"), HG_SEQ_TERMINATE)) return fmi2Error;
     inst->core.phase = HG_TERMINATED;
     return fmi2OK;
 }
 
-fmi2Status fmi2Reset(fmi2Component c) {
-    CHECK_INSTANCE(c, "fmi2Reset");
+fmi2Status HG_FN(fmi2Reset)(fmi2Component c) {
+    CHECK_INSTANCE(c, HG_API("fmi2Reset", "fmi3Reset"));
     start_values(inst);
     inst->step_refused = 0;
     return fmi2OK;
@@ -289,7 +314,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
 
 /* ------------------------------------------------------------ value transfer */
 
-static const char *const TYPE_NAME[] = {"Real", "Integer", "Boolean", "String"};
+static const char *const TYPE_NAME[] = {HG_API("Real", "Float64"), HG_API("Integer", "Int32"), "Boolean", "String"};
 
 /* The variable of `vr` if it has `type`, else NULL after logging why. */
 static const hg_variable *lookup(hg_instance *inst, const char *fn, unsigned int vr, hg_type type, int *pos) {
@@ -332,7 +357,7 @@ static void report_refusal(hg_instance *inst, const char *fn, const hg_variable 
     if (why == 1) {
         hg_log(inst, fmi2Error, "%s: %s is an output; it cannot be set", fn, var->name);
     } else {
-        hg_log(inst, fmi2Error, "%s is a fixed parameter: set it before fmi2ExitInitializationMode "
+        hg_log(inst, fmi2Error, "%s is a fixed parameter: set it before " HG_API("fmi2ExitInitializationMode", "fmi3ExitInitializationMode") " "
                "(the value %s was not used; %s stays %s)", var->name, value_text, var->name,
                current_text(inst, var, pos, now, sizeof now));
     }
@@ -369,36 +394,36 @@ static void mark_set(hg_instance *inst, const hg_variable *var) {
     }                                                                                        \
     return fmi2OK
 
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    SET_BODY("fmi2SetReal", HG_REAL, inst->core.values.real[pos] = value[i],
+fmi2Status HG_FN(fmi2SetReal)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+    SET_BODY(HG_API("fmi2SetReal", "fmi3SetFloat64"), HG_REAL, inst->core.values.real[pos] = value[i],
              hg_repr(value[i], text, sizeof text), (void)0);
 }
 
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
-    SET_BODY("fmi2SetInteger", HG_INTEGER, inst->core.values.integer[pos] = value[i],
+fmi2Status HG_FN(fmi2SetInteger)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
+    SET_BODY(HG_API("fmi2SetInteger", "fmi3SetInt32"), HG_INTEGER, inst->core.values.integer[pos] = value[i],
              snprintf(text, sizeof text, "%d", value[i]), (void)0);
 }
 
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
-    SET_BODY("fmi2SetBoolean", HG_BOOLEAN, inst->core.values.integer[pos] = value[i] != fmi2False,
+fmi2Status HG_FN(fmi2SetBoolean)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
+    SET_BODY(HG_API("fmi2SetBoolean", "fmi3SetBoolean"), HG_BOOLEAN, inst->core.values.integer[pos] = value[i] != fmi2False,
              snprintf(text, sizeof text, "%s", value[i] ? "True" : "False"), (void)0);
 }
 
 static int string_ok(hg_instance *inst, const char *s, unsigned int vr) {
     if (!s) {
-        hg_log(inst, fmi2Error, "fmi2SetString refused: the value for reference %u is NULL", vr);
+        hg_log(inst, fmi2Error, HG_API("fmi2SetString", "fmi3SetString") " refused: the value for reference %u is NULL", vr);
         return 0;
     }
     if (strlen(s) >= HG_MAX_STRING) {
-        hg_log(inst, fmi2Error, "fmi2SetString refused: the value for reference %u is longer than %d characters",
+        hg_log(inst, fmi2Error, HG_API("fmi2SetString", "fmi3SetString") " refused: the value for reference %u is longer than %d characters",
                vr, HG_MAX_STRING - 1);
         return 0;
     }
     return 1;
 }
 
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    SET_BODY("fmi2SetString", HG_STRING,
+fmi2Status HG_FN(fmi2SetString)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
+    SET_BODY(HG_API("fmi2SetString", "fmi3SetString"), HG_STRING,
              snprintf(inst->core.values.string[inst->string_slot[pos]], HG_MAX_STRING, "%s", value[i]),
              snprintf(text, sizeof text, "'%s'", value[i]),
              if (!string_ok(inst, value[i], vr[i])) return fmi2Error);
@@ -434,20 +459,20 @@ static int value_of_int(hg_instance *inst, const hg_variable *var, int pos) {
     }                                                                                        \
     return fmi2OK
 
-fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    GET_BODY("fmi2GetReal", HG_REAL, value[i] = value_of_real(inst, var, pos));
+fmi2Status HG_FN(fmi2GetReal)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    GET_BODY(HG_API("fmi2GetReal", "fmi3GetFloat64"), HG_REAL, value[i] = value_of_real(inst, var, pos));
 }
 
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
-    GET_BODY("fmi2GetInteger", HG_INTEGER, value[i] = value_of_int(inst, var, pos));
+fmi2Status HG_FN(fmi2GetInteger)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
+    GET_BODY(HG_API("fmi2GetInteger", "fmi3GetInt32"), HG_INTEGER, value[i] = value_of_int(inst, var, pos));
 }
 
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
-    GET_BODY("fmi2GetBoolean", HG_BOOLEAN, value[i] = value_of_int(inst, var, pos) ? fmi2True : fmi2False);
+fmi2Status HG_FN(fmi2GetBoolean)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
+    GET_BODY(HG_API("fmi2GetBoolean", "fmi3GetBoolean"), HG_BOOLEAN, value[i] = value_of_int(inst, var, pos) ? fmi2True : fmi2False);
 }
 
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
-    GET_BODY("fmi2GetString", HG_STRING, value[i] = inst->core.values.string[inst->string_slot[pos]]);
+fmi2Status HG_FN(fmi2GetString)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
+    GET_BODY(HG_API("fmi2GetString", "fmi3GetString"), HG_STRING, value[i] = inst->core.values.string[inst->string_slot[pos]]);
 }
 
 /* ------------------------------------------------------------------ stepping */
@@ -478,9 +503,9 @@ static void put_back(hg_instance *inst) {
     memcpy(inst->model, inst->scratch, hg_model_state_size());
 }
 
-fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+fmi2Status HG_FN(fmi2DoStep)(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    CHECK_INSTANCE(c, "fmi2DoStep");
+    CHECK_INSTANCE(c, HG_API("fmi2DoStep", "fmi3DoStep"));
     (void)noSetFMUStatePriorToCurrentPoint;
     hg_core *core = &inst->core;
     char b1[40], b2[40], b3[40], why[HG_MSG];
@@ -489,7 +514,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
         return refuse_step(inst);
     }
     if (!(HG_SEQ_DO_STEP & (1 << core->phase))) {
-        hg_log(inst, fmi2Error, "doStep refused: called in the %s state; call fmi2ExitInitializationMode first",
+        hg_log(inst, fmi2Error, "doStep refused: called in the %s state; call " HG_API("fmi2ExitInitializationMode", "fmi3ExitInitializationMode") " first",
                hg_phase_name(core->phase));
         return refuse_step(inst);
     }
@@ -547,13 +572,14 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     return fmi2OK;
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) {
+#ifndef HG_FMI3   /* FMI 2.0 only: hg_fmi3.c answers these functions' FMI 3.0 peers itself */
+fmi2Status HG_FN(fmi2CancelStep)(fmi2Component c) {
     CHECK_INSTANCE(c, "fmi2CancelStep");
     hg_log(inst, fmi2Error, "fmi2CancelStep refused: this FMU steps synchronously (canRunAsynchronuously is false)");
     return fmi2Error;
 }
 
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+fmi2Status HG_FN(fmi2GetStatus)(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
     CHECK_INSTANCE(c, "fmi2GetStatus");
     (void)s;
     (void)value;
@@ -561,7 +587,7 @@ fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *va
     return fmi2Discard;
 }
 
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+fmi2Status HG_FN(fmi2GetRealStatus)(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     CHECK_INSTANCE(c, "fmi2GetRealStatus");
     if (s != fmi2LastSuccessfulTime || !value) {
         hg_log(inst, fmi2Error, "fmi2GetRealStatus refused: only fmi2LastSuccessfulTime is available");
@@ -571,7 +597,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *
     return fmi2OK;
 }
 
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+fmi2Status HG_FN(fmi2GetIntegerStatus)(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
     CHECK_INSTANCE(c, "fmi2GetIntegerStatus");
     (void)s;
     (void)value;
@@ -579,7 +605,7 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
     return fmi2Discard;
 }
 
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+fmi2Status HG_FN(fmi2GetBooleanStatus)(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
     CHECK_INSTANCE(c, "fmi2GetBooleanStatus");
     if (s != fmi2Terminated || !value) {
         hg_log(inst, fmi2Error, "fmi2GetBooleanStatus refused: only fmi2Terminated is available");
@@ -589,7 +615,7 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boo
     return fmi2OK;
 }
 
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+fmi2Status HG_FN(fmi2GetStringStatus)(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
     CHECK_INSTANCE(c, "fmi2GetStringStatus");
     (void)s;
     (void)value;
@@ -597,7 +623,7 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
     return fmi2Discard;
 }
 
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+fmi2Status HG_FN(fmi2SetRealInputDerivatives)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[]) {
     CHECK_INSTANCE(c, "fmi2SetRealInputDerivatives");
     (void)vr;
@@ -609,7 +635,7 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference
     return fmi2Error;
 }
 
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+fmi2Status HG_FN(fmi2GetRealOutputDerivatives)(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                                         const fmi2Integer order[], fmi2Real value[]) {
     CHECK_INSTANCE(c, "fmi2GetRealOutputDerivatives");
     (void)vr;
@@ -620,7 +646,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
     return fmi2Error;
 }
 
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
+fmi2Status HG_FN(fmi2GetDirectionalDerivative)(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
     CHECK_INSTANCE(c, "fmi2GetDirectionalDerivative");
@@ -633,6 +659,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
     hg_log(inst, fmi2Error, "fmi2GetDirectionalDerivative refused: providesDirectionalDerivative is false");
     return fmi2Error;
 }
+#endif
 
 /* ----------------------------------------------------------------- FMU state */
 
@@ -753,7 +780,7 @@ static int state_check(hg_instance *inst, const char *fn, const unsigned char *i
         return 0;
     }
     if (hd.guid_hash != guid_hash()) {
-        hg_log(inst, fmi2Error, "%s refused: the state belongs to another FMU (GUID differs from %s)", fn, HG_GUID);
+        hg_log(inst, fmi2Error, "%s refused: the state belongs to another FMU (" HG_API("GUID", "instantiation token") " differs from %s)", fn, HG_GUID);
         return 0;
     }
     if (hd.checksum != checksum(in)) {
@@ -818,8 +845,8 @@ static void forget_state(hg_instance *inst, const void *s) {
 
 static int check_own(hg_instance *inst, const char *fn, const void *s) {
     if (own_state(inst, s)) return 1;
-    hg_log(inst, fmi2Error, "%s refused: the FMUstate was not made by this instance (by its fmi2GetFMUstate or "
-           "fmi2DeSerializeFMUstate), or was freed; to move a state between instances, serialize it and "
+    hg_log(inst, fmi2Error, "%s refused: the " HG_API("FMUstate", "FMUState") " was not made by this instance (by its " HG_API("fmi2GetFMUstate", "fmi3GetFMUState") " or "
+           HG_API("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState") "), or was freed; to move a state between instances, serialize it and "
            "deserialize it in the other", fn);
     return 0;
 }
@@ -836,53 +863,53 @@ static unsigned char *state_blob(hg_instance *inst, const char *fn, fmi2FMUstate
     return blob;
 }
 
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    CHECK_INSTANCE(c, "fmi2GetFMUstate");
-    CHECK_ARRAY(FMUstate, 1, "fmi2GetFMUstate", "the state pointer");
-    if (!allowed(inst, "fmi2GetFMUstate", HG_SEQ_GET_FMU_STATE)) return fmi2Error;
-    unsigned char *blob = state_blob(inst, "fmi2GetFMUstate", FMUstate);
+fmi2Status HG_FN(fmi2GetFMUstate)(fmi2Component c, fmi2FMUstate *FMUstate) {
+    CHECK_INSTANCE(c, HG_API("fmi2GetFMUstate", "fmi3GetFMUState"));
+    CHECK_ARRAY(FMUstate, 1, HG_API("fmi2GetFMUstate", "fmi3GetFMUState"), "the state pointer");
+    if (!allowed(inst, HG_API("fmi2GetFMUstate", "fmi3GetFMUState"), HG_SEQ_GET_FMU_STATE)) return fmi2Error;
+    unsigned char *blob = state_blob(inst, HG_API("fmi2GetFMUstate", "fmi3GetFMUState"), FMUstate);
     if (!blob) return fmi2Error;
     state_write(inst, blob);
     *FMUstate = blob;
     return fmi2OK;
 }
 
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
-    CHECK_INSTANCE(c, "fmi2SetFMUstate");
-    CHECK_ARRAY(FMUstate, 1, "fmi2SetFMUstate", "the state");
-    if (!allowed(inst, "fmi2SetFMUstate", HG_SEQ_SET_FMU_STATE)) return fmi2Error;
-    if (!check_own(inst, "fmi2SetFMUstate", FMUstate)) return fmi2Error;
-    if (!state_check(inst, "fmi2SetFMUstate", (const unsigned char *)FMUstate, state_size())) return fmi2Error;
+fmi2Status HG_FN(fmi2SetFMUstate)(fmi2Component c, fmi2FMUstate FMUstate) {
+    CHECK_INSTANCE(c, HG_API("fmi2SetFMUstate", "fmi3SetFMUState"));
+    CHECK_ARRAY(FMUstate, 1, HG_API("fmi2SetFMUstate", "fmi3SetFMUState"), "the state");
+    if (!allowed(inst, HG_API("fmi2SetFMUstate", "fmi3SetFMUState"), HG_SEQ_SET_FMU_STATE)) return fmi2Error;
+    if (!check_own(inst, HG_API("fmi2SetFMUstate", "fmi3SetFMUState"), FMUstate)) return fmi2Error;
+    if (!state_check(inst, HG_API("fmi2SetFMUstate", "fmi3SetFMUState"), (const unsigned char *)FMUstate, state_size())) return fmi2Error;
     state_read(inst, (const unsigned char *)FMUstate);
     return fmi2OK;
 }
 
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    CHECK_INSTANCE(c, "fmi2FreeFMUstate");
+fmi2Status HG_FN(fmi2FreeFMUstate)(fmi2Component c, fmi2FMUstate *FMUstate) {
+    CHECK_INSTANCE(c, HG_API("fmi2FreeFMUstate", "fmi3FreeFMUState"));
     if (!FMUstate || !*FMUstate) return fmi2OK;    /* nothing to free */
-    if (!check_own(inst, "fmi2FreeFMUstate", *FMUstate)) return fmi2Error;
+    if (!check_own(inst, HG_API("fmi2FreeFMUstate", "fmi3FreeFMUState"), *FMUstate)) return fmi2Error;
     forget_state(inst, *FMUstate);
     free(*FMUstate);
     *FMUstate = NULL;
     return fmi2OK;
 }
 
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
-    CHECK_INSTANCE(c, "fmi2SerializedFMUstateSize");
-    CHECK_ARRAY(FMUstate, 1, "fmi2SerializedFMUstateSize", "the state");
-    CHECK_ARRAY(size, 1, "fmi2SerializedFMUstateSize", "the size pointer");
-    if (!check_own(inst, "fmi2SerializedFMUstateSize", FMUstate)) return fmi2Error;
+fmi2Status HG_FN(fmi2SerializedFMUstateSize)(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
+    CHECK_INSTANCE(c, HG_API("fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"));
+    CHECK_ARRAY(FMUstate, 1, HG_API("fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"), "the state");
+    CHECK_ARRAY(size, 1, HG_API("fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"), "the size pointer");
+    if (!check_own(inst, HG_API("fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"), FMUstate)) return fmi2Error;
     *size = state_size();
     return fmi2OK;
 }
 
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
-    CHECK_INSTANCE(c, "fmi2SerializeFMUstate");
-    CHECK_ARRAY(FMUstate, 1, "fmi2SerializeFMUstate", "the state");
-    CHECK_ARRAY(serializedState, 1, "fmi2SerializeFMUstate", "the byte array");
-    if (!check_own(inst, "fmi2SerializeFMUstate", FMUstate)) return fmi2Error;
+fmi2Status HG_FN(fmi2SerializeFMUstate)(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
+    CHECK_INSTANCE(c, HG_API("fmi2SerializeFMUstate", "fmi3SerializeFMUState"));
+    CHECK_ARRAY(FMUstate, 1, HG_API("fmi2SerializeFMUstate", "fmi3SerializeFMUState"), "the state");
+    CHECK_ARRAY(serializedState, 1, HG_API("fmi2SerializeFMUstate", "fmi3SerializeFMUState"), "the byte array");
+    if (!check_own(inst, HG_API("fmi2SerializeFMUstate", "fmi3SerializeFMUState"), FMUstate)) return fmi2Error;
     if (size < state_size()) {
-        hg_log(inst, fmi2Error, "fmi2SerializeFMUstate refused: %lu bytes given, the state needs %lu",
+        hg_log(inst, fmi2Error, HG_API("fmi2SerializeFMUstate", "fmi3SerializeFMUState") " refused: %lu bytes given, the state needs %lu",
                (unsigned long)size, (unsigned long)state_size());
         return fmi2Error;
     }
@@ -890,15 +917,15 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
     return fmi2OK;
 }
 
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
+fmi2Status HG_FN(fmi2DeSerializeFMUstate)(fmi2Component c, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
-    CHECK_INSTANCE(c, "fmi2DeSerializeFMUstate");
-    CHECK_ARRAY(serializedState, 1, "fmi2DeSerializeFMUstate", "the byte array");
-    CHECK_ARRAY(FMUstate, 1, "fmi2DeSerializeFMUstate", "the state pointer");
-    if (*FMUstate && !check_own(inst, "fmi2DeSerializeFMUstate", *FMUstate)) return fmi2Error;
-    if (!state_check(inst, "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState, size))
+    CHECK_INSTANCE(c, HG_API("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"));
+    CHECK_ARRAY(serializedState, 1, HG_API("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"), "the byte array");
+    CHECK_ARRAY(FMUstate, 1, HG_API("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"), "the state pointer");
+    if (*FMUstate && !check_own(inst, HG_API("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"), *FMUstate)) return fmi2Error;
+    if (!state_check(inst, HG_API("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"), (const unsigned char *)serializedState, size))
         return fmi2Error;
-    unsigned char *blob = state_blob(inst, "fmi2DeSerializeFMUstate", FMUstate);
+    unsigned char *blob = state_blob(inst, HG_API("fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"), FMUstate);
     if (!blob) return fmi2Error;
     memcpy(blob, serializedState, state_size());
     *FMUstate = blob;

@@ -30,8 +30,30 @@
 #include <stddef.h>
 
 #include "fmi2Functions.h"
+#ifdef HG_FMI3
+/* The standard's fmi3FunctionTypes.h declares the two preemption callbacks without a prototype
+ * (`void (*)()`): that header only is read without -Wstrict-prototypes. */
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wstrict-prototypes"
+#endif
+#include "fmi3Functions.h"
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
+#endif
 #include "hg_design.h"
 #include "hg_fmi2_rules.h"   /* hg_phase, the calling sequence, the instantiate checks (shared with hg_pyshim.c) */
+
+/* The FMI 2.0 functions of hg_fmi2.c.  In an FMI 2.0 FMU they are the FMU's own.  In an FMI 3.0 FMU
+ * hg_fmi3.c defines HG_FMI3 and includes hg_fmi2.c: the same functions, under the hidden names
+ * hg_engine_fmi2*, do the work behind its fmi3* functions (with the same checks, statuses and
+ * messages, these naming the FMI 3.0 functions: HG_API in hg_fmi2_rules.h). */
+#ifdef HG_FMI3
+#define HG_FN(name) hg_engine_##name
+#else
+#define HG_FN(name) name
+#endif
 
 #define HG_MAX_VARS 160
 #define HG_MAX_STRINGS 4

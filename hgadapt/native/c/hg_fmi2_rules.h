@@ -22,6 +22,14 @@
 
 #include "fmi2Functions.h"
 
+/* The words of a message in an FMI 2.0 FMU, or in an FMI 3.0 one (HG_FMI3: hg_fmi3.c, which runs this
+ * code under its own functions): the function names and the GUID, which FMI 3.0 calls the instantiation token. */
+#ifdef HG_FMI3
+#define HG_API(fmi2_words, fmi3_words) fmi3_words
+#else
+#define HG_API(fmi2_words, fmi3_words) fmi2_words
+#endif
+
 typedef enum { HG_INSTANTIATED, HG_INITIALIZATION, HG_STEPPING, HG_TERMINATED } hg_phase;
 
 #define HG_IN_INST (1 << HG_INSTANTIATED)
@@ -61,12 +69,12 @@ static inline const char *hg_instantiate_refusal(fmi2String instanceName, fmi2Ty
                                                  const char *guid, const char *identifier, char *msg,
                                                  size_t size) {
     if (!instanceName || !instanceName[0]) {
-        snprintf(msg, size, "fmi2Instantiate refused: the instance name is empty");
+        snprintf(msg, size, HG_API("fmi2Instantiate", "fmi3InstantiateCoSimulation") " refused: the instance name is empty");
     } else if (fmuType != fmi2CoSimulation) {
-        snprintf(msg, size, "fmi2Instantiate refused: %s is a co-simulation FMU (fmuType must be fmi2CoSimulation)",
+        snprintf(msg, size, HG_API("fmi2Instantiate", "fmi3InstantiateCoSimulation") " refused: %s is a co-simulation FMU (fmuType must be fmi2CoSimulation)",
                  identifier);
     } else if (!fmuGUID || strcmp(fmuGUID, guid) != 0) {
-        snprintf(msg, size, "fmi2Instantiate refused: GUID %s is not this FMU's (%s); use the modelDescription.xml "
+        snprintf(msg, size, HG_API("fmi2Instantiate", "fmi3InstantiateCoSimulation") " refused: " HG_API("GUID", "instantiation token") " %s is not this FMU's (%s); use the modelDescription.xml "
                  "that came with this binary", fmuGUID ? fmuGUID : "(NULL)", guid);
     } else {
         return NULL;
@@ -80,9 +88,9 @@ static inline const char *hg_setup_refusal(double startTime, int stopTimeDefined
                                            const char *(*repr)(double, char *, size_t), char *msg, size_t size) {
     char b1[40], b2[40];
     if (!isfinite(startTime)) {
-        snprintf(msg, size, "fmi2SetupExperiment refused: start time %s is not finite", repr(startTime, b1, sizeof b1));
+        snprintf(msg, size, HG_API("fmi2SetupExperiment", "fmi3EnterInitializationMode") " refused: start time %s is not finite", repr(startTime, b1, sizeof b1));
     } else if (stopTimeDefined && !(stopTime >= startTime)) {
-        snprintf(msg, size, "fmi2SetupExperiment refused: stop time %s is before the start time %s",
+        snprintf(msg, size, HG_API("fmi2SetupExperiment", "fmi3EnterInitializationMode") " refused: stop time %s is before the start time %s",
                  repr(stopTime, b1, sizeof b1), repr(startTime, b2, sizeof b2));
     } else {
         return NULL;
