@@ -3,7 +3,7 @@
     hgadapt design EXAMPLE|FILE [--out PATH] [--epsilon EPS] [--compute-levels]
     hgadapt reproduce [--out DIR]
     hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS] [--runtime python|native]
-                  [--platforms linux64,win64,darwin64]
+                  [--platforms linux64,win64,darwin64] [--fmi-version 2|3|2,3]
     hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
     hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--scan AXIS] [--out DIR]
@@ -112,8 +112,17 @@ def cmd_build(args):
     targets = args.targets or ["example1", "example2", "example3"]
     overrides = {"epsilon": args.epsilon} if args.epsilon is not None else None
     platforms = tuple(p.strip() for p in args.platforms.split(",") if p.strip()) if args.platforms else ("linux64",)
-    results = build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
-                    design_overrides=overrides, runtime=_runtime(args.runtime), platforms=platforms)
+    versions = _fmi_versions(args.fmi_version)
+    if 3 in versions and args.runtime is None:
+        runtime = "native"                 # the FMI 3.0 FMUs are native only
+    else:
+        runtime = _runtime(args.runtime)
+    if 3 in versions and runtime != "native":
+        raise HgadaptError("--fmi-version 3: the FMI 3.0 FMUs are native (C) only; use --runtime native")
+    results = []
+    for version in versions:
+        results += build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
+                         design_overrides=overrides, runtime=runtime, platforms=platforms, fmi_version=version)
     bad = 0
     for note in dict.fromkeys(r["note"] for r in results if r.get("note")):     # each once, in order
         print(f"hgadapt: note: {note}", file=sys.stderr)
@@ -127,8 +136,23 @@ def cmd_build(args):
         else:
             status = "fmpy validate: 0 problems"
         where = f", {r['runtime']}" + (f" {'/'.join(r['platforms'])}" if r.get("platforms") else "")
+        where += f", FMI {r.get('fmi_version', 2)}.0"
         print(f"{r['path']}  ({r['kind']}{where}, model identifier {r['model_identifier']}): {status}")
     return 1 if bad else 0
+
+
+def _fmi_versions(text):
+    """``--fmi-version``: 2, 3 or a comma list of them (default 2); exit 2 naming the allowed values."""
+    from .native.build import FMI_VERSIONS, check_fmi_version
+    if text is None:
+        return [2]
+    items = [t.strip() for t in str(text).split(",") if t.strip()]
+    if not items:
+        raise HgadaptError(f"--fmi-version {text!r}: choose from {', '.join(map(str, FMI_VERSIONS))} (or a comma list)")
+    try:
+        return list(dict.fromkeys(check_fmi_version(t) for t in items))
+    except HgadaptError as exc:
+        raise HgadaptError(f"--fmi-version: {exc}") from None
 
 
 def _positive(value, name):
@@ -526,6 +550,8 @@ def build_parser():
                         "Python 3). Default native when a C compiler is available")
     b.add_argument("--platforms", help="native only: comma list of linux64, win64, darwin64 "
                    "(default linux64; win64 and darwin64 are cross-compiled with zig)")
+    b.add_argument("--fmi-version", dest="fmi_version",
+                   help="2 (default), 3 or 2,3: FMI 3.0 writes *_native_fmi3.fmu from the same C (native only)")
     b.set_defaults(func=cmd_build)
     c = sub.add_parser("cosim", help="co-simulate controller, plant and reference FMUs (needs hgadapt[cosim])")
     c.add_argument("target", help="example1 | example2 | example3 | path/to/plant.py | CONFIG.toml")
