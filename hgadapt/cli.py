@@ -3,7 +3,7 @@
     hgadapt design EXAMPLE|FILE [--out PATH] [--epsilon EPS] [--compute-levels]
     hgadapt reproduce [--out DIR]
     hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS] [--runtime python|native]
-                  [--platforms linux64,win64,darwin64] [--fmi-version 2|3|2,3]
+                  [--platforms linux64,win64,darwin64] [--fmi-version 2|3|2,3] [--real-flags]
     hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
     hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--scan AXIS] [--out DIR]
@@ -113,16 +113,19 @@ def cmd_build(args):
     overrides = {"epsilon": args.epsilon} if args.epsilon is not None else None
     platforms = tuple(p.strip() for p in args.platforms.split(",") if p.strip()) if args.platforms else ("linux64",)
     versions = _fmi_versions(args.fmi_version)
-    if 3 in versions and args.runtime is None:
+    if (3 in versions or args.real_flags) and args.runtime is None:
         runtime = "native"                 # the FMI 3.0 FMUs are native only
     else:
         runtime = _runtime(args.runtime)
     if 3 in versions and runtime != "native":
         raise HgadaptError("--fmi-version 3: the FMI 3.0 FMUs are native (C) only; use --runtime native")
+    if args.real_flags and runtime != "native":
+        raise HgadaptError("--real-flags: the Real-flag controller is native (C) only; use --runtime native")
     results = []
     for version in versions:
         results += build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
-                         design_overrides=overrides, runtime=runtime, platforms=platforms, fmi_version=version)
+                         design_overrides=overrides, runtime=runtime, platforms=platforms, fmi_version=version,
+                         real_flags=args.real_flags)
     bad = 0
     for note in dict.fromkeys(r["note"] for r in results if r.get("note")):     # each once, in order
         print(f"hgadapt: note: {note}", file=sys.stderr)
@@ -552,6 +555,9 @@ def build_parser():
                    "(default linux64; win64 and darwin64 are cross-compiled with zig)")
     b.add_argument("--fmi-version", dest="fmi_version",
                    help="2 (default), 3 or 2,3: FMI 3.0 writes *_native_fmi3.fmu from the same C (native only)")
+    b.add_argument("--real-flags", dest="real_flags", action="store_true",
+                   help="the controller's Boolean and Integer outputs as Real outputs (1.0/0.0), "
+                        "controller_*_native_realflags.fmu, for masters that read every output as Real (native only)")
     b.set_defaults(func=cmd_build)
     c = sub.add_parser("cosim", help="co-simulate controller, plant and reference FMUs (needs hgadapt[cosim])")
     c.add_argument("target", help="example1 | example2 | example3 | path/to/plant.py | CONFIG.toml")

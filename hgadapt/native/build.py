@@ -90,15 +90,37 @@ FMI2_FUNCTIONS = ("fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2SetDebugLogging
                   "fmi2GetBooleanStatus", "fmi2GetStringStatus")
 
 
-def native_identifier(prep, kind, fmi_version=2):
-    """The model identifier of a native FMU: the Python one with ``Native`` (FMI 3.0: ``NativeFmi3``) appended."""
-    return prep.class_name(kind) + ("NativeFmi3" if fmi_version == 3 else "Native")
+def _real_flags(kind, real_flags):
+    return bool(real_flags) and kind == "controller"
 
 
-def native_file_name(prep, kind, fmi_version=2):
-    """``<kind>_<name>_native.fmu`` (FMI 3.0: ``..._native_fmi3.fmu``): beside the Python FMU
-    ``<kind>_<name>.fmu``, never in its place."""
-    return f"{prep.module(kind)}_native{'_fmi3' if fmi_version == 3 else ''}.fmu"
+def native_identifier(prep, kind, fmi_version=2, real_flags=False):
+    """The model identifier of a native FMU: the Python one with ``Native`` appended, then ``RealFlags``
+    (a controller built with ``real_flags``) and ``Fmi3`` (FMI 3.0)."""
+    return (prep.class_name(kind) + "Native" + ("RealFlags" if _real_flags(kind, real_flags) else "")
+            + ("Fmi3" if fmi_version == 3 else ""))
+
+
+def native_file_name(prep, kind, fmi_version=2, real_flags=False):
+    """``<kind>_<name>_native.fmu``, with ``_realflags`` (a controller built with ``real_flags``) and
+    ``_fmi3`` (FMI 3.0) before ``.fmu``: beside the Python FMU ``<kind>_<name>.fmu``, never in its place."""
+    return (f"{prep.module(kind)}_native{'_realflags' if _real_flags(kind, real_flags) else ''}"
+            f"{'_fmi3' if fmi_version == 3 else ''}.fmu")
+
+
+REAL_FLAG_TYPES = ("Boolean", "Integer")
+
+
+def real_flag_outputs(root):
+    """The controller's Boolean and Integer outputs made Real outputs, in place (``real_flags``): the flags
+    read 1.0 or 0.0, ``invalid_samples`` the count as a number; for masters that read every output as Real."""
+    for sv in root.find("ModelVariables"):
+        child = sv[0]
+        if sv.get("causality") == "output" and child.tag in REAL_FLAG_TYPES:
+            what = "1.0 true, 0.0 false" if child.tag == "Boolean" else "a whole number"
+            sv.set("description", f"{sv.get('description', '')} (a Real output: {what})".strip())
+            child.tag = "Real"
+    return root
 
 
 def fmi_headers_dir():
@@ -223,9 +245,10 @@ def check_exports(binary, platform, fmi_version=2):
     return [f for f in (FMI3_FUNCTIONS if fmi_version == 3 else FMI2_FUNCTIONS) if f not in names]
 
 
-def stage_sources(prep, kind, folder, work=None, fmi_version=2):
+def stage_sources(prep, kind, folder, work=None, fmi_version=2, real_flags=False):
     """Write a native FMU's ``modelDescription.xml`` and ``sources/`` into ``folder``; returns its GUID
-    (FMI 3.0: its instantiation token).
+    (FMI 3.0: its instantiation token).  ``real_flags``: a controller's Boolean and Integer outputs are
+    Real ones (:func:`real_flag_outputs`).
 
     The sources are the generic C of ``kind``, the generated ``hg_generated.c``, the
     FMI headers and ``buildDescription.xml``: what a tool needs to compile the FMU.
@@ -233,13 +256,15 @@ def stage_sources(prep, kind, folder, work=None, fmi_version=2):
     state saved by one version is refused by the other.
     """
     from .fmi3 import FMI3_HEADERS
-    identifier = native_identifier(prep, kind, fmi_version)
+    identifier = native_identifier(prep, kind, fmi_version, real_flags)
     compiled = generic_sources(kind, fmi_version)
     sources = ["hg_generated.c"] + compiled
     headers = fmi_headers_dir()
     folder = Path(folder)
     with tempfile.TemporaryDirectory(prefix="hgadapt_describe_", dir=work) as tmp:
         root = _python_description(prep, kind, Path(tmp))
+    if _real_flags(kind, real_flags):
+        real_flag_outputs(root)
     # The GUID is a hash of what the FMU is: the same design and code give the same GUID.
     digest = hashlib.sha256(repr((prep.payload[kind], codegen.variables_from_xml(root), identifier)).encode())
     for name in compiled + _headers(kind, fmi_version):
@@ -265,7 +290,8 @@ def check_platforms(platforms):
         raise HgadaptError(f"unknown platform {bad[0]!r}: choose from {', '.join(PLATFORMS)}")
 
 
-def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validate=True, fmi_version=2):
+def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validate=True, fmi_version=2,
+                 real_flags=False):
     """Build one native FMU of a prepared target into ``out``; returns the build record.
 
     Parameters
@@ -280,6 +306,9 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
         Run ``fmpy.validate_fmu`` on the result.
     fmi_version : {2, 3}
         FMI 2.0 (``<kind>_<name>_native.fmu``) or FMI 3.0 (``<kind>_<name>_native_fmi3.fmu``).
+    real_flags : bool
+        A controller with its Boolean and Integer outputs as Real outputs (``..._native_realflags.fmu``),
+        for masters that read every output as Real; the other kinds are as without it.
 
     The FMU is written to a temporary file beside the target and renamed into place
     when complete: a failed compile leaves nothing half-written in ``out``.
@@ -296,15 +325,15 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
     check_platforms(platforms)
     fmi_version = check_fmi_version(fmi_version)
     cc = compiler or find_compiler(need_cross=any(p != "linux64" for p in platforms))
-    identifier = native_identifier(prep, kind, fmi_version)
+    identifier = native_identifier(prep, kind, fmi_version, real_flags)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    dest = out / native_file_name(prep, kind, fmi_version)
+    dest = out / native_file_name(prep, kind, fmi_version, real_flags)
     sources = ["hg_generated.c"] + generic_sources(kind, fmi_version)
     with tempfile.TemporaryDirectory(prefix="hgadapt_native_") as tmp:
         tmp = Path(tmp)
         fmu = tmp / "fmu"
-        guid = stage_sources(prep, kind, fmu, work=tmp, fmi_version=fmi_version)
+        guid = stage_sources(prep, kind, fmu, work=tmp, fmi_version=fmi_version, real_flags=real_flags)
         src = fmu / "sources"
         binaries = {}
         for plat in platforms:
@@ -328,4 +357,4 @@ def build_native(prep, kind, out, platforms=("linux64",), compiler=None, validat
     return {"path": str(dest), "kind": kind, "model_identifier": identifier,
             "problems": validation_problems(dest) if validate else None,
             "runtime": "native", "platforms": list(platforms), "compiler": cc.name, "guid": guid,
-            "binaries": binaries, "fmi_version": fmi_version}
+            "binaries": binaries, "fmi_version": fmi_version, "real_flags": _real_flags(kind, real_flags)}

@@ -398,6 +398,13 @@ double hg_model_get_real(hg_instance *inst, const hg_variable *var) {
     case HG_C_V: return md->out_v;
     case HG_C_THETA_HAT: return md->theta_out[var->index];
     case HG_C_E_HAT: return md->out_e_hat[var->index];
+    /* a controller built with real_flags (hgadapt build --real-flags) has its flags as Real outputs: 0 or 1,
+     * and the count of refused samples */
+    case HG_C_V_SATURATED:
+    case HG_C_PHI_SATURATED:
+    case HG_C_PROJECTING:
+    case HG_C_MEASUREMENT_INVALID: return (double)hg_model_get_int(inst, var);
+    case HG_C_INVALID_SAMPLES: return (double)md->out_invalid;
     default: return NAN;
     }
 }
