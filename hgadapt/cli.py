@@ -4,7 +4,7 @@
     hgadapt reproduce [--out DIR]
     hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS] [--runtime python|native]
                   [--platforms linux64,win64,darwin64]
-    hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
+    hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--ordering] [--out DIR]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
     hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--scan AXIS] [--out DIR]
     hgadapt check [CHECKS.toml] [--fmu X.fmu ...] [--junit FILE] [--out DIR]
@@ -211,7 +211,8 @@ def cmd_cosim(args):
         origin = {k: f"config {args.target}: {k} =" for k in kw}
     else:
         kw = {"target": args.target}
-    for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start"):
+    for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start",
+                "ordering"):
         value = getattr(args, key)
         if value is not None:
             kw[key] = value
@@ -316,7 +317,7 @@ def cmd_sweep(args):
                      tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
                      observer_start=args.observer_start, max_saturated=args.max_saturated,
                      runtime=_runtime(args.runtime or kw.get("runtime")), plant_fmu=kw.get("plant_fmu"),
-                     reference_fmu=kw.get("reference_fmu"))
+                     reference_fmu=kw.get("reference_fmu"), ordering=args.ordering or kw.get("ordering", "gauss-seidel"))
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
     out_dir(args.fmus, fmus_name)
@@ -496,6 +497,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
+    from .cosim.master import ORDERINGS
     from . import __version__
     p = _Parser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer",
                                 epilog="Exit status: 0 success, 1 a run failed (partial results written), "
@@ -540,6 +542,10 @@ def build_parser():
     c.add_argument("--mode", choices=("output", "state"), help="output (observer) or state feedback")
     c.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"),
                    help="observer start: e_hat(0) = 0 (default) or the true initial error (no peaking)")
+    c.add_argument("--ordering", choices=ORDERINGS,
+                   help="how a step exchanges values: gauss-seidel (default: the controller answers y(t_k) within "
+                        "the step), jacobi (every output read before any input is set), jacobi-initial-exchange "
+                        "(the first step as gauss-seidel, the rest as jacobi)")
     c.add_argument("--fmus", help="FMU folder (default build/; built there when missing)")
     c.add_argument("--runtime", choices=("native", "python"),
                    help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
@@ -575,6 +581,8 @@ def build_parser():
     w.add_argument("--scheduler", help="dask.distributed scheduler address, tcp://host:port")
     w.add_argument("--scheduler-timeout", dest="scheduler_timeout", type=_number, default=10.0,
                    help="seconds to wait for the scheduler (default 10)")
+    w.add_argument("--ordering", choices=ORDERINGS,
+                   help="the master's ordering of every run: gauss-seidel (default), jacobi, jacobi-initial-exchange")
     w.add_argument("--fmus", help="FMU folder (default the config's fmu_dir, else build/)")
     w.add_argument("--runtime", choices=("native", "python"),
                    help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")

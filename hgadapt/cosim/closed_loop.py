@@ -180,7 +180,8 @@ def run_loop(spec, pool=None, timing=False, progress=None):
         independent = ()
         if third and third.get("y_depends_on_u") is False:
             independent = [f"plant.{y_name}"] + [f"plant.{nm}" for nm in yd_names]
-        master = Master(fmus, conns, T, record, seed=spec.seed, independent=independent)
+        master = Master(fmus, conns, T, record, seed=spec.seed, independent=independent, ordering=spec.ordering,
+                        loop=spec.loop)
         run = master.run(stop, parameters=params, free=own, timing=timing, progress=progress)
     except Exception:
         for inst in fmus.values():

@@ -27,14 +27,15 @@ COSIM_SCHEMA = {"target": "string", "design_file": "string", "fmu_dir": "string"
                 "T": "number", "stop": "number", "method": "string", "delay": "integer", "noise": "number",
                 "seed": "integer", "y0": "number", "mode": "string", "record": "string",
                 "observer_start": "string", "controller": "parameters", "plant": "parameters",
-                "reference": "parameters", "plant_fmu": "table", "reference_fmu": "table", "runtime": "string"}
+                "reference": "parameters", "plant_fmu": "table", "reference_fmu": "table", "runtime": "string",
+                "ordering": "string"}
 PLANT_FMU_SCHEMA = {"path": "string", "y": "string", "u": "string", "y_d": "list of strings",
                     "y_depends_on_u": "boolean", "parameters": "parameters"}
 REFERENCE_FMU_SCHEMA = {"path": "string", "yr": "list of strings", "parameters": "parameters"}
 COSIM_KEYS = tuple(COSIM_SCHEMA)
 # A sweep's CONFIG says which loop is swept; the axes are the command's options.
 SWEEP_SCHEMA = {k: COSIM_SCHEMA[k] for k in ("target", "design_file", "fmu_dir", "runtime", "plant_fmu",
-                                             "reference_fmu")}
+                                             "reference_fmu", "ordering")}
 
 
 _KINDS = {"string": "a string", "number": "a number", "integer": "an integer", "boolean": "true or false",
@@ -106,6 +107,10 @@ def load_config(path, schema=None):
     from ..targets import RUNTIMES
     if "runtime" in data and data["runtime"] not in RUNTIMES:
         raise HgadaptError(f"config {path}: runtime = {data['runtime']!r}: choose one of {', '.join(RUNTIMES)}")
+    if "ordering" in data:
+        from .master import ORDERINGS
+        if data["ordering"] not in ORDERINGS:
+            raise HgadaptError(f"config {path}: ordering = {data['ordering']!r}: choose one of {', '.join(ORDERINGS)}")
     if "target" in data and "design_file" in data:
         raise HgadaptError(f"config {path}: give target (a catalogue example) or design_file, not both")
     if "target" in data and is_design_file(data["target"]):

@@ -31,7 +31,7 @@ import os
 import weakref
 from ctypes import byref
 
-__all__ = ["FMUInstance", "PreparedCall", "STATUS_NAMES", "message_count"]
+__all__ = ["FMUInstance", "PreparedCall", "STATUS_NAMES", "message_count", "message_counter_address"]
 
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
@@ -41,12 +41,19 @@ STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 _REGISTRY = weakref.WeakValueDictionary()
 _COUNTER = itertools.count()
 _CALLBACKS = None
-_RECEIVED = [0]         # messages received by every instance of the process, for a cheap "anything new?"
+# Messages received by every instance of the process, for a cheap "anything new?"; a C counter,
+# so that the master's C loop reads it too (message_counter_address).
+_RECEIVED = ctypes.c_longlong(0)
 
 
 def message_count():
     """How many log messages all FMUInstances of this process have received so far."""
-    return _RECEIVED[0]
+    return _RECEIVED.value
+
+
+def message_counter_address():
+    """The address of the C ``long long`` that :func:`message_count` reads (for the master's C loop)."""
+    return ctypes.addressof(_RECEIVED)
 
 
 def _callbacks():
@@ -62,7 +69,7 @@ def _callbacks():
             text = message.decode("utf-8", "replace") if message else ""
             if inst is not None:
                 inst.messages.append((int(status), text))
-                _RECEIVED[0] += 1
+                _RECEIVED.value += 1
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(on_log)
@@ -241,6 +248,15 @@ class FMUInstance:
         count = ctypes.c_size_t(n)
         call = functools.partial(self._c_function(function), component, vr, count, values)
         return PreparedCall(names, typ, function, vr, values, call, (component, count))
+
+    def function_address(self, name):
+        """The address of the FMU's exported function ``name`` (e.g. "fmi2DoStep"), for a C caller."""
+        return ctypes.cast(self.fmu.dll[name], ctypes.c_void_p).value
+
+    @property
+    def component_address(self):
+        """The fmi2Component of the instance, as an int (for a C caller)."""
+        return int(self.fmu.component)
 
     def prepare_get(self, names, values=None):
         """A :class:`PreparedCall` that reads ``names`` (one FMI type) into a buffer in one fmi2Get* call.

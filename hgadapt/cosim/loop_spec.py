@@ -96,6 +96,18 @@ class LoopSpec:
         ``full``: every signal, the true errors e_2.. and all flags; ``minimal`` (what a
         sweep's metrics need, and faster: no Boolean reads): y, yr, u, v, theta_hat;
         ``v_saturated`` is then |v| = S (v sits exactly at +-S when saturated).
+    ordering : {"gauss-seidel", "jacobi", "jacobi-initial-exchange"}
+        How the master exchanges values at each step (:data:`hgadapt.cosim.master.ORDERINGS`):
+        ``gauss-seidel`` (the default) sets each input from its source's value at the same
+        instant, in dependency order, so the controller answers y(t_k) with u for
+        [t_k, t_k + T); ``jacobi`` reads every output before it sets any input (the
+        controller's answer reaches the plant one step later, as in a plain Jacobi master);
+        ``jacobi-initial-exchange`` makes the first step's exchange as Gauss-Seidel does and
+        every later one as Jacobi does.
+    loop : {"c", "python"} or None
+        Which stepping loop runs the steps (the results are the same bit for bit): C
+        (``hgadapt/native/c/hg_loop.c``, compiled once per machine) or Python; None:
+        ``$HGADAPT_LOOP`` if set, else C when it compiles here.
     """
 
     target: str = "example3"
@@ -117,8 +129,13 @@ class LoopSpec:
     record: str = "full"
     observer_start: str = "zero"
     runtime: str = None
+    ordering: str = "gauss-seidel"
+    loop: str = None
 
     def __post_init__(self):
+        from .master import check_loop, check_ordering
+        check_ordering(self.ordering)
+        check_loop(self.loop)
         if self.runtime is None:
             from ..build import resolve_runtime
             self.runtime = resolve_runtime(None)[0]

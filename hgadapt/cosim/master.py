@@ -17,10 +17,22 @@ count, so time never drifts):
    [t_k, t_k + h)).
 3. ``fmi2DoStep(t_k, h)`` on every FMU.
 
-A plain Jacobi master, by contrast, reads every output before it sets any input:
-a sampled controller FMU then answers with the sample of t_{k-1}, which is a
-one-period computation delay.  ``delay=1`` on the control connection gives that
-behaviour here, on purpose.
+That is the default ordering, ``gauss-seidel``.  :data:`ORDERINGS` has two more, the
+orderings other masters use, so that hgadapt's results can be compared with theirs:
+
+- ``jacobi``: every FMU's outputs are read (at t_k, before any input is set), then every
+  input is set from them, then every FMU steps.  A controller whose output depends on
+  its input at the same instant then answers with what it computed from y(t_{k-1}): a
+  one-period computation delay (``delay=1`` on the control connection gives that
+  behaviour under ``gauss-seidel``, on purpose).  No algebraic loop is refused.
+- ``jacobi-initial-exchange``: the exchange at t_0 is made as ``gauss-seidel`` makes it
+  (the initial values propagated through the connections in dependency order), every
+  later one as ``jacobi``.
+
+Under every ordering a recorded row at t_k holds what was read and set at t_k, the
+noise of step k is one draw per noisy connection, in the order of the connections, and
+Boolean and Integer outputs are read with the Real ones (``jacobi``: before any input
+is set; ``gauss-seidel``: after every input was set).
 
 When an FMU returns Discard, Error or Fatal, or an output turns non-finite, the
 run stops: the rows recorded so far are kept, every FMU is terminated and freed
@@ -32,8 +44,17 @@ The loop is prepared once per run (:class:`_Loop`): value references and buffers
 through :class:`~hgadapt.cosim.fmu.FMUInstance`'s prepared calls, so that a step makes
 one fmi2GetReal or fmi2SetReal per FMU and direction group of the ordering, one
 fmi2GetBoolean/fmi2GetInteger per FMU only for recorded flags, and one fmi2DoStep per
-FMU, all through ctypes on buffers made once; the recording goes into preallocated
-arrays (chunks of ``chunk_rows`` rows) and the structured result is built at the end.
+FMU; the recording goes into preallocated arrays (chunks of ``chunk_rows`` rows) and the
+structured result is built at the end.  The steps then run in C
+(``hgadapt/native/c/hg_loop.c``, compiled once per machine by
+:func:`hgadapt.native.loop_lib.loop_library`), which calls the FMUs' fmi2SetReal,
+fmi2GetReal and fmi2DoStep through the function pointers fmpy resolved, in chunks of
+4096 steps between which Python reports progress and Ctrl-C is honoured; or, where no C
+compiler is available (a one-line note says so) or ``loop="python"`` is asked, in
+straight-line Python generated for the same program.  Both make the same FMI calls in
+the same order with the same values, draw the noise from the same stream
+(``random.Random(seed).gauss``, in blocks of 1024 steps) and report a failure the same
+way: the results are the same bit for bit.
 """
 
 from __future__ import annotations
@@ -45,9 +66,29 @@ from dataclasses import dataclass
 
 from ..errors import HgadaptError
 
-__all__ = ["Connection", "Master", "CosimRun", "AlgebraicLoopError"]
+__all__ = ["Connection", "Master", "CosimRun", "AlgebraicLoopError", "ORDERINGS", "LOOPS", "check_ordering",
+           "check_loop", "c_loop_available"]
 
 STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+
+ORDERINGS = ("gauss-seidel", "jacobi", "jacobi-initial-exchange")
+"""The master's orderings: how one communication step exchanges values (module docstring)."""
+LOOPS = ("c", "python")
+"""The stepping loops: C (``hgadapt/native/c/hg_loop.c``) and generated Python; the same results bit for bit."""
+
+
+def check_ordering(ordering):
+    """``ordering`` if it is one of :data:`ORDERINGS`, else an HgadaptError naming them."""
+    if ordering not in ORDERINGS:
+        raise HgadaptError(f"ordering {ordering!r}: choose one of {', '.join(ORDERINGS)}")
+    return ordering
+
+
+def check_loop(loop):
+    """``loop`` if it is None or one of :data:`LOOPS`, else an HgadaptError naming them."""
+    if loop is not None and loop not in LOOPS:
+        raise HgadaptError(f"loop {loop!r}: choose one of {', '.join(LOOPS)} (or leave it unset: C when it compiles)")
+    return loop
 
 
 class AlgebraicLoopError(HgadaptError, ValueError):
@@ -115,11 +156,14 @@ class CosimRun:
         ``status`` ("ok" or "failed"), ``steps``, ``failure`` (None, or ``fmu``,
         ``time``, ``status``, ``function``, ``message``, ``log``), ``messages`` (every
         log message: ``fmu``, ``time``, ``status``, ``message``).
+    loop : {"c", "python"}
+        Which stepping loop ran (the results are the same either way).
     """
 
-    def __init__(self, result, report):
+    def __init__(self, result, report, loop=None):
         self.result = result
         self.report = report
+        self.loop = loop
 
     @property
     def failed(self):
@@ -153,18 +197,30 @@ class Master:
     chunk_rows : int
         The recording is preallocated in chunks of this many rows (at most the run's
         number of rows), added as the run goes; the result is assembled at the end.
+    ordering : {"gauss-seidel", "jacobi", "jacobi-initial-exchange"}
+        How a step exchanges values (:data:`ORDERINGS`; module docstring).
+    loop : {"c", "python"} or None
+        Which stepping loop runs: the C one (``hgadapt/native/c/hg_loop.c``) or the generated
+        Python one; None: ``$HGADAPT_LOOP`` if set, else C when it compiles here (else Python,
+        with a one-line note on standard error, once per process).  Both give the same
+        results bit for bit.
 
     Raises
     ------
     HgadaptError
-        For an unknown FMU or variable, an input fed twice, a non-positive step.
+        For an unknown FMU or variable, an input fed twice, a non-positive step, an
+        unknown ordering or loop.
     AlgebraicLoopError
-        For a loop of undelayed connections through direct feedthrough.
+        For a loop of undelayed connections through direct feedthrough (not with
+        ``ordering="jacobi"``, which never reads an output after an input was set).
     """
 
-    def __init__(self, fmus, connections, step, record, seed=0, independent=(), chunk_rows=65536):
+    def __init__(self, fmus, connections, step, record, seed=0, independent=(), chunk_rows=65536,
+                 ordering="gauss-seidel", loop=None):
         if not (math.isfinite(step) and step > 0):
             raise HgadaptError(f"communication step must be finite and > 0, got {step!r}")
+        self.ordering = check_ordering(ordering)
+        self.loop = check_loop(loop)
         self.fmus = dict(fmus)
         self.connections = list(connections)
         self.step = float(step)
@@ -228,6 +284,15 @@ class Master:
                 else:
                     depends = any(x.name in connected_inputs[name] for x in table[var])
                 deps[(name, var)] = depends
+        self.rec_other = rec_other
+        self.sets = {n: [c for c in self.connections if Connection.split(c.target)[0] == n] for n in self.fmus}
+        if self.ordering == "jacobi":       # every output read before any input is set: no loop to refuse
+            self.order = None
+            self.reads = {}
+            for n in self.fmus:
+                self.reads[(n, "pre")] = []
+                self.reads[(n, "post")] = sorted(needed[n])
+            return
         # Nodes: (fmu, "pre") read independent outputs, (fmu, "set") set inputs, (fmu, "post") read the rest.
         nodes = [(n, k) for n in self.fmus for k in ("pre", "set", "post")]
         edges = {node: set() for node in nodes}
@@ -246,7 +311,10 @@ class Master:
             raise AlgebraicLoopError(
                 f"algebraic loop through {', '.join(stuck)}: outputs that depend on inputs feed each other "
                 "without delay; give one connection delay = 1, or, if an FMU declares no output "
-                "dependencies but has no direct feedthrough, name those outputs as independent")
+                "dependencies but has no direct feedthrough, name those outputs as independent"
+                + (" (or use ordering = 'jacobi', which reads every output before it sets any input)"
+                   if self.ordering == "gauss-seidel" else
+                   " (the initial exchange of 'jacobi-initial-exchange' is ordered as Gauss-Seidel's steps)"))
         # Read an FMU's independent outputs after its inputs too (one call instead of two)
         # wherever the order allows it.
         early = {n: True for n in self.fmus}
@@ -264,8 +332,6 @@ class Master:
             pre = sorted(v for v in needed[n] if not deps[(n, v)]) if early[n] else []
             self.reads[(n, "pre")] = pre
             self.reads[(n, "post")] = sorted(v for v in needed[n] if v not in pre)
-        self.sets = {n: [c for c in self.connections if Connection.split(c.target)[0] == n] for n in self.fmus}
-        self.rec_other = rec_other
 
     # ------------------------------------------------------------------- run
     def run(self, stop_time, start_time=0.0, parameters=None, free=True, initialize=True, timing=False,
@@ -305,6 +371,7 @@ class Master:
         status_of = {n: 0 for n in self.fmus}
         k = -1
         loop = None
+        mode = _choose_loop(self.loop)
 
         def collect(t):
             for n, inst in self.fmus.items():
@@ -323,7 +390,7 @@ class Master:
                         raise _Failure(n, getattr(exc, "function", "initialize"),
                                        getattr(exc, "status", 3), str(exc)) from None
             collect(t0)
-            loop = _Loop(self, n_steps + 1, timing, messages, collect, status_of, progress)
+            loop = _Loop(self, n_steps + 1, timing, messages, collect, status_of, progress, mode)
             loop_s = loop.run(t0, h, n_steps)
         except _Failure as f:
             k = getattr(f, "step", -1)
@@ -346,7 +413,9 @@ class Master:
                   "failure": failure, "messages": messages}
         if timing and not failure:
             report["timing"] = {"do_step_s": loop.step_time, "get_set_s": loop.call_time, "loop_s": loop_s}
-        return CosimRun(Result.from_columns(arrays, meta), report)
+        out = CosimRun(Result.from_columns(arrays, meta), report)
+        out.loop = mode
+        return out
 
     def _empty_columns(self):
         import numpy as np
@@ -387,51 +456,142 @@ def _runs(pairs):
     return out
 
 
-class _Loop:
-    """The stepping loop of one run, prepared once: value buffers, FMI calls, recorder, generated code.
+class _HgIns(ctypes.Structure):
+    _fields_ = [("code", ctypes.c_int), ("a", ctypes.c_int), ("b", ctypes.c_int), ("c", ctypes.c_int)]
 
-    Every Real value the loop handles has a slot in one array ``V`` of doubles.  Each
-    prepared fmi2GetReal writes straight into the slots of the outputs it reads (a
-    contiguous segment), each prepared fmi2SetReal sends a contiguous segment that holds
-    the values its inputs receive (gathered from the source slots, noise added), and a
-    delayed connection reads from a ring of past source values through a slot of its
-    own.  Recording copies ``V`` (and the Boolean/Integer buffer) into a row of
-    preallocated arrays that grow by chunks.  The per-step code is generated once as
-    straight-line Python for this plan (:attr:`source`), so a step does the FMI calls,
-    the copies and the checks and nothing else: no dispatch, no allocation beyond
-    Python floats.
+
+class _HgCall(ctypes.Structure):
+    _fields_ = [("fn", ctypes.c_void_p), ("component", ctypes.c_void_p), ("vr", ctypes.c_void_p),
+                ("n", ctypes.c_longlong), ("kind", ctypes.c_int), ("offset", ctypes.c_int), ("fmu", ctypes.c_int),
+                ("pad", ctypes.c_int)]
+
+
+class _HgRing(ctypes.Structure):
+    _fields_ = [("slot", ctypes.c_int), ("src", ctypes.c_int), ("offset", ctypes.c_int), ("len", ctypes.c_int)]
+
+
+class _HgLoop(ctypes.Structure):
+    """The mirror of ``hg_loop`` in hgadapt/native/c/hg_loop.c (its size is checked when loaded)."""
+    _fields_ = ([(name, ctypes.c_void_p) for name in
+                 ("body0", "body1", "calls", "rings", "step_fn", "step_component", "rec_real", "rec_int", "V", "R",
+                  "NZ", "rec", "call_time", "step_time", "B", "recb", "status_of", "msg_count")]
+                + [("t0", ctypes.c_double), ("h", ctypes.c_double)]
+                + [(name, ctypes.c_longlong) for name in ("k1", "cap", "nz_len")]
+                + [(name, ctypes.c_int) for name in
+                   ("n_body0", "n_body1", "n_calls", "n_rings", "n_fmus", "n_V", "n_R", "n_B", "n_rec_real",
+                    "n_rec_int", "n_sigma", "timing")]
+                + [(name, ctypes.c_longlong) for name in ("k", "i", "j", "seen")]
+                + [(name, ctypes.c_int) for name in ("fail_index", "fail_status", "flags", "checked")])
+
+
+# Instruction codes, call kinds and return codes of hg_loop.c.
+_LOAD, _STORE, _COPY, _NOISE, _CALL = range(5)
+_KINDS = {"fmi2GetReal": 0, "fmi2SetReal": 1, "fmi2GetInteger": 2, "fmi2GetBoolean": 3}
+_DONE, _PAUSE, _GROW, _REFILL, _FAIL_CALL, _NONFINITE, _FAIL_STEP = range(7)
+
+_C_LIBRARY = None           # (ctypes library or None, note or None), once per process
+
+
+def _c_library():
+    """The C loop's library, compiled and loaded once per process: (library, None) or (None, why not)."""
+    global _C_LIBRARY
+    if _C_LIBRARY is None:
+        try:
+            from ..native.loop_lib import loop_library
+            lib = ctypes.CDLL(str(loop_library()))
+            lib.hg_loop_check.restype = lib.hg_loop_run.restype = lib.hg_loop_size.restype = ctypes.c_int
+            lib.hg_loop_check.argtypes = lib.hg_loop_run.argtypes = [ctypes.POINTER(_HgLoop)]
+            if lib.hg_loop_size() != ctypes.sizeof(_HgLoop):
+                raise HgadaptError(f"hg_loop.c's structure has {lib.hg_loop_size()} bytes, its mirror "
+                                   f"{ctypes.sizeof(_HgLoop)}")
+            _C_LIBRARY = (lib, None)
+        except (HgadaptError, OSError) as exc:
+            _C_LIBRARY = (None, " ".join(str(exc).split()))
+    return _C_LIBRARY
+
+
+def c_loop_available():
+    """(True, None) when the C stepping loop compiles and loads here, else (False, the reason)."""
+    lib, why = _c_library()
+    return lib is not None, why
+
+
+_NOTED = []
+
+
+def _choose_loop(loop):
+    """"c" or "python" for a Master's ``loop`` (None: $HGADAPT_LOOP, else C when available)."""
+    import os
+    import sys
+    if loop is None:
+        env = os.environ.get("HGADAPT_LOOP", "").strip()
+        if env:
+            if env not in LOOPS:
+                raise HgadaptError(f"HGADAPT_LOOP = {env!r}: choose one of {', '.join(LOOPS)}")
+            loop = env
+    if loop == "python":
+        return "python"
+    ok, why = c_loop_available()
+    if ok:
+        return "c"
+    if loop == "c":
+        raise HgadaptError(f"the C stepping loop is not available here ({why}); "
+                           "use loop = 'python' or install a C compiler (pip install \"hgadapt[native]\")")
+    if not _NOTED:
+        _NOTED.append(why)
+        print(f"hgadapt: note: the co-simulation master steps in Python (slower), no C loop: {why}", file=sys.stderr)
+    return "python"
+
+
+class _Loop:
+    """The stepping loop of one run, prepared once: value buffers, FMI calls, recorder, program.
+
+    Every Real value the loop handles has a slot in one array ``V`` of doubles, laid out per
+    FMU: the outputs it reads (those read before its inputs are set first), then the inputs
+    it is sent.  Each prepared fmi2GetReal writes straight into the slots of the outputs it
+    reads (a contiguous segment), each prepared fmi2SetReal sends a contiguous segment that
+    holds the values its inputs receive (gathered from the source slots, noise added), and a
+    delayed connection reads from a ring of past source values through a slot of its own.
+
+    One step is a program of instructions (:attr:`bodies`: one for step 0 and one for the
+    later steps, the same but for ``jacobi-initial-exchange``): ring loads, copies, noise
+    additions, FMI calls, ring stores; then a row is recorded and every FMU stepped.  The
+    program runs either in C (``hgadapt/native/c/hg_loop.c``, in chunks: Python allocates the
+    recording chunks, draws the noise blocks, collects log messages and reports progress
+    between them) or as straight-line Python generated once for it (:attr:`source`).  Both
+    make the same FMI calls in the same order with the same values.
     """
 
     NOISE_BLOCK = 1024          # noise is drawn for this many steps at a time
 
-    def __init__(self, master, total_rows, timing, messages, collect, status_of, progress=None):
+    def __init__(self, master, total_rows, timing, messages, collect, status_of, progress=None, mode="python"):
         import numpy as np
         from time import perf_counter as clock
 
         from .fmu import message_count
 
         self.master = master
+        self.mode = mode
+        self.progress = progress
+        self.timing = timing
         fmus = master.fmus
+        names_of = list(fmus)
         self.status_of = status_of
         self.step_time = {n: 0.0 for n in fmus}
         self.call_time = {n: 0.0 for n in fmus}
-        # ---- slots: read segments and set segments in the order of the plan
-        slots, index, ops = [], {}, []
-        for n, phase in master.order:
-            if phase == "set":
-                conns = master.sets[n]
-                if conns:
-                    ops.append(["set", n, [Connection.split(c.target)[1] for c in conns], conns])
-            else:
-                names = master.reads[(n, phase)]
-                if names:
-                    ops.append(["get", n, list(names), None])
-        for op in ops:
-            op.append(len(slots))                    # the op's segment starts here
-            for v in op[2]:
-                index[f"{op[1]}.{v}"] = len(slots)
-                slots.append(f"{op[1]}.{v}")
-        delays = []
+        # ---- slots, per FMU: reads read before its inputs are set, the other reads, its inputs
+        slots, index, seg = [], {}, {}
+        for n in fmus:
+            for phase in ("pre", "post"):
+                seg[(n, phase)] = len(slots)
+                for v in master.reads[(n, phase)]:
+                    index[f"{n}.{v}"] = len(slots)
+                    slots.append(f"{n}.{v}")
+            seg[(n, "set")] = len(slots)
+            for c in master.sets[n]:
+                index[c.target] = len(slots)
+                slots.append(c.target)
+        rings = []                                   # (connection, slot, source slot, initial value)
         for c in master.connections:
             if c.delay:
                 sf, sv = Connection.split(c.source)
@@ -439,15 +599,15 @@ class _Loop:
                     v0 = float(fmus[sf].get([sv])[0])
                 except Exception as exc:
                     raise _Failure(sf, "fmi2GetReal", getattr(exc, "status", 3), str(exc)) from None
-                delays.append((c, len(slots), [v0] * int(c.delay)))
+                rings.append((c, len(slots), index[c.source], v0))
                 slots.append(f"{c.source}@-{int(c.delay)}")
+        ring_of = {id(c): r for r, (c, *_rest) in enumerate(rings)}
         n_slots = max(len(slots), 1)
         V = (ctypes.c_double * n_slots)()
         self.V = V
         self.slots = slots
         Vn = np.ctypeslib.as_array(V)
         S = memoryview(V).cast("B").cast("d")
-        delay_slot = {id(c): (slot, ring) for c, slot, ring in delays}
         # ---- the Boolean and Integer outputs to record, one buffer of ints
         bool_ops, int_cols = [], {}
         n_ints = 0
@@ -464,6 +624,7 @@ class _Loop:
             if bad:
                 raise HgadaptError(f"only Real, Boolean and Integer variables can be recorded, not {', '.join(bad)}")
         B = (ctypes.c_int * max(n_ints, 1))()
+        self.B = B
         Bn = np.ctypeslib.as_array(B)
         # ---- recorded columns
         real_cols = {}
@@ -478,98 +639,72 @@ class _Loop:
         if missing:
             raise HgadaptError(f"cannot record {missing}: not read in the loop")
         self.real_cols, self.int_cols = real_cols, int_cols
-        # ---- the prepared calls and the generated step code
-        env = {"S": S, "Vn": Vn, "Bn": Bn, "isfinite": math.isfinite, "_Failure": _Failure,
-               "count": message_count}
-        tcell = ctypes.c_double()
-        env["tcell"] = tcell
-        calls = []                                   # (fmu, PreparedCall) in call order, for failures
-        body = []
-        emit = body.append
-        for c, slot, ring in delays:
-            env[f"ring{slot}"] = ring
-            emit(f"S[{slot}] = ring{slot}[k % {len(ring)}]")
-        sigmas = []
-        for kind, n, names, conns, start in ops:
-            inst = fmus[n]
-            seg = (ctypes.c_double * len(names)).from_buffer(V, 8 * start)
-            ci = len(calls)
-            if kind == "set":
-                pairs = []
-                for i, c in enumerate(conns):
-                    src = delay_slot[id(c)][0] if c.delay else index[c.source]
-                    pairs.append((start + i, src))
-                for dst, src, length in _runs(pairs):
-                    if length == 1:
-                        emit(f"S[{dst}] = S[{src}]")
-                    else:                            # views made once: a slice copy allocates nothing
-                        env[f"to{dst}"], env[f"from{dst}"] = S[dst:dst + length], S[src:src + length]
-                        emit(f"to{dst}[:] = from{dst}")
-                for i, c in enumerate(conns):
-                    if float(c.noise):
-                        emit(f"S[{start + i}] += nz[j]; j += 1")
-                        sigmas.append(float(c.noise))
-                pc = inst.prepare_set(names, values=seg)
-            else:
-                pc = inst.prepare_get(names, values=seg)
-            calls.append((n, pc))
-            env[f"call{ci}"] = self._timed(pc.call, self.call_time, n) if timing else pc.call
-            emit(f"if (r := call{ci}()) > 1: fail({ci}, r)")
-            if kind == "get":                       # a finite sum: all finite (else look closer)
-                if len(names) == 1:
-                    emit(f"if not isfinite(S[{start}]): nonfinite({ci}, {start}, t)")
+        # ---- the FMI calls (made once; a program refers to them by index)
+        calls, call_index = [], {}                   # (fmu, PreparedCall, start) in order made
+
+        def call(kind, n, names, start):
+            key = (kind, n, start, len(names))
+            if key not in call_index:
+                if kind == "int":
+                    buf = (ctypes.c_int * len(names)).from_buffer(B, ctypes.sizeof(ctypes.c_int) * start)
+                    pc = fmus[n].prepare_get(names, values=buf)
                 else:
-                    env[f"seg{ci}"] = S[start:start + len(names)]
-                    emit(f"if not isfinite(sum(seg{ci})): nonfinite({ci}, {start}, t)")
-        for c, slot, ring in delays:
-            emit(f"ring{slot}[k % {len(ring)}] = S[{index[c.source]}]")
-        for n, names, start in bool_ops:
-            seg = (ctypes.c_int * len(names)).from_buffer(B, ctypes.sizeof(ctypes.c_int) * start)
-            ci = len(calls)
-            pc = fmus[n].prepare_get(names, values=seg)
-            calls.append((n, pc))
-            env[f"call{ci}"] = self._timed(pc.call, self.call_time, n) if timing else pc.call
-            emit(f"if (r := call{ci}()) > 1: fail({ci}, r)")
-        emit("if i == cap: rec, recb, i, cap = grow()")
-        emit("rec[i] = Vn")
-        if n_ints:
-            emit("recb[i] = Bn")
-        emit("i += 1")
-        emit("if k == k1: break")
-        emit("tcell.value = t")
-        steppers = []
-        for s, n in enumerate(fmus):
-            fn = fmus[n].prepare_do_step(master.step, tcell)
-            steppers.append(n)
-            env[f"step{s}"] = self._timed(fn, self.step_time, n) if timing else fn
-            emit(f"if r := step{s}(): stepped({s}, r, t)")
-        emit("if count() != seen: seen = collect_new(t)")
-        if progress is not None:                    # a progress bar: every 4096 steps
-            env["progress"] = progress
-            emit("if not k & 4095: progress(k, k1)")
-        self.calls, self.steppers, self.sigmas = calls, steppers, sigmas
-        env.update(fail=self._fail, nonfinite=self._nonfinite, stepped=self._stepped, grow=self._grow,
-                   refill=self._refill, collect_new=self._collect_new)
-        bound = sorted(name for name in env if not name.startswith("_"))   # passed as locals: fastest lookup
-        lines = [f"def steps(k1, t0, h, rec, recb, i, cap, nz, j, *, {', '.join(f'{b}={b}' for b in bound)}):",
-                 "    seen = count()",
-                 "    k = -1",
-                 "    try:",
-                 "        for k in range(k1 + 1):",
-                 "            t = t0 + k * h"]
-        if sigmas:
-            lines += [f"            if j == {len(sigmas) * self.NOISE_BLOCK}:",
-                      "                nz = refill(); j = 0"]
-        lines += ["            " + line for line in body]
-        lines += ["    except _Failure as f:",
-                  "        f.step, f.rows = k, i",
-                  "        raise",
-                  "    return rec, recb, i"]
-        self.source = "\n".join(lines) + "\n"
+                    buf = (ctypes.c_double * len(names)).from_buffer(V, 8 * start)
+                    pc = (fmus[n].prepare_set if kind == "set" else fmus[n].prepare_get)(names, values=buf)
+                call_index[key] = len(calls)
+                calls.append((n, pc, start))
+            return call_index[key]
+
+        sigmas = [float(c.noise) for c in master.connections if float(c.noise)]
+        noise_of = {id(c): i for i, c in enumerate(c for c in master.connections if float(c.noise))}
+
+        def get(n, phases):
+            names = [v for ph in phases for v in master.reads[(n, ph)]]
+            return [("call", call("get", n, names, seg[(n, phases[0])]))] if names else []
+
+        def put(n):
+            conns = master.sets[n]
+            if not conns:
+                return []
+            start = seg[(n, "set")]
+            out = []
+            pairs = [(start + i, rings[ring_of[id(c)]][1] if c.delay else index[c.source]) for i, c in enumerate(conns)]
+            for dst, src, length in _runs(pairs):
+                out.append(("copy", dst, src, length))
+            for i, c in enumerate(conns):
+                if float(c.noise):
+                    out.append(("noise", start + i, noise_of[id(c)]))
+            out.append(("call", call("set", n, [Connection.split(c.target)[1] for c in conns], start)))
+            return out
+
+        loads = [("load", r) for r in range(len(rings))]
+        stores = [("store", r) for r in range(len(rings))]
+        flags = [("call", call("int", n, names, start)) for n, names, start in bool_ops]
+
+        def gauss_seidel():
+            body = list(loads)
+            for n, phase in master.order:
+                body += put(n) if phase == "set" else get(n, [phase])
+            return body + stores + flags
+
+        def jacobi():
+            body = list(loads)
+            for n in fmus:
+                body += get(n, ["pre", "post"])
+            body += flags + stores
+            for n in fmus:
+                body += put(n)
+            return body
+
+        if master.ordering == "gauss-seidel":
+            bodies = [gauss_seidel()] * 2
+        elif master.ordering == "jacobi":
+            bodies = [jacobi()] * 2
+        else:
+            bodies = [gauss_seidel(), jacobi()]
+        self.bodies, self.calls, self.sigmas, self.rings = bodies, calls, sigmas, rings
+        self.steppers = names_of
         self._messages, self._collect, self._count = messages, collect, message_count
-        code = compile(self.source, "<hgadapt.cosim.master step loop>", "exec")
-        exec(code, env)
-        self._steps = env["steps"]
         self.clock = clock
         self.S = S
         # ---- recorder: chunks of rows
@@ -578,6 +713,220 @@ class _Loop:
         self.chunks = []
         self.rows = 0
         self._rng = random.Random(master.seed)
+        if mode == "c":
+            self._prepare_c()
+        else:
+            self._generate_python(S, Vn, Bn, n_ints, progress)
+
+    # ---- the Python loop: straight-line code generated for the program
+    def _generate_python(self, S, Vn, Bn, n_ints, progress):
+        from .fmu import message_count
+        timing = self.timing
+        env = {"S": S, "Vn": Vn, "Bn": Bn, "isfinite": math.isfinite, "_Failure": _Failure,
+               "count": message_count}
+        tcell = ctypes.c_double()
+        env["tcell"] = tcell
+        for r, (c, slot, src, v0) in enumerate(self.rings):
+            env[f"ring{r}"] = [v0] * int(c.delay)
+        for ci, (n, pc, start) in enumerate(self.calls):
+            env[f"call{ci}"] = self._timed(pc.call, self.call_time, n) if timing else pc.call
+
+        def emit_body(body):
+            lines = []
+            emit = lines.append
+            for ins in body:
+                if ins[0] == "load":
+                    c, slot, src, _ = self.rings[ins[1]]
+                    emit(f"S[{slot}] = ring{ins[1]}[k % {int(c.delay)}]")
+                elif ins[0] == "store":
+                    c, slot, src, _ = self.rings[ins[1]]
+                    emit(f"ring{ins[1]}[k % {int(c.delay)}] = S[{src}]")
+                elif ins[0] == "copy":
+                    _, dst, src, length = ins
+                    if length == 1:
+                        emit(f"S[{dst}] = S[{src}]")
+                    else:                            # views made once: a slice copy allocates nothing
+                        env[f"to{dst}"], env[f"from{dst}"] = S[dst:dst + length], S[src:src + length]
+                        emit(f"to{dst}[:] = from{dst}")
+                elif ins[0] == "noise":
+                    emit(f"S[{ins[1]}] += nz[j + {ins[2]}]")
+                else:
+                    ci = ins[1]
+                    n, pc, start = self.calls[ci]
+                    emit(f"if (r := call{ci}()) > 1: fail({ci}, r)")
+                    if pc.function == "fmi2GetReal":     # a finite sum: all finite (else look closer)
+                        if len(pc.names) == 1:
+                            emit(f"if not isfinite(S[{start}]): nonfinite({ci}, {start}, t)")
+                        else:
+                            env[f"seg{ci}"] = S[start:start + len(pc.names)]
+                            emit(f"if not isfinite(sum(seg{ci})): nonfinite({ci}, {start}, t)")
+            return lines or ["pass"]
+
+        tail = []
+        emit = tail.append
+        if self.sigmas:
+            emit(f"j += {len(self.sigmas)}")
+        emit("if i == cap: rec, recb, i, cap = grow()")
+        emit("rec[i] = Vn")
+        if n_ints:
+            emit("recb[i] = Bn")
+        emit("i += 1")
+        emit("if k == k1: break")
+        emit("tcell.value = t")
+        for s, n in enumerate(self.master.fmus):
+            fn = self.master.fmus[n].prepare_do_step(self.master.step, tcell)
+            env[f"step{s}"] = self._timed(fn, self.step_time, n) if timing else fn
+            emit(f"if r := step{s}(): stepped({s}, r, t)")
+        emit("if count() != seen: seen = collect_new(t)")
+        if progress is not None:                    # a progress bar: every 4096 steps
+            env["progress"] = progress
+            emit("if not k & 4095: progress(k, k1)")
+        env.update(fail=self._fail, nonfinite=self._nonfinite, stepped=self._stepped, grow=self._grow,
+                   refill=self._refill, collect_new=self._collect_new)
+        bound = sorted(name for name in env if not name.startswith("_"))   # passed as locals: fastest lookup
+        pad = "            "
+        lines = [f"def steps(k1, t0, h, rec, recb, i, cap, nz, j, *, {', '.join(f'{b}={b}' for b in bound)}):",
+                 "    seen = count()",
+                 "    k = -1",
+                 "    try:",
+                 "        for k in range(k1 + 1):",
+                 pad + "t = t0 + k * h"]
+        if self.sigmas:
+            lines += [pad + f"if j == {len(self.sigmas) * self.NOISE_BLOCK}:",
+                      pad + "    nz = refill(); j = 0"]
+        first, later = self.bodies
+        if first is later:
+            lines += [pad + line for line in emit_body(first)]
+        else:
+            lines += [pad + "if k:"] + [pad + "    " + line for line in emit_body(later)]
+            lines += [pad + "else:"] + [pad + "    " + line for line in emit_body(first)]
+        lines += [pad + line for line in tail]
+        lines += ["    except _Failure as f:",
+                  "        f.step, f.rows = k, i",
+                  "        raise",
+                  "    return rec, recb, i"]
+        self.source = "\n".join(lines) + "\n"
+        code = compile(self.source, "<hgadapt.cosim.master step loop>", "exec")
+        exec(code, env)
+        self._steps = env["steps"]
+
+    # ---- the C loop: the same program, as hg_loop.c's structures
+    def _prepare_c(self):
+        import numpy as np
+
+        from .fmu import message_counter_address
+        lib, _ = _c_library()
+        self.lib = lib
+        fmus = self.master.fmus
+        names = list(fmus)
+        keep = []                                    # every buffer the structure points into
+
+        def arr(ctype, items):
+            a = (ctype * max(len(items), 1))(*items)
+            keep.append(a)
+            return ctypes.addressof(a)
+
+        def body(instructions):
+            out = []
+            for ins in instructions:
+                code = {"load": _LOAD, "store": _STORE, "copy": _COPY, "noise": _NOISE, "call": _CALL}[ins[0]]
+                args = list(ins[1:]) + [0] * (4 - len(ins))
+                out.append(_HgIns(code, *args))
+            return out, len(out)
+
+        L = _HgLoop()
+        b0, L.n_body0 = body(self.bodies[0])
+        b1, L.n_body1 = body(self.bodies[1])
+        L.body0, L.body1 = arr(_HgIns, b0), arr(_HgIns, b1)
+        calls = []
+        for n, pc, start in self.calls:
+            calls.append(_HgCall(fmus[n].function_address(pc.function), fmus[n].component_address,
+                                 ctypes.addressof(pc.vr), len(pc.names), _KINDS[pc.function], start,
+                                 names.index(n), 0))
+        L.calls, L.n_calls = arr(_HgCall, calls), len(calls)
+        offsets, rings = 0, []
+        for c, slot, src, v0 in self.rings:
+            rings.append(_HgRing(slot, src, offsets, int(c.delay)))
+            offsets += int(c.delay)
+        R = (ctypes.c_double * max(offsets, 1))()
+        for (c, slot, src, v0), ring in zip(self.rings, rings):
+            for q in range(ring.len):
+                R[ring.offset + q] = v0
+        keep.append(R)
+        L.rings, L.n_rings, L.R, L.n_R = arr(_HgRing, rings), len(rings), ctypes.addressof(R), max(offsets, 1)
+        L.step_fn = arr(ctypes.c_void_p, [fmus[n].function_address("fmi2DoStep") for n in names])
+        L.step_component = arr(ctypes.c_void_p, [fmus[n].component_address for n in names])
+        L.n_fmus = len(names)
+        self.rec_real = list(self.real_cols.values())
+        self.rec_int = [j for j, _ in self.int_cols.values()]
+        self.rec_real_col = {col: q for q, col in enumerate(self.real_cols)}
+        self.rec_int_col = {col: q for q, col in enumerate(self.int_cols)}
+        L.rec_real, L.n_rec_real = arr(ctypes.c_int, self.rec_real), len(self.rec_real)
+        L.rec_int, L.n_rec_int = arr(ctypes.c_int, self.rec_int), len(self.rec_int)
+        L.V, L.n_V = ctypes.addressof(self.V), len(self.V)
+        L.B, L.n_B = ctypes.addressof(self.B), len(self.B)
+        self.NZ = (ctypes.c_double * max(len(self.sigmas) * self.NOISE_BLOCK, 1))()
+        L.NZ, L.n_sigma = ctypes.addressof(self.NZ), len(self.sigmas)
+        L.nz_len = len(self.sigmas) * self.NOISE_BLOCK
+        self.status_c = (ctypes.c_int * len(names))()
+        self.call_c = (ctypes.c_double * len(names))()
+        self.step_c = (ctypes.c_double * len(names))()
+        L.status_of = ctypes.addressof(self.status_c)
+        L.call_time, L.step_time = ctypes.addressof(self.call_c), ctypes.addressof(self.step_c)
+        L.timing = int(bool(self.timing))
+        L.msg_count = message_counter_address()
+        self._keep, self.L = keep, L
+        self._np = np
+
+    def _run_c(self, t0, h, n_steps):
+        np, L, lib = self._np, self.L, self.lib
+        L.t0, L.h, L.k1 = t0, h, n_steps
+        L.k, L.i, L.cap, L.rec, L.recb = 0, 0, 0, None, None
+        L.j = L.nz_len
+        L.seen = self._count()
+        names = list(self.master.fmus)
+        problem = lib.hg_loop_check(ctypes.byref(L))
+        if problem:
+            raise HgadaptError(f"the C loop refused its program (hg_loop_check code {problem}): "
+                               "run with loop='python' and report this")
+        try:
+            while True:
+                code = lib.hg_loop_run(ctypes.byref(L))
+                if code == _DONE:
+                    return int(L.i)
+                if code == _PAUSE:
+                    k = int(L.k) - 1
+                    if L.flags & 1:
+                        L.seen = self._collect_new(t0 + k * h)
+                    if L.flags & 2 and self.progress is not None:
+                        self.progress(k, n_steps)
+                elif code == _GROW:
+                    rec = np.empty((self.chunk, max(len(self.rec_real), 1)))
+                    recb = np.empty((self.chunk, max(len(self.rec_int), 1)), dtype=np.intc)
+                    self.chunks.append((rec, recb))
+                    L.rec, L.recb, L.cap, L.i = rec.ctypes.data, recb.ctypes.data, self.chunk, 0
+                elif code == _REFILL:
+                    self.NZ[:] = self._refill()
+                    L.j = 0
+                else:
+                    k = int(L.k)
+                    t = t0 + k * h
+                    try:
+                        if code == _FAIL_CALL:
+                            self._fail(L.fail_index, L.fail_status)
+                        elif code == _NONFINITE:
+                            self._nonfinite(L.fail_index, self.calls[L.fail_index][2], t)
+                        elif code == _FAIL_STEP:
+                            self._stepped(L.fail_index, L.fail_status, t)
+                        raise HgadaptError(f"the C loop stopped with code {code} at step {k}")
+                    except _Failure as f:
+                        f.step, f.rows = k, int(L.i)
+                        raise
+        finally:
+            for s, n in enumerate(names):
+                self.status_of[n] = max(self.status_of[n], self.status_c[s])
+                self.call_time[n] += self.call_c[s]
+                self.step_time[n] += self.step_c[s]
 
     @staticmethod
     def _timed(fn, acc, name):
@@ -592,11 +941,11 @@ class _Loop:
 
     # ---- helpers called from the generated code (only on the rare paths, and grow/refill)
     def _fail(self, ci, res):
-        n, pc = self.calls[ci]
+        n, pc, _ = self.calls[ci]
         raise _Failure(n, pc.function, res, f"{n}: {pc.function} returned {_status_name(res)}")
 
     def _nonfinite(self, ci, start, t):
-        n, pc = self.calls[ci]
+        n, pc, _ = self.calls[ci]
         for i, x in enumerate(self.S[start:start + len(pc.names)]):
             if not math.isfinite(x):
                 raise _Failure(n, "fmi2GetReal", None,
@@ -630,7 +979,10 @@ class _Loop:
         """Step 0 .. n_steps (recording each row); returns the wall time of the loop (s)."""
         start = self.clock()
         try:
-            _, _, i = self._steps(n_steps, t0, h, None, None, 0, 0, [], len(self.sigmas) * self.NOISE_BLOCK)
+            if self.mode == "c":
+                i = self._run_c(t0, h, n_steps)
+            else:
+                _, _, i = self._steps(n_steps, t0, h, None, None, 0, 0, [], len(self.sigmas) * self.NOISE_BLOCK)
         except _Failure as f:
             self.rows = max(len(self.chunks) - 1, 0) * self.chunk + getattr(f, "rows", 0)
             raise
@@ -641,13 +993,25 @@ class _Loop:
         """The recorded columns (time first, then the master's record order) as 1-D arrays."""
         import numpy as np
         rows = self.rows
+        arrays = {"time": t0 + np.arange(rows) * h}
+        if self.mode == "c":
+            def column(part, q):
+                if not self.chunks:
+                    return np.zeros(0, dtype=np.intc if part else float)
+                return np.concatenate([c[part][:, q] for c in self.chunks])[:rows]
+            for col in self.master.record:
+                if col in self.int_cols:
+                    ints = column(1, self.rec_int_col[col])
+                    arrays[col] = ints != 0 if self.int_cols[col][1] == "Boolean" else ints.astype(float)
+                else:
+                    arrays[col] = column(0, self.rec_real_col[col])
+            return arrays
         if self.chunks:
             real = np.concatenate([c[0] for c in self.chunks])[:rows]
             ints = np.concatenate([c[1] for c in self.chunks])[:rows]
         else:
             real = np.zeros((0, self.n_slots))
             ints = np.zeros((0, self.n_ints), dtype=np.intc)
-        arrays = {"time": t0 + np.arange(rows) * h}
         for col in self.master.record:
             if col in self.int_cols:
                 j, typ = self.int_cols[col]

@@ -193,13 +193,17 @@ class SweepSpec:
         the controller is the target's.  Its initial state is its own, so ``y0`` stays
         [0.0] (set the FMU's parameter instead, e.g. as a ``params`` axis), and the
         observer starts at zero.
+    ordering : {"gauss-seidel", "jacobi", "jacobi-initial-exchange"}
+        The master's ordering for every run (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
     """
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
                  metric=None, tolerance=DEFAULT_TOLERANCE, seed=0, fmu_dir="build", observer_start="zero",
                  max_saturated=DEFAULT_MAX_SATURATED,
-                 runtime=None, plant_fmu=None, reference_fmu=None):
+                 runtime=None, plant_fmu=None, reference_fmu=None, ordering="gauss-seidel"):
+        from .master import check_ordering
+        self.ordering = check_ordering(ordering)
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
         self.plant_fmu = None if plant_fmu is None else dict(plant_fmu)
@@ -266,7 +270,7 @@ class SweepSpec:
         return {k: getattr(self, k) for k in ("target", "epsilon", "T", "alpha", "method", "noise", "delay",
                                               "y0", "params", "stop", "transient", "metric", "tolerance",
                                               "seed", "observer_start", "max_saturated", "runtime",
-                                              "plant_fmu", "reference_fmu")}
+                                              "plant_fmu", "reference_fmu", "ordering")}
 
 
 CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay", "y0"]
@@ -329,6 +333,8 @@ def plan_runs(spec):
         what = [spec.target, spec.stop, spec.transient, spec.seed, spec.observer_start, run]
         if spec.plant_fmu or spec.reference_fmu:           # (absent otherwise: the ids of earlier sweeps stay)
             what.append([spec.plant_fmu, spec.reference_fmu])
+        if spec.ordering != "gauss-seidel":                 # (absent for the default, as above)
+            what.append({"ordering": spec.ordering})
         key = json.dumps(what, sort_keys=True)
         run["run_id"] = hashlib.sha1(key.encode()).hexdigest()[:12]
         runs.append(run)
@@ -356,7 +362,8 @@ def run_one(run, common):
                         stop=common["stop"], method=run["method"], delay=run["delay"], noise=run["noise"],
                         seed=common["seed"], y0=run["y0"], plant=plant, record="minimal",
                         observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime"),
-                        plant_fmu=plant_fmu, reference_fmu=common.get("reference_fmu"))
+                        plant_fmu=plant_fmu, reference_fmu=common.get("reference_fmu"),
+                        ordering=common.get("ordering", "gauss-seidel"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
         sf = None
@@ -420,7 +427,8 @@ def _read_done(path):
 
 # What defines the runs of a sweep (a folder resumes only when these match); the rest only judges them.
 _RUN_KEYS = ("target", "epsilon", "T", "alpha", "method", "noise", "delay", "y0", "params", "stop", "transient",
-             "seed", "observer_start", "plant_fmu", "reference_fmu")
+             "seed", "observer_start", "plant_fmu", "reference_fmu", "ordering")
+_RUN_DEFAULTS = {"ordering": "gauss-seidel"}         # a key a sweep.json written before it existed lacks
 _SPEC_FORMAT = "hgadapt sweep 1"
 
 
@@ -443,7 +451,7 @@ def _prepare_folder(spec, out, fields):
         if not isinstance(stored, dict) or stored.get("format") != _SPEC_FORMAT:
             raise HgadaptError(f"--out {out}: its runs.csv was not written by this version of hgadapt sweep "
                                "(no sweep.json describes it); it is left as it is: choose another --out")
-        diff = [k for k in _RUN_KEYS if stored["spec"].get(k) != now["spec"].get(k)]
+        diff = [k for k in _RUN_KEYS if stored["spec"].get(k, _RUN_DEFAULTS.get(k)) != now["spec"].get(k)]
         if diff:
             said = "; ".join(f"{k}: {stored['spec'].get(k)} there, {now['spec'].get(k)} now" for k in diff)
             raise HgadaptError(f"--out {out} holds another sweep ({said}); a folder holds one sweep: "
@@ -525,7 +533,8 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     todo = [r for r in runs if r["run_id"] not in done]
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
-              "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu}
+              "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu,
+              "ordering": spec.ordering}
     new_file = not os.path.isfile(csv_path)
     bar = None
     if progress:

@@ -105,6 +105,10 @@ def _compiler_identity(argv, zig):
     return f"{path} {out.strip()}"
 
 
+compiler_identity = _compiler_identity
+"""What makes a compiler's output what it is (a cache key's part; the C loop's cache uses it too)."""
+
+
 def _shim_key(platform, compiler, headers):
     digest = hashlib.sha256()
     for part in (platform, _compiler_identity(compiler.argv, compiler.zig), " ".join(FLAGS)):

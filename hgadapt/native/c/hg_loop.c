@@ -1,0 +1,311 @@
+/* hg_loop.c: the stepping loop of hgadapt's co-simulation master (hgadapt/cosim/master.py), in C.
+ *
+ * The master prepares a loop once (slots, value references, connections, delays, ordering) and
+ * hands it here as a program: a list of instructions for step 0 and one for the later steps
+ * (the same list unless the ordering is "jacobi-initial-exchange"), the FMI calls they make
+ * (function pointers fmpy resolved, the FMU's component, the value references), the delay
+ * rings, the recorded slots and the buffers (numpy arrays and ctypes arrays owned by Python).
+ * hg_loop_run then steps until something needs Python: a new recording chunk, a new block of
+ * noise, a log message, a progress/Ctrl-C pause every 4096 steps, a failure, or the end.  The
+ * state (k, row, noise position) lives in the hg_loop structure, so a run resumes where it
+ * paused.  Each step does, in this order, what the Python loop's generated code does:
+ * the instructions, the recording of one row, and (unless k is the last step) fmi2DoStep on
+ * every FMU; the values and the order of the FMI calls are the same, so the results are the
+ * same bit for bit (compiled with -ffp-contract=off: t = t0 + k h and the noise additions are
+ * the same IEEE operations as in Python).
+ *
+ * hg_loop_check validates a program before it runs: every slot, ring, call and buffer index
+ * within its array, every call with a function, component and value references, every size
+ * positive.  hg_loop_run refuses a loop that was not checked.
+ */
+#define _POSIX_C_SOURCE 199309L   /* clock_gettime */
+#include <math.h>
+#include <stddef.h>
+#include <string.h>
+#include <time.h>
+
+#include "fmi2FunctionTypes.h"
+
+#if defined(_WIN32)
+#define HG_EXPORT __declspec(dllexport)
+#else
+#define HG_EXPORT __attribute__((visibility("default")))
+#endif
+
+/* Instruction codes. */
+enum { HG_LOAD = 0, HG_STORE = 1, HG_COPY = 2, HG_NOISE = 3, HG_CALL = 4 };
+/* Call kinds. */
+enum { HG_GET_REAL = 0, HG_SET_REAL = 1, HG_GET_INTEGER = 2, HG_GET_BOOLEAN = 3 };
+/* What hg_loop_run returns. */
+enum { HG_DONE = 0, HG_PAUSE = 1, HG_GROW = 2, HG_REFILL = 3, HG_FAIL_CALL = 4, HG_NONFINITE = 5,
+       HG_FAIL_STEP = 6, HG_UNCHECKED = -1 };
+/* Pause flags (hg_loop.flags). */
+#define HG_MESSAGES 1
+#define HG_CHUNK 2
+#define HG_CHUNK_MASK 4095
+
+typedef struct {
+    int code, a, b, c;
+} hg_ins;
+
+typedef union {                   /* the function of a call, by its kind */
+    fmi2GetRealTYPE *get_real;
+    fmi2SetRealTYPE *set_real;
+    fmi2GetIntegerTYPE *get_integer;
+    fmi2GetBooleanTYPE *get_boolean;
+} hg_function;
+
+typedef struct {
+    hg_function fn;               /* fmi2GetReal, fmi2SetReal, fmi2GetInteger or fmi2GetBoolean */
+    void *component;
+    const fmi2ValueReference *vr;
+    long long n;                  /* values */
+    int kind, offset, fmu, pad;   /* offset: first slot in V (Real) or B (Integer, Boolean) */
+} hg_call;
+
+typedef struct {
+    int slot, src, offset, len;   /* V[slot] <- R[offset + k % len] <- V[src] */
+} hg_ring;
+
+typedef struct {
+    const hg_ins *body0, *body1;
+    const hg_call *calls;
+    const hg_ring *rings;
+    fmi2DoStepTYPE *const *step_fn;
+    void *const *step_component;
+    const int *rec_real, *rec_int;
+    double *V, *R, *NZ, *rec, *call_time, *step_time;
+    int *B, *recb, *status_of;
+    const volatile long long *msg_count;
+    double t0, h;
+    long long k1, cap, nz_len;
+    int n_body0, n_body1, n_calls, n_rings, n_fmus, n_V, n_R, n_B, n_rec_real, n_rec_int, n_sigma, timing;
+    /* state */
+    long long k, i, j, seen;
+    int fail_index, fail_status, flags, checked;
+} hg_loop;
+
+static int check_body(const hg_loop *L, const hg_ins *body, int n)
+{
+    int p;
+    if (n < 0 || (n > 0 && body == NULL))
+        return 0;
+    for (p = 0; p < n; p++) {
+        const hg_ins *in = &body[p];
+        switch (in->code) {
+        case HG_LOAD:
+        case HG_STORE:
+            if (in->a < 0 || in->a >= L->n_rings)
+                return 0;
+            break;
+        case HG_COPY:
+            if (in->c < 1 || in->a < 0 || in->b < 0 || in->a > L->n_V - in->c || in->b > L->n_V - in->c)
+                return 0;
+            break;
+        case HG_NOISE:
+            if (in->a < 0 || in->a >= L->n_V || in->b < 0 || in->b >= L->n_sigma)
+                return 0;
+            break;
+        case HG_CALL:
+            if (in->a < 0 || in->a >= L->n_calls)
+                return 0;
+            break;
+        default:
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* 0 when the loop is consistent (and marks it checked), else a positive code naming the first problem. */
+HG_EXPORT int hg_loop_check(hg_loop *L)
+{
+    int c;
+    if (L == NULL)
+        return 1;
+    L->checked = 0;
+    if (!(L->h > 0) || !isfinite(L->h) || !isfinite(L->t0) || L->k1 < 0)
+        return 2;
+    if (L->n_V < 1 || L->V == NULL || L->n_B < 1 || L->B == NULL || L->n_fmus < 1 || L->step_fn == NULL
+        || L->step_component == NULL || L->status_of == NULL || L->msg_count == NULL)
+        return 3;
+    if (!check_body(L, L->body0, L->n_body0) || !check_body(L, L->body1, L->n_body1))
+        return 4;
+    if (L->n_calls < 0 || (L->n_calls > 0 && L->calls == NULL))
+        return 5;
+    for (c = 0; c < L->n_calls; c++) {
+        const hg_call *call = &L->calls[c];
+        long long size = call->kind == HG_GET_REAL || call->kind == HG_SET_REAL ? L->n_V : L->n_B;
+        if (call->fn.get_real == NULL || call->component == NULL || call->vr == NULL || call->n < 1)
+            return 6;
+        if (call->kind < HG_GET_REAL || call->kind > HG_GET_BOOLEAN || call->offset < 0
+            || call->offset > size - call->n || call->fmu < 0 || call->fmu >= L->n_fmus)
+            return 7;
+    }
+    if (L->n_rings < 0 || (L->n_rings > 0 && (L->rings == NULL || L->R == NULL)))
+        return 8;
+    for (c = 0; c < L->n_rings; c++) {
+        const hg_ring *r = &L->rings[c];
+        if (r->slot < 0 || r->slot >= L->n_V || r->src < 0 || r->src >= L->n_V || r->len < 1 || r->offset < 0
+            || r->offset > L->n_R - r->len)
+            return 9;
+    }
+    for (c = 0; c < L->n_fmus; c++)
+        if (L->step_fn[c] == NULL || L->step_component[c] == NULL)
+            return 10;
+    if (L->n_rec_real < 0 || L->n_rec_int < 0 || (L->n_rec_real > 0 && L->rec_real == NULL)
+        || (L->n_rec_int > 0 && L->rec_int == NULL))
+        return 11;
+    for (c = 0; c < L->n_rec_real; c++)
+        if (L->rec_real[c] < 0 || L->rec_real[c] >= L->n_V)
+            return 12;
+    for (c = 0; c < L->n_rec_int; c++)
+        if (L->rec_int[c] < 0 || L->rec_int[c] >= L->n_B)
+            return 12;
+    if (L->n_sigma < 0 || (L->n_sigma > 0 && L->nz_len < L->n_sigma) || L->cap < 0)
+        return 13;
+    if (L->timing && (L->call_time == NULL || L->step_time == NULL))
+        return 14;
+    L->checked = 1;
+    return 0;
+}
+
+static double now(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+static int call_fmi(hg_loop *L, int c)
+{
+    const hg_call *call = &L->calls[c];
+    size_t n = (size_t)call->n;
+    double t = L->timing ? now() : 0.0;
+    int r;
+    switch (call->kind) {
+    case HG_GET_REAL:
+        r = (int)call->fn.get_real((fmi2Component)call->component, call->vr, n, L->V + call->offset);
+        break;
+    case HG_SET_REAL:
+        r = (int)call->fn.set_real((fmi2Component)call->component, call->vr, n, L->V + call->offset);
+        break;
+    case HG_GET_INTEGER:
+        r = (int)call->fn.get_integer((fmi2Component)call->component, call->vr, n, L->B + call->offset);
+        break;
+    default:
+        r = (int)call->fn.get_boolean((fmi2Component)call->component, call->vr, n, L->B + call->offset);
+        break;
+    }
+    if (L->timing)
+        L->call_time[call->fmu] += now() - t;
+    return r;
+}
+
+/* One step's instructions; HG_DONE (0) when they all went through, else the failure code. */
+static int run_body(hg_loop *L, const hg_ins *body, int n, long long k, long long jb)
+{
+    int p;
+    for (p = 0; p < n; p++) {
+        const hg_ins *in = &body[p];
+        switch (in->code) {
+        case HG_LOAD: {
+            const hg_ring *r = &L->rings[in->a];
+            L->V[r->slot] = L->R[r->offset + (int)(k % r->len)];
+            break;
+        }
+        case HG_STORE: {
+            const hg_ring *r = &L->rings[in->a];
+            L->R[r->offset + (int)(k % r->len)] = L->V[r->src];
+            break;
+        }
+        case HG_COPY:
+            memcpy(L->V + in->a, L->V + in->b, sizeof(double) * (size_t)in->c);
+            break;
+        case HG_NOISE:
+            L->V[in->a] += L->NZ[jb + in->b];
+            break;
+        default: {
+            const hg_call *call = &L->calls[in->a];
+            int r = call_fmi(L, in->a);
+            if (r > fmi2Warning) {
+                L->fail_index = in->a;
+                L->fail_status = r;
+                return HG_FAIL_CALL;
+            }
+            if (call->kind == HG_GET_REAL) {
+                long long q;
+                for (q = 0; q < call->n; q++) {
+                    if (!isfinite(L->V[call->offset + q])) {
+                        L->fail_index = in->a;
+                        L->fail_status = 0;
+                        return HG_NONFINITE;
+                    }
+                }
+            }
+            break;
+        }
+        }
+    }
+    return HG_DONE;
+}
+
+/* Step from L->k on, until the run ends, fails or needs Python (see the return codes above). */
+HG_EXPORT int hg_loop_run(hg_loop *L)
+{
+    if (L == NULL || !L->checked)
+        return HG_UNCHECKED;
+    L->flags = 0;
+    for (;;) {
+        long long k = L->k, jb = L->j, q;
+        double t = L->t0 + (double)k * L->h;
+        int s, r;
+        if (L->n_sigma > 0 && L->j == L->nz_len)
+            return HG_REFILL;
+        if (L->i == L->cap || L->rec == NULL)
+            return HG_GROW;
+        r = k == 0 ? run_body(L, L->body0, L->n_body0, k, jb) : run_body(L, L->body1, L->n_body1, k, jb);
+        if (r != HG_DONE)
+            return r;
+        L->j += L->n_sigma;
+        {
+            double *row = L->rec + L->i * L->n_rec_real;
+            int *rowb = L->recb + L->i * L->n_rec_int;
+            for (q = 0; q < L->n_rec_real; q++)
+                row[q] = L->V[L->rec_real[q]];
+            for (q = 0; q < L->n_rec_int; q++)
+                rowb[q] = L->B[L->rec_int[q]];
+        }
+        L->i++;
+        if (k == L->k1)
+            return HG_DONE;
+        for (s = 0; s < L->n_fmus; s++) {
+            double t1 = L->timing ? now() : 0.0;
+            r = (int)L->step_fn[s]((fmi2Component)L->step_component[s], t, L->h, fmi2True);
+            if (L->timing)
+                L->step_time[s] += now() - t1;
+            if (r) {
+                if (r > L->status_of[s])
+                    L->status_of[s] = r;
+                if (r > fmi2Warning) {
+                    L->fail_index = s;
+                    L->fail_status = r;
+                    return HG_FAIL_STEP;
+                }
+            }
+        }
+        L->k = k + 1;
+        if (*L->msg_count != L->seen)
+            L->flags |= HG_MESSAGES;
+        if (!(k & HG_CHUNK_MASK))
+            L->flags |= HG_CHUNK;
+        if (L->flags)
+            return HG_PAUSE;
+    }
+}
+
+/* The size of hg_loop, for the Python side to check its mirror of the structure. */
+HG_EXPORT int hg_loop_size(void)
+{
+    return (int)sizeof(hg_loop);
+}

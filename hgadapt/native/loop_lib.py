@@ -1,0 +1,76 @@
+"""The C stepping loop of the co-simulation master: ``hgadapt/native/c/hg_loop.c``, compiled once per machine.
+
+:func:`loop_library` compiles the C file with the compiler :func:`hgadapt.native.compiler.find_compiler`
+finds (``cc`` or zig; warnings as errors, no floating-point contraction: :data:`~hgadapt.native.compiler.FLAGS`)
+against fmpy's FMI 2.0 headers, for the machine it runs on, and keeps the shared library in
+``<cache>/loop/`` (:func:`hgadapt.native.compiler.cache_root`) under a name that hashes the
+source, the headers, the compiler and the flags.  An entry is written whole under a temporary
+name and renamed into place, so processes compiling side by side (the workers of a sweep) never
+read half a library.  :mod:`hgadapt.cosim.master` loads it with ctypes and falls back to its
+Python loop when there is no compiler (or the compiler fails), with a one-line note.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from ..errors import HgadaptError
+from .compiler import FLAGS, find_compiler
+
+__all__ = ["loop_library", "LOOP_SOURCE"]
+
+LOOP_SOURCE = Path(__file__).parent / "c" / "hg_loop.c"
+
+
+def _host_platform():
+    if sys.platform.startswith("linux"):
+        return "linux64", ".so"
+    if sys.platform == "darwin":
+        return "darwin64", ".dylib"
+    return "win64", ".dll"
+
+
+def loop_library(compiler=None, extra=(), folder=None):
+    """The path of the compiled C loop for this machine (compiled and cached when missing).
+
+    Parameters
+    ----------
+    compiler : hgadapt.native.compiler.Compiler, optional
+        Default :func:`~hgadapt.native.compiler.find_compiler`.
+    extra : sequence of str
+        Further compiler flags (the tests' sanitizer build); part of the cache key.
+    folder : str, optional
+        Where to keep it (default ``<cache>/loop``).
+
+    Raises
+    ------
+    HgadaptError
+        No compiler, no FMI 2.0 headers (fmpy), or the compiler's own message when it fails.
+    """
+    from .build import fmi_headers_dir
+    from .compiler import cache_root
+    from .pyshim import compiler_identity
+    compiler = compiler or find_compiler()
+    headers = fmi_headers_dir()
+    platform, suffix = _host_platform()
+    if platform not in compiler.platforms():
+        raise HgadaptError(f"{compiler.name} does not build for this machine ({platform})")
+    digest = hashlib.sha256()
+    for part in (platform, compiler_identity(compiler.argv, compiler.zig), " ".join(FLAGS), " ".join(extra)):
+        digest.update(part.encode() + b"\0")
+    for f in [LOOP_SOURCE] + sorted(Path(headers).glob("fmi2*.h")):
+        digest.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    folder = Path(folder) if folder else Path(cache_root()) / "loop"
+    path = folder / f"hg_loop-{digest.hexdigest()[:20]}{suffix}"
+    if path.is_file():
+        return path
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".compiling-", dir=folder) as tmp:
+        out = Path(tmp) / f"hg_loop{suffix}"
+        compiler.compile([LOOP_SOURCE], [headers], out, platform=platform, extra=list(extra))
+        os.replace(out, path)          # whole or not at all, whoever else compiles it meanwhile
+    return path

@@ -1,0 +1,130 @@
+"""The master's two stepping loops (C and Python) and its three orderings: the same results bit for bit.
+
+Each case runs one LoopSpec through the C loop (hgadapt/native/c/hg_loop.c) and through the
+generated Python loop and compares every recorded column, the report (status, steps, failure,
+messages) and the CosimRun's loop tag.  Short runs (2 s at T = 1 ms) on the session's FMUs.
+"""
+
+import numpy as np
+import pytest
+
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
+from hgadapt.cosim.master import ORDERINGS, AlgebraicLoopError, c_loop_available
+from hgadapt.errors import HgadaptError
+
+from conftest import USER_DESIGN
+
+pytestmark = pytest.mark.skipif(not c_loop_available()[0], reason="no C compiler for the C loop")
+
+
+def both(spec_kw):
+    """The run of ``spec_kw`` through the Python loop and through the C loop."""
+    runs = [run_loop(LoopSpec(loop=loop, **spec_kw))[0] for loop in ("python", "c")]
+    assert [r.loop for r in runs] == ["python", "c"]
+    return runs
+
+
+def assert_same(a, b):
+    assert a.result.data.dtype == b.result.data.dtype
+    for name in a.result.data.dtype.names:
+        np.testing.assert_array_equal(a.result.data[name], b.result.data[name], err_msg=name)
+    assert a.report == b.report
+
+
+@pytest.mark.parametrize("target,runtime", [("example1", "native"), ("example2", "native"), ("example3", "native"),
+                                            (USER_DESIGN, "native"), ("example3", "python")])
+def test_the_c_loop_equals_the_python_loop_with_delay_and_noise(fmu_dir, target, runtime):
+    a, b = both(dict(target=target, fmu_dir=fmu_dir, T=1e-3, stop=2.0, y0=0.2, delay=1, noise=1e-3, seed=5,
+                     runtime=runtime))
+    assert not a.failed and len(a.result) == 2001
+    assert np.any(a.result["y_measured"] != a.result["y"])            # the noise is there
+    assert_same(a, b)
+
+
+@pytest.mark.parametrize("ordering", ORDERINGS)
+def test_every_ordering_is_the_same_in_both_loops_with_a_third_party_plant(fmu_dir, third_party, ordering):
+    plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+             "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5}}
+    a, b = both(dict(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=1.0, plant_fmu=plant, noise=1e-3, delay=2,
+                     method="backward_euler", runtime="native", ordering=ordering))
+    assert not a.failed and len(a.result) == 1001
+    assert_same(a, b)
+
+
+def test_jacobi_reads_every_output_before_it_sets_an_input(fmu_dir):
+    """Backward Euler: the controller's estimate at t_k uses y(t_k).  Under Jacobi it is read before
+    y(t_k) is set, so it is the one of t_{k-1} (while the plant still moves alike, the first steps:
+    u starts slew-limited); with the initial exchange the row of t_0 is Gauss-Seidel's and every later
+    row Jacobi's."""
+    kw = dict(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.5, y0=0.2, runtime="native", loop="c")
+    be = {o: run_loop(LoopSpec(ordering=o, method="backward_euler", **kw))[0].result for o in ORDERINGS}
+    gs, jac, jie = be["gauss-seidel"], be["jacobi"], be["jacobi-initial-exchange"]
+    np.testing.assert_array_equal(jac["e_hat_1"][1:6], gs["e_hat_1"][0:5])       # one step behind
+    assert jac["e_hat_1"][1] == 0.0 != gs["e_hat_1"][1]
+    assert not np.array_equal(gs["e_hat_2"], jac["e_hat_2"])
+    assert gs["v"][0] != jac["v"][0]
+    for name in gs.names:
+        assert jie[name][0] == gs[name][0], name                                  # the initial exchange
+        np.testing.assert_array_equal(jie[name][1:], jac[name][1:], err_msg=name)
+
+
+def test_an_algebraic_loop_is_refused_unless_jacobi(fmu_dir, third_party):
+    """The third-party plant declares no output dependencies, so its position depends on its force:
+    with the controller's u depending on y that is a loop without delay.  Jacobi never reads an
+    output after an input was set, so it runs it; the other two orderings refuse it."""
+    plant = {"path": third_party, "y": "position", "u": "force", "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5}}
+    kw = dict(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=0.2, plant_fmu=plant, runtime="native")
+    for ordering in ("gauss-seidel", "jacobi-initial-exchange"):
+        with pytest.raises(AlgebraicLoopError, match="algebraic loop through controller, plant, reference"):
+            run_loop(LoopSpec(ordering=ordering, **kw))
+    a, b = both(dict(kw, ordering="jacobi"))
+    assert not a.failed and len(a.result) == 201
+    assert_same(a, b)
+    with pytest.raises(HgadaptError, match=r"ordering 'sideways': choose one of gauss-seidel, jacobi"):
+        LoopSpec(ordering="sideways")
+    with pytest.raises(HgadaptError, match="loop 'fortran'"):
+        LoopSpec(loop="fortran")
+
+
+def test_a_step_refused_mid_run_gives_the_same_report_and_rows_from_both_loops(fmu_dir, third_party):
+    plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+             "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "discard_after": 2.91}}
+    a, b = both(dict(target="example2", fmu_dir=fmu_dir, T=1e-2, stop=5.0, plant_fmu=plant, noise=1e-3, delay=1,
+                     runtime="native"))
+    f = a.report["failure"]
+    assert a.failed and f["fmu"] == "plant" and f["status"] == "Discard" and f["function"] == "fmi2DoStep"
+    assert abs(f["time"] - 2.91) < 1e-9 and f["log"] == ["refusing the step from t = 2.91: past discard_after"]
+    assert len(a.result) == 292 and a.result.time[-1] == f["time"]      # rows up to t = 2.91, kept
+    assert_same(a, b)
+
+
+def test_non_finite_output_and_small_chunks_and_progress_in_the_c_loop(fmu_dir, third_party):
+    """A NaN output stops both loops at the same row with the same message; a recording in many chunks
+    and the progress calls (every 4096 steps) are the same as in one chunk."""
+    plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+             "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "nan_after": 0.5}}
+    a, b = both(dict(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=2.0, plant_fmu=plant, runtime="native"))
+    assert b.report["failure"]["message"] == "output plant.position turned non-finite (nan) at t = 0.5"
+    assert len(b.result) == 500
+    assert_same(a, b)
+    calls = {"python": [], "c": []}
+    runs = {}
+    for loop in calls:
+        spec = LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-4, stop=1.0, runtime="native", loop=loop,
+                        record="minimal")
+        runs[loop] = run_loop(spec, progress=lambda k, n, loop=loop: calls[loop].append((k, n)))[0]
+    assert calls["c"] == calls["python"] == [(k, 10000) for k in (0, 4096, 8192)]
+    assert_same(runs["python"], runs["c"])
+
+
+def test_hgadapt_loop_environment_variable_chooses_the_loop(fmu_dir, monkeypatch):
+    kw = dict(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.1, runtime="native")
+    monkeypatch.setenv("HGADAPT_LOOP", "python")
+    assert run_loop(LoopSpec(**kw))[0].loop == "python"
+    assert run_loop(LoopSpec(loop="c", **kw))[0].loop == "c"          # asked for by name: that one
+    monkeypatch.setenv("HGADAPT_LOOP", "c")
+    assert run_loop(LoopSpec(**kw))[0].loop == "c"
+    monkeypatch.setenv("HGADAPT_LOOP", "basic")
+    with pytest.raises(HgadaptError, match="HGADAPT_LOOP = 'basic': choose one of c, python"):
+        run_loop(LoopSpec(**kw))
