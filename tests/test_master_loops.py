@@ -5,6 +5,8 @@ generated Python loop and compares every recorded column, the report (status, st
 messages) and the CosimRun's loop tag.  Short runs (2 s at T = 1 ms) on the session's FMUs.
 """
 
+import os
+
 import numpy as np
 import pytest
 
@@ -128,3 +130,59 @@ def test_hgadapt_loop_environment_variable_chooses_the_loop(fmu_dir, monkeypatch
     monkeypatch.setenv("HGADAPT_LOOP", "basic")
     with pytest.raises(HgadaptError, match="HGADAPT_LOOP = 'basic': choose one of c, python"):
         run_loop(LoopSpec(**kw))
+
+
+SANITIZED_RUN = r"""
+import ctypes, sys
+import numpy as np
+import hgadapt.cosim.master as master
+from hgadapt.native.loop_lib import loop_library
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
+lib = ctypes.CDLL(str(loop_library(extra=sys.argv[3].split(), folder=sys.argv[2])))
+lib.hg_loop_check.argtypes = lib.hg_loop_run.argtypes = [ctypes.POINTER(master._HgLoop)]
+master._C_LIBRARY = (lib, None)
+plant = {"path": sys.argv[4], "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+         "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "discard_after": 0.5}}
+for ordering in master.ORDERINGS:
+    for kw in (dict(target="example3", T=1e-3, stop=0.3, y0=0.2, delay=2, noise=1e-3, record="full"),
+               dict(target="example2", T=1e-2, stop=1.0, plant_fmu=plant, delay=1, noise=1e-3)):
+        runs = [run_loop(LoopSpec(fmu_dir=sys.argv[1], runtime="native", ordering=ordering, loop=loop, **kw))[0]
+                for loop in ("python", "c")]
+        for name in runs[0].result.names:
+            assert np.array_equal(runs[0].result[name], runs[1].result[name]), name
+        assert runs[0].report == runs[1].report
+print("sanitized loop ok")
+"""
+
+
+def test_the_c_loop_under_address_and_undefined_behaviour_sanitizers(fmu_dir, third_party, tmp_path):
+    """hg_loop.c compiled with -fsanitize=address,undefined (the runtime preloaded) runs every ordering,
+    with delays, noise, Boolean reads and a refused step, with no sanitizer report and the Python loop's
+    results."""
+    import subprocess
+    import sys
+    run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.01, runtime="native"))   # built
+    run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=0.01, runtime="native"))
+    libasan = subprocess.run(["cc", "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
+    assert os.path.isfile(libasan), f"no libasan beside cc ({libasan!r})"
+    san = "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g -O1"
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD",)}
+    env.update(LD_PRELOAD=libasan, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:exitcode=99",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1", HGADAPT_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", SANITIZED_RUN, fmu_dir, str(tmp_path / "loop"), san, third_party],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0 and "sanitized loop ok" in out.stdout, out.stderr[-3000:]
+    assert "runtime error" not in out.stderr and "AddressSanitizer" not in out.stderr, out.stderr[-3000:]
+
+
+def test_the_c_loop_refuses_a_program_it_has_not_checked():
+    import ctypes
+    from hgadapt.cosim import master
+    lib, _ = master._c_library()
+    L = master._HgLoop()
+    assert lib.hg_loop_run(ctypes.byref(L)) == -1                 # never checked
+    assert lib.hg_loop_check(ctypes.byref(L)) == 2                # h = 0
+    L.h = 1e-3
+    assert lib.hg_loop_check(ctypes.byref(L)) == 3                # no buffers
+    assert lib.hg_loop_run(ctypes.byref(L)) == -1
