@@ -186,3 +186,32 @@ def test_the_c_loop_refuses_a_program_it_has_not_checked():
     L.h = 1e-3
     assert lib.hg_loop_check(ctypes.byref(L)) == 3                # no buffers
     assert lib.hg_loop_run(ctypes.byref(L)) == -1
+
+
+@pytest.mark.parametrize("name,n,y0", [("example2", 2, 0.5), ("example3", 3, 0.3)])
+def test_jacobi_is_the_hand_written_jacobi_loop(fmu_dir, name, n, y0):
+    """ordering = "jacobi" in either loop gives the y of test_cosim's plain Jacobi master, bit for bit."""
+    from test_cosim import _jacobi
+    hand = _jacobi(fmu_dir, name, n, 1e-3, 1000, y0)
+    for loop in ("python", "c"):
+        run, _ = run_loop(LoopSpec(target=name, fmu_dir=fmu_dir, T=1e-3, stop=1.0, y0=y0, runtime="python",
+                                   ordering="jacobi", loop=loop))
+        np.testing.assert_array_equal(run.result["y"], hand, err_msg=loop)
+
+
+def test_ordering_on_the_command_line_and_in_a_config(fmu_dir, tmp_path, capsys):
+    import json
+    from hgadapt.cli import main
+    cfg = tmp_path / "loop.toml"
+    cfg.write_text(f'target = "example3"\nfmu_dir = "{fmu_dir}"\nT = 1e-3\nstop = 0.2\nruntime = "native"\n'
+                   'ordering = "jacobi"\n')
+    assert main(["cosim", str(cfg), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
+    assert main(["cosim", str(cfg), "--ordering", "gauss-seidel", "--out", str(tmp_path / "b"), "--no-progress"]) == 0
+    specs = [json.loads((tmp_path / d / "summary.json").read_text())["spec"] for d in "ab"]
+    assert [s["ordering"] for s in specs] == ["jacobi", "gauss-seidel"]
+    capsys.readouterr()
+    assert main(["cosim", "example3", "--ordering", "sideways"]) == 2
+    assert "argument --ordering: invalid choice: 'sideways'" in capsys.readouterr().err
+    cfg.write_text('target = "example3"\nordering = "sideways"\n')
+    assert main(["cosim", str(cfg)]) == 2
+    assert "ordering = 'sideways': choose one of gauss-seidel, jacobi, jacobi-initial-exchange" in capsys.readouterr().err
