@@ -1,0 +1,217 @@
+"""The master's two stepping loops (C and Python) and its three orderings: the same results bit for bit.
+
+Each case runs one LoopSpec through the C loop (hgadapt/native/c/hg_loop.c) and through the
+generated Python loop and compares every recorded column, the report (status, steps, failure,
+messages) and the CosimRun's loop tag.  Short runs (2 s at T = 1 ms) on the session's FMUs.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
+from hgadapt.cosim.master import ORDERINGS, AlgebraicLoopError, c_loop_available
+from hgadapt.errors import HgadaptError
+
+from conftest import USER_DESIGN
+
+pytestmark = pytest.mark.skipif(not c_loop_available()[0], reason="no C compiler for the C loop")
+
+
+def both(spec_kw):
+    """The run of ``spec_kw`` through the Python loop and through the C loop."""
+    runs = [run_loop(LoopSpec(loop=loop, **spec_kw))[0] for loop in ("python", "c")]
+    assert [r.loop for r in runs] == ["python", "c"]
+    return runs
+
+
+def assert_same(a, b):
+    assert a.result.data.dtype == b.result.data.dtype
+    for name in a.result.data.dtype.names:
+        np.testing.assert_array_equal(a.result.data[name], b.result.data[name], err_msg=name)
+    assert a.report == b.report
+
+
+@pytest.mark.parametrize("target,runtime", [("example1", "native"), ("example2", "native"), ("example3", "native"),
+                                            (USER_DESIGN, "native"), ("example3", "python")])
+def test_the_c_loop_equals_the_python_loop_with_delay_and_noise(fmu_dir, target, runtime):
+    a, b = both(dict(target=target, fmu_dir=fmu_dir, T=1e-3, stop=2.0, y0=0.2, delay=1, noise=1e-3, seed=5,
+                     runtime=runtime))
+    assert not a.failed and len(a.result) == 2001
+    assert np.any(a.result["y_measured"] != a.result["y"])            # the noise is there
+    assert_same(a, b)
+
+
+@pytest.mark.parametrize("ordering", ORDERINGS)
+def test_every_ordering_is_the_same_in_both_loops_with_a_third_party_plant(fmu_dir, third_party, ordering):
+    plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+             "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5}}
+    a, b = both(dict(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=1.0, plant_fmu=plant, noise=1e-3, delay=2,
+                     method="backward_euler", runtime="native", ordering=ordering))
+    assert not a.failed and len(a.result) == 1001
+    assert_same(a, b)
+
+
+def test_jacobi_reads_every_output_before_it_sets_an_input(fmu_dir):
+    """Backward Euler: the controller's estimate at t_k uses y(t_k).  Under Jacobi it is read before
+    y(t_k) is set, so it is the one of t_{k-1} (while the plant still moves alike, the first steps:
+    u starts slew-limited); with the initial exchange the row of t_0 is Gauss-Seidel's and every later
+    row Jacobi's."""
+    kw = dict(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.5, y0=0.2, runtime="native", loop="c")
+    be = {o: run_loop(LoopSpec(ordering=o, method="backward_euler", **kw))[0].result for o in ORDERINGS}
+    gs, jac, jie = be["gauss-seidel"], be["jacobi"], be["jacobi-initial-exchange"]
+    np.testing.assert_array_equal(jac["e_hat_1"][1:6], gs["e_hat_1"][0:5])       # one step behind
+    assert jac["e_hat_1"][1] == 0.0 != gs["e_hat_1"][1]
+    assert not np.array_equal(gs["e_hat_2"], jac["e_hat_2"])
+    assert gs["v"][0] != jac["v"][0]
+    for name in gs.names:
+        assert jie[name][0] == gs[name][0], name                                  # the initial exchange
+        np.testing.assert_array_equal(jie[name][1:], jac[name][1:], err_msg=name)
+
+
+def test_an_algebraic_loop_is_refused_unless_jacobi(fmu_dir, third_party):
+    """The third-party plant declares no output dependencies, so its position depends on its force:
+    with the controller's u depending on y that is a loop without delay.  Jacobi never reads an
+    output after an input was set, so it runs it; the other two orderings refuse it."""
+    plant = {"path": third_party, "y": "position", "u": "force", "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5}}
+    kw = dict(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=0.2, plant_fmu=plant, runtime="native")
+    for ordering in ("gauss-seidel", "jacobi-initial-exchange"):
+        with pytest.raises(AlgebraicLoopError, match="algebraic loop through controller, plant, reference"):
+            run_loop(LoopSpec(ordering=ordering, **kw))
+    a, b = both(dict(kw, ordering="jacobi"))
+    assert not a.failed and len(a.result) == 201
+    assert_same(a, b)
+    with pytest.raises(HgadaptError, match=r"ordering 'sideways': choose one of gauss-seidel, jacobi"):
+        LoopSpec(ordering="sideways")
+    with pytest.raises(HgadaptError, match="loop 'fortran'"):
+        LoopSpec(loop="fortran")
+
+
+def test_a_step_refused_mid_run_gives_the_same_report_and_rows_from_both_loops(fmu_dir, third_party):
+    plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+             "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "discard_after": 2.91}}
+    a, b = both(dict(target="example2", fmu_dir=fmu_dir, T=1e-2, stop=5.0, plant_fmu=plant, noise=1e-3, delay=1,
+                     runtime="native"))
+    f = a.report["failure"]
+    assert a.failed and f["fmu"] == "plant" and f["status"] == "Discard" and f["function"] == "fmi2DoStep"
+    assert abs(f["time"] - 2.91) < 1e-9 and f["log"] == ["refusing the step from t = 2.91: past discard_after"]
+    assert len(a.result) == 292 and a.result.time[-1] == f["time"]      # rows up to t = 2.91, kept
+    assert_same(a, b)
+
+
+def test_non_finite_output_and_small_chunks_and_progress_in_the_c_loop(fmu_dir, third_party):
+    """A NaN output stops both loops at the same row with the same message; a recording in many chunks
+    and the progress calls (every 4096 steps) are the same as in one chunk."""
+    plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+             "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "nan_after": 0.5}}
+    a, b = both(dict(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=2.0, plant_fmu=plant, runtime="native"))
+    assert b.report["failure"]["message"] == "output plant.position turned non-finite (nan) at t = 0.5"
+    assert len(b.result) == 500
+    assert_same(a, b)
+    calls = {"python": [], "c": []}
+    runs = {}
+    for loop in calls:
+        spec = LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-4, stop=1.0, runtime="native", loop=loop,
+                        record="minimal")
+        runs[loop] = run_loop(spec, progress=lambda k, n, loop=loop: calls[loop].append((k, n)))[0]
+    assert calls["c"] == calls["python"] == [(k, 10000) for k in (0, 4096, 8192)]
+    assert_same(runs["python"], runs["c"])
+
+
+def test_hgadapt_loop_environment_variable_chooses_the_loop(fmu_dir, monkeypatch):
+    kw = dict(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.1, runtime="native")
+    monkeypatch.setenv("HGADAPT_LOOP", "python")
+    assert run_loop(LoopSpec(**kw))[0].loop == "python"
+    assert run_loop(LoopSpec(loop="c", **kw))[0].loop == "c"          # asked for by name: that one
+    monkeypatch.setenv("HGADAPT_LOOP", "c")
+    assert run_loop(LoopSpec(**kw))[0].loop == "c"
+    monkeypatch.setenv("HGADAPT_LOOP", "basic")
+    with pytest.raises(HgadaptError, match="HGADAPT_LOOP = 'basic': choose one of c, python"):
+        run_loop(LoopSpec(**kw))
+
+
+SANITIZED_RUN = r"""
+import ctypes, sys
+import numpy as np
+import hgadapt.cosim.master as master
+from hgadapt.native.loop_lib import loop_library
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
+lib = ctypes.CDLL(str(loop_library(extra=sys.argv[3].split(), folder=sys.argv[2])))
+lib.hg_loop_check.argtypes = lib.hg_loop_run.argtypes = [ctypes.POINTER(master._HgLoop)]
+master._C_LIBRARY = (lib, None)
+plant = {"path": sys.argv[4], "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+         "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "discard_after": 0.5}}
+for ordering in master.ORDERINGS:
+    for kw in (dict(target="example3", T=1e-3, stop=0.3, y0=0.2, delay=2, noise=1e-3, record="full"),
+               dict(target="example2", T=1e-2, stop=1.0, plant_fmu=plant, delay=1, noise=1e-3)):
+        runs = [run_loop(LoopSpec(fmu_dir=sys.argv[1], runtime="native", ordering=ordering, loop=loop, **kw))[0]
+                for loop in ("python", "c")]
+        for name in runs[0].result.names:
+            assert np.array_equal(runs[0].result[name], runs[1].result[name]), name
+        assert runs[0].report == runs[1].report
+print("sanitized loop ok")
+"""
+
+
+def test_the_c_loop_under_address_and_undefined_behaviour_sanitizers(fmu_dir, third_party, tmp_path):
+    """hg_loop.c compiled with -fsanitize=address,undefined (the runtime preloaded) runs every ordering,
+    with delays, noise, Boolean reads and a refused step, with no sanitizer report and the Python loop's
+    results."""
+    import subprocess
+    import sys
+    run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.01, runtime="native"))   # built
+    run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=0.01, runtime="native"))
+    libasan = subprocess.run(["cc", "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
+    assert os.path.isfile(libasan), f"no libasan beside cc ({libasan!r})"
+    san = "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g -O1"
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD",)}
+    env.update(LD_PRELOAD=libasan, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:exitcode=99",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1", HGADAPT_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", SANITIZED_RUN, fmu_dir, str(tmp_path / "loop"), san, third_party],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0 and "sanitized loop ok" in out.stdout, out.stderr[-3000:]
+    assert "runtime error" not in out.stderr and "AddressSanitizer" not in out.stderr, out.stderr[-3000:]
+
+
+def test_the_c_loop_refuses_a_program_it_has_not_checked():
+    import ctypes
+    from hgadapt.cosim import master
+    lib, _ = master._c_library()
+    L = master._HgLoop()
+    assert lib.hg_loop_run(ctypes.byref(L)) == -1                 # never checked
+    assert lib.hg_loop_check(ctypes.byref(L)) == 2                # h = 0
+    L.h = 1e-3
+    assert lib.hg_loop_check(ctypes.byref(L)) == 3                # no buffers
+    assert lib.hg_loop_run(ctypes.byref(L)) == -1
+
+
+@pytest.mark.parametrize("name,n,y0", [("example2", 2, 0.5), ("example3", 3, 0.3)])
+def test_jacobi_is_the_hand_written_jacobi_loop(fmu_dir, name, n, y0):
+    """ordering = "jacobi" in either loop gives the y of test_cosim's plain Jacobi master, bit for bit."""
+    from test_cosim import _jacobi
+    hand = _jacobi(fmu_dir, name, n, 1e-3, 1000, y0)
+    for loop in ("python", "c"):
+        run, _ = run_loop(LoopSpec(target=name, fmu_dir=fmu_dir, T=1e-3, stop=1.0, y0=y0, runtime="python",
+                                   ordering="jacobi", loop=loop))
+        np.testing.assert_array_equal(run.result["y"], hand, err_msg=loop)
+
+
+def test_ordering_on_the_command_line_and_in_a_config(fmu_dir, tmp_path, capsys):
+    import json
+    from hgadapt.cli import main
+    cfg = tmp_path / "loop.toml"
+    cfg.write_text(f'target = "example3"\nfmu_dir = "{fmu_dir}"\nT = 1e-3\nstop = 0.2\nruntime = "native"\n'
+                   'ordering = "jacobi"\n')
+    assert main(["cosim", str(cfg), "--out", str(tmp_path / "a"), "--no-progress"]) == 0
+    assert main(["cosim", str(cfg), "--ordering", "gauss-seidel", "--out", str(tmp_path / "b"), "--no-progress"]) == 0
+    specs = [json.loads((tmp_path / d / "summary.json").read_text())["spec"] for d in "ab"]
+    assert [s["ordering"] for s in specs] == ["jacobi", "gauss-seidel"]
+    capsys.readouterr()
+    assert main(["cosim", "example3", "--ordering", "sideways"]) == 2
+    assert "argument --ordering: invalid choice: 'sideways'" in capsys.readouterr().err
+    cfg.write_text('target = "example3"\nordering = "sideways"\n')
+    assert main(["cosim", str(cfg)]) == 2
+    assert "ordering = 'sideways': choose one of gauss-seidel, jacobi, jacobi-initial-exchange" in capsys.readouterr().err
