@@ -3,8 +3,9 @@
     hgadapt design EXAMPLE|FILE [--out PATH] [--epsilon EPS] [--compute-levels]
     hgadapt reproduce [--out DIR]
     hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS] [--runtime python|native]
-                  [--platforms linux64,win64,darwin64] [--fmi-version 2|3|2,3] [--real-flags]
-    hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--ordering] [--out DIR]
+                  [--platforms linux64,win64,darwin64] [--fmi-version 2|3|2,3] [--real-flags] [--ssp]
+    hgadapt cosim TARGET|CONFIG.toml|LOOP.ssp [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--ordering]
+                  [--out DIR] [--ssp-out LOOP.ssp]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
     hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--scan AXIS] [--out DIR]
     hgadapt check [CHECKS.toml] [--fmu X.fmu ...] [--junit FILE] [--out DIR]
@@ -126,6 +127,26 @@ def cmd_build(args):
         results += build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
                          design_overrides=overrides, runtime=runtime, platforms=platforms, fmi_version=version,
                          real_flags=args.real_flags)
+    ssps = []
+    if args.ssp:
+        if args.kind or args.real_flags:
+            raise HgadaptError("--ssp writes the loop of all three FMUs: leave out --kind and --real-flags")
+        if overrides:
+            raise HgadaptError("--ssp writes the loop of the FMUs in --out, which carry the design's own epsilon: "
+                               "leave out --epsilon (the loop's parameter set states epsilon; hgadapt cosim --epsilon "
+                               "--ssp-out writes a loop with another)")
+        from .cosim.closed_loop import run_loop
+        from .cosim.loop_spec import LoopSpec
+        from .cosim.ssp import ssp_from_run
+        for target in targets:
+            for version in versions:
+                # One step of the loop: the wiring and parameters as the master makes them.
+                spec = LoopSpec(target=target, fmu_dir=args.out, runtime=runtime, fmi_version=version, stop=None)
+                probe = LoopSpec(**dict(spec.to_dict(), stop=_default_step(spec)))
+                run, info = run_loop(probe)
+                name = _ssp_name(target)
+                path = os.path.join(args.out, name + ("_fmi3" if version == 3 else "") + ".ssp")
+                ssps.append(ssp_from_run(path, info, name, stop=_default_stop(spec)))
     bad = 0
     for note in dict.fromkeys(r["note"] for r in results if r.get("note")):     # each once, in order
         print(f"hgadapt: note: {note}", file=sys.stderr)
@@ -141,7 +162,26 @@ def cmd_build(args):
         where = f", {r['runtime']}" + (f" {'/'.join(r['platforms'])}" if r.get("platforms") else "")
         where += f", FMI {r.get('fmi_version', 2)}.0"
         print(f"{r['path']}  ({r['kind']}{where}, model identifier {r['model_identifier']}): {status}")
+    for path in ssps:
+        from .cosim.ssp import validate_ssp
+        probs = validate_ssp(path)
+        bad += bool(probs)
+        print(f"{path}  (SSP 1.0): " + ("; ".join(probs) if probs else "validates against fmpy's SSP schemas"))
     return 1 if bad else 0
+
+
+def _default_step(spec):
+    from .cosim.provision import ensure_fmus
+    from fmpy import read_model_description
+    path = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime, spec.fmi_version)["controller"]
+    return float(read_model_description(path).defaultExperiment.stepSize)
+
+
+def _default_stop(spec):
+    from .cosim.provision import ensure_fmus
+    from fmpy import read_model_description
+    path = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime, spec.fmi_version)["controller"]
+    return float(read_model_description(path).defaultExperiment.stopTime)
 
 
 def _fmi_versions(text):
@@ -296,7 +336,16 @@ def cmd_cosim(args):
         for line in f["log"]:
             print(f"  {f['fmu']} said: {line}", file=sys.stderr)
     print(f"wrote {csv_name}, {summary_name} and {pngs} to {os.path.abspath(out)}")
+    if args.ssp_out:
+        from .cosim.ssp import ssp_from_run
+        print(f"wrote {ssp_from_run(args.ssp_out, info, _ssp_name(spec.target), stop=info['stop'])}")
     return 1 if run.failed else 0
+
+
+def _ssp_name(target):
+    """``loop_<name>``: the system name of a target's SSP file."""
+    from .targets import example_of, resolve
+    return "loop_" + resolve(target, load=example_of)[1]
 
 
 def _runtime(choice):
@@ -387,6 +436,9 @@ def cmd_sweep(args):
             signal.signal(signal.SIGTERM, old)
     with open(os.path.join(args.out, "summary.json")) as fh:
         summary = json.load(fh)
+    if args.ssp_out:
+        from .cosim.ssp import sweep_ssp
+        print(f"wrote {sweep_ssp(args.ssp_out, spec, _ssp_name(spec.target))}")
     c = summary["counts"]
     print(f"{c['runs']} runs in {os.path.abspath(args.out)}: {c['failed']} failed (stopped early), "
           f"{c['diverged']} diverged (ran to the end; |e| too large or v saturated more than half the time), "
@@ -557,6 +609,9 @@ def build_parser():
                    "(default linux64; win64 and darwin64 are cross-compiled with zig)")
     b.add_argument("--fmi-version", dest="fmi_version",
                    help="2 (default), 3 or 2,3: FMI 3.0 writes *_native_fmi3.fmu from the same C (native only)")
+    b.add_argument("--ssp", action="store_true",
+                   help="also write loop_<name>.ssp per target (and FMI version): the three FMUs connected as "
+                        "hgadapt's master connects them, the design's parameter set, the default experiment")
     b.add_argument("--real-flags", dest="real_flags", action="store_true",
                    help="the controller's Boolean and Integer outputs as Real outputs (1.0/0.0), "
                         "controller_*_native_realflags.fmu, for masters that read every output as Real (native only)")
@@ -582,6 +637,8 @@ def build_parser():
     c.add_argument("--runtime", choices=("native", "python"),
                    help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
     c.add_argument("--out", help="output folder (default cosim_<target>/)")
+    c.add_argument("--ssp-out", dest="ssp_out", help="also write the loop as an SSP file (FMUs, connections, the "
+                   "parameter set, the default experiment) to SSP_OUT (loop_<name>.ssp)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar (shown on a terminal for long runs)")
     c.set_defaults(func=cmd_cosim)
     w = sub.add_parser("sweep", help="sweep the co-simulation over epsilon x T (needs hgadapt[cosim])")
@@ -613,6 +670,8 @@ def build_parser():
     w.add_argument("--scheduler", help="dask.distributed scheduler address, tcp://host:port")
     w.add_argument("--scheduler-timeout", dest="scheduler_timeout", type=_number, default=10.0,
                    help="seconds to wait for the scheduler (default 10)")
+    w.add_argument("--ssp-out", dest="ssp_out", help="also write the loop as an SSP file with one parameter set "
+                   "(.ssv) per point, to SSP_OUT (loop_<name>.ssp)")
     w.add_argument("--ordering", choices=ORDERINGS,
                    help="the master's ordering of every run: gauss-seidel (default), jacobi, jacobi-initial-exchange")
     w.add_argument("--fmus", help="FMU folder (default the config's fmu_dir, else build/)")

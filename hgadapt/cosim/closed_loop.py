@@ -81,8 +81,10 @@ def run_loop(spec, pool=None, timing=False, progress=None):
 
     ``info`` has ``n``, ``p``, ``T`` (the sampling period = communication step),
     ``stop`` (the one used: a whole number of T), ``note`` (None, or what was
-    rounded) and ``paths`` (the three FMUs that ran, a third-party plant's
-    included).  Failures of the run are in the CosimRun's report, not raised; bad
+    rounded), ``paths`` (the three FMUs that ran, a third-party plant's
+    included), ``connections`` (``(source, target, noise, delay)`` as the master
+    connected them) and ``parameters`` (per FMU, what the master set: what an SSP
+    file of the loop carries, :mod:`hgadapt.cosim.ssp`).  Failures of the run are in the CosimRun's report, not raised; bad
     specifications (see :func:`check_times`, unknown FMU parameters) raise
     HgadaptError.  ``progress(k, steps)``, when given, is called every few
     thousand steps.
@@ -197,7 +199,9 @@ def run_loop(spec, pool=None, timing=False, progress=None):
     run.result = _with_errors(run.result, n, len(yd_names) if full else 0, S)
     run.result.meta.update({"spec": spec.to_dict(), "T": T, "epsilon": params["controller"].get("epsilon")})
     info = {"n": n, "p": p, "T": T, "stop": stop, "note": note,
-            "paths": dict(paths, plant=plant_path, reference=ref_path)}
+            "paths": dict(paths, plant=plant_path, reference=ref_path),
+            "connections": [(c.source, c.target, float(c.noise), int(c.delay)) for c in conns],
+            "parameters": params}
     return run, info
 
 
