@@ -146,7 +146,7 @@ def cmd_build(args):
                 run, info = run_loop(probe)
                 name = _ssp_name(target)
                 path = os.path.join(args.out, name + ("_fmi3" if version == 3 else "") + ".ssp")
-                ssps.append(ssp_from_run(path, info, name, stop=_default_stop(spec)))
+                ssps.append(ssp_from_run(path, info, name, stop=_default_stop(spec), target=target))
     bad = 0
     for note in dict.fromkeys(r["note"] for r in results if r.get("note")):     # each once, in order
         print(f"hgadapt: note: {note}", file=sys.stderr)
@@ -276,6 +276,10 @@ def cmd_cosim(args):
     if args.target.endswith(".toml"):
         kw = load_config(args.target)
         origin = {k: f"config {args.target}: {k} =" for k in kw}
+    elif args.target.endswith(".ssp"):
+        from .cosim.ssp import read_loop_ssp
+        kw = dict(read_loop_ssp(args.target))
+        origin = {k: f"{args.target}: {k} =" for k in kw}
     else:
         kw = {"target": args.target}
     for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start",
@@ -338,7 +342,7 @@ def cmd_cosim(args):
     print(f"wrote {csv_name}, {summary_name} and {pngs} to {os.path.abspath(out)}")
     if args.ssp_out:
         from .cosim.ssp import ssp_from_run
-        print(f"wrote {ssp_from_run(args.ssp_out, info, _ssp_name(spec.target), stop=info['stop'])}")
+        print(f"wrote {ssp_from_run(args.ssp_out, info, _ssp_name(spec.target), stop=info['stop'], target=spec.target)}")
     return 1 if run.failed else 0
 
 

@@ -181,3 +181,154 @@ def test_an_ssp_of_a_run_with_a_delay_is_refused(ssp_build, tmp_path):
     _, info = run_loop(LoopSpec(target="example2", fmu_dir=str(out), runtime="native", delay=1, stop=0.01))
     with pytest.raises(HgadaptError, match=r"controller.u -> plant.u has noise = 0 or delay = 1"):
         ssp_from_run(str(tmp_path / "d.ssp"), info, "loop_example2")
+
+
+# ------------------------------------------------------------------ an SSP file as the loop
+
+def test_cosim_of_the_built_ssp_equals_cosim_of_the_target(ssp_build, tmp_path):
+    out, _ = ssp_build
+    a = _hg("cosim", str(out / "loop_example2.ssp"), "--stop", "2", "--out", str(tmp_path / "ssp"))
+    assert a.returncode == 0, a.stderr
+    b = _hg("cosim", "example2", "--fmus", str(out), "--runtime", "native", "--stop", "2", "--out", str(tmp_path / "t"))
+    assert b.returncode == 0, b.stderr
+    import csv
+    ra, rb = (list(csv.DictReader(open(tmp_path / d / "cosim.csv"))) for d in ("ssp", "t"))
+    assert len(ra) == len(rb) == 2001
+    shared = [k for k in ra[0] if k in rb[0]]
+    assert {"y", "u", "v", "yr", "theta_hat_1", "e_hat_2", "v_saturated"} <= set(shared)
+    assert all(r[k] == s[k] for r, s in zip(ra, rb) for k in shared)         # the same text: bit for bit
+
+
+SSD = """<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" version="1.0" name="mine">
+  <ssd:System name="mine">
+    <ssd:ParameterBindings><ssd:ParameterBinding source="resources/mine.ssv"/></ssd:ParameterBindings>
+    <ssd:Elements>
+      <ssd:Component name="ctl" source="resources/controller.fmu">
+        <ssd:Connectors>
+          <ssd:Connector name="y" kind="input"><ssc:{y_type}/></ssd:Connector>
+          <ssd:Connector name="yr" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="yr_d1" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="yr_d2" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="u" kind="output"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+      </ssd:Component>
+      <ssd:Component name="cart" source="{plant_source}" type="{plant_type}">
+        <ssd:Connectors>
+          <ssd:Connector name="force" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="position" kind="{position_kind}"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+        <ssd:ParameterBindings>
+          <ssd:ParameterBinding>
+            <ssd:ParameterValues>
+              <ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+                  version="1.0" name="cart"><ssv:Parameters>
+                <ssv:Parameter name="c"><ssv:Real value="2.0"/></ssv:Parameter>
+              </ssv:Parameters></ssv:ParameterSet>
+            </ssd:ParameterValues>
+          </ssd:ParameterBinding>
+        </ssd:ParameterBindings>
+        {plant_annotation}
+      </ssd:Component>
+      <ssd:Component name="ref" source="resources/reference.fmu">
+        <ssd:Connectors>
+          <ssd:Connector name="yr" kind="output"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="yr_d1" kind="output"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="yr_d2" kind="output"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+      <ssd:Connection startElement="cart" startConnector="{plant_y}" endElement="ctl" endConnector="y"/>
+      <ssd:Connection startElement="ctl" startConnector="u" endElement="cart" endConnector="force"/>
+      <ssd:Connection startElement="ref" startConnector="yr" endElement="ctl" endConnector="yr"/>
+      <ssd:Connection startElement="ref" startConnector="yr_d1" endElement="ctl" endConnector="yr_d1"/>
+      <ssd:Connection startElement="ref" startConnector="yr_d2" endElement="ctl" endConnector="yr_d2"/>
+    </ssd:Connections>
+  </ssd:System>
+  <ssd:DefaultExperiment startTime="0.0" stopTime="3.0">
+    <ssd:Annotations><ssc:Annotation type="org.hgadapt.experiment"><Experiment stepSize="0.002"/></ssc:Annotation>
+    </ssd:Annotations>
+  </ssd:DefaultExperiment>
+</ssd:SystemStructureDescription>
+"""
+
+SSV = """<?xml version="1.0" encoding="UTF-8"?>
+<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" name="mine">
+  <ssv:Parameters>
+    <ssv:Parameter name="ctl.{eps_name}"><ssv:Real value="0.05"/></ssv:Parameter>
+    <ssv:Parameter name="ctl.observer_method"><ssv:String value="bilinear"/></ssv:Parameter>
+    <ssv:Parameter name="cart.a"><ssv:Real value="1.0"/></ssv:Parameter>
+  </ssv:Parameters>
+</ssv:ParameterSet>
+"""
+
+PLANT_ANNOTATION = """<ssd:Annotations><ssc:Annotation type="org.hgadapt.loop"><Plant yDependsOnU="false"/>
+        </ssc:Annotation></ssd:Annotations>"""
+
+
+def _hand_ssp(path, fmus, ssd=None, ssv=None, skip_plant=False, **fields):
+    f = dict(y_type="Real", plant_source="resources/plant.fmu", plant_type="application/x-fmu-sharedlibrary",
+             position_kind="output", plant_y="position", plant_annotation=PLANT_ANNOTATION, eps_name="epsilon")
+    f.update(fields)
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr("SystemStructure.ssd", ssd if ssd is not None else SSD.format(**f))
+        zf.writestr("resources/mine.ssv", ssv if ssv is not None else SSV.format(**f))
+        for name, src in fmus.items():
+            if not (skip_plant and name == "plant"):
+                zf.write(src, f"resources/{name}.fmu")
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def hand_fmus(ssp_build, third_party):
+    out, _ = ssp_build
+    return {"controller": str(out / "controller_example2_native.fmu"), "plant": third_party,
+            "reference": str(out / "reference_example2_native.fmu")}
+
+
+def test_a_hand_written_ssp_with_a_third_party_plant_equals_the_same_loop_given_as_toml(ssp_build, hand_fmus,
+                                                                                     tmp_path):
+    out, _ = ssp_build
+    ssp = _hand_ssp(tmp_path / "mine.ssp", hand_fmus)
+    a = _hg("cosim", ssp, "--out", str(tmp_path / "ssp"))
+    assert a.returncode == 0, a.stderr
+    toml = tmp_path / "loop.toml"
+    toml.write_text(f'target = "example2"\nfmu_dir = "{out}"\nruntime = "native"\nepsilon = 0.05\nT = 0.002\n'
+                    f'stop = 3.0\nmethod = "bilinear"\n[plant_fmu]\npath = "{hand_fmus["plant"]}"\ny = "position"\n'
+                    'u = "force"\ny_depends_on_u = false\nparameters = {a = 1.0, c = 2.0}\n')
+    b = _hg("cosim", str(toml), "--out", str(tmp_path / "toml"))
+    assert b.returncode == 0, b.stderr
+    assert (tmp_path / "ssp" / "cosim.csv").read_bytes() == (tmp_path / "toml" / "cosim.csv").read_bytes()
+
+
+@pytest.mark.parametrize("fields, said", [
+    ({"skip_plant": True}, "component 'cart' in SystemStructure.ssd in {ssp}: its FMU resources/plant.fmu is not "
+                           "in the SSP file"),
+    ({"y_type": "Integer"}, "connector 'ctl.y' in SystemStructure.ssd in {ssp}: type ssc:Integer, but y is a Real "
+                            "variable of controller.fmu"),
+    ({"position_kind": "input"}, "connector 'cart.position' in SystemStructure.ssd in {ssp}: kind input, but "
+                                 "position is an output of plant.fmu"),
+    ({"eps_name": "epsilonn"}, "parameter 'ctl.epsilonn' in resources/mine.ssv in {ssp}: the ctl FMU "
+                               "(controller.fmu) has no parameter 'epsilonn'"),
+    ({"plant_y": "height"}, "connection cart.height -> ctl.y in SystemStructure.ssd in {ssp}: cart has no "
+                            "connector 'height'"),
+    ({"plant_type": "application/x-ssp-definition"}, "component 'cart' in SystemStructure.ssd in {ssp} is not an "
+                                                     "FMU (type application/x-ssp-definition)"),
+    ({"ssd": "<ssd:SystemStructureDescription><ssd:System"}, "SystemStructure.ssd in {ssp} is not well-formed XML"),
+    ({"ssv": "<ssv:ParameterSet version='1.0' name='x'/>"}, "resources/mine.ssv in {ssp} is not well-formed XML"),
+    ({"plant_annotation": ""}, "algebraic loop through"),
+])
+def test_a_bad_ssp_file_exits_2_naming_the_element_and_the_file(hand_fmus, tmp_path, fields, said):
+    ssp = _hand_ssp(tmp_path / "bad.ssp", hand_fmus, **fields)
+    res = _hg("cosim", ssp, "--out", str(tmp_path / "out"), "--stop", "0.1")
+    assert res.returncode == 2, res.stderr
+    assert said.format(ssp=ssp) in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_file_that_is_no_zip_archive_is_refused(tmp_path):
+    bad = tmp_path / "x.ssp"
+    bad.write_text("not a zip")
+    res = _hg("cosim", str(bad), "--out", str(tmp_path / "o"))
+    assert res.returncode == 2 and f"{bad} is not an SSP file (not a ZIP archive)" in res.stderr

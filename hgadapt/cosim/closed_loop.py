@@ -91,7 +91,13 @@ def run_loop(spec, pool=None, timing=False, progress=None):
     """
     if spec.mode not in ("output", "state"):
         raise HgadaptError(f"mode must be 'output' or 'state', got {spec.mode!r}")
-    paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime, getattr(spec, "fmi_version", 2))
+    if spec.controller_fmu and spec.plant_fmu and spec.reference_fmu:      # an SSP's loop: nothing to build
+        paths = {"controller": spec.controller_fmu, "plant": spec.plant_fmu["path"],
+                 "reference": spec.reference_fmu["path"]}
+    else:
+        paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime, getattr(spec, "fmi_version", 2))
+        if spec.controller_fmu:
+            paths["controller"] = spec.controller_fmu
     own = pool is None
     pool = pool or FMUPool()
     ctrl = pool.acquire(paths["controller"], "controller")

@@ -92,6 +92,9 @@ class LoopSpec:
         with no native FMU yet runs its Python one).  None (the default) is resolved when
         the LoopSpec is made, by :func:`hgadapt.build.resolve_runtime` (the command line's
         choice too): native when a C compiler is available, else python.
+    controller_fmu : str or None
+        A controller FMU to run instead of the target's (``hgadapt cosim LOOP.ssp``: the SSP's); with
+        ``plant_fmu`` and ``reference_fmu`` given too, no FMU of the target is built.
     fmi_version : {2, 3}
         Which FMI version the native FMUs are (3: ``*_native_fmi3.fmu``, native runtime only).
     record : {"full", "minimal"}
@@ -132,6 +135,7 @@ class LoopSpec:
     observer_start: str = "zero"
     runtime: str = None
     fmi_version: int = 2
+    controller_fmu: str = None
     ordering: str = "gauss-seidel"
     loop: str = None
 
