@@ -346,6 +346,20 @@ def cmd_cosim(args):
     return 1 if run.failed else 0
 
 
+def _sweep_ssp(path):
+    """``hgadapt sweep LOOP.ssp``: the SSP's loop (FMUs, wiring, the plant's and reference's parameters); the
+    sweep's axes (--epsilon, --T, --method, ...) replace its epsilon, T and method."""
+    from .cosim.ssp import read_loop_ssp
+    kw = read_loop_ssp(path)
+    if kw.get("controller"):
+        raise HgadaptError(f"{path}: sets controller parameters {', '.join(sorted(kw['controller']))}, which a "
+                           "sweep does not carry (it sweeps epsilon, T and the method only); run it with hgadapt "
+                           "cosim, or leave them out of the SSP's parameter set")
+    if kw.get("mode") == "state":
+        raise HgadaptError(f"{path}: a state-feedback loop; hgadapt sweep runs output feedback")
+    return {k: kw[k] for k in ("target", "controller_fmu", "plant_fmu", "reference_fmu") if k in kw}
+
+
 def _ssp_name(target):
     """``loop_<name>``: the system name of a target's SSP file."""
     from .targets import example_of, resolve
@@ -387,7 +401,10 @@ def cmd_sweep(args):
         params[name] = parse_axis(values, name=f"param {name}")
     alpha = parse_axis(args.alpha, name="alpha") if args.alpha is not None else None
     T = None if alpha is not None else parse_axis(args.T or "2e-4:1e-2:5", name="T")
-    kw = load_config(args.target, SWEEP_SCHEMA) if args.target.endswith(".toml") else {"target": args.target}
+    if args.target.endswith(".ssp"):
+        kw = _sweep_ssp(args.target)
+    else:
+        kw = load_config(args.target, SWEEP_SCHEMA) if args.target.endswith(".toml") else {"target": args.target}
     fmus_name = "--fmus" if args.fmus or "fmu_dir" not in kw else f"config {args.target}: fmu_dir ="
     args.fmus = args.fmus or kw.get("fmu_dir") or "build"
     spec = SweepSpec(kw.get("target", "example3"), epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
@@ -397,7 +414,8 @@ def cmd_sweep(args):
                      tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
                      observer_start=args.observer_start, max_saturated=args.max_saturated,
                      runtime=_runtime(args.runtime or kw.get("runtime")), plant_fmu=kw.get("plant_fmu"),
-                     reference_fmu=kw.get("reference_fmu"), ordering=args.ordering or kw.get("ordering", "gauss-seidel"))
+                     reference_fmu=kw.get("reference_fmu"), ordering=args.ordering or kw.get("ordering", "gauss-seidel"),
+                     controller_fmu=kw.get("controller_fmu"))
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
     out_dir(args.fmus, fmus_name)

@@ -332,3 +332,26 @@ def test_a_file_that_is_no_zip_archive_is_refused(tmp_path):
     bad.write_text("not a zip")
     res = _hg("cosim", str(bad), "--out", str(tmp_path / "o"))
     assert res.returncode == 2 and f"{bad} is not an SSP file (not a ZIP archive)" in res.stderr
+
+
+def test_sweep_of_a_hand_written_ssp_equals_the_sweep_of_the_same_loop_given_as_toml(ssp_build, hand_fmus, tmp_path):
+    import csv
+    out, _ = ssp_build
+    ssp = _hand_ssp(tmp_path / "mine.ssp", hand_fmus)
+    axes = ["--epsilon", "0.03,0.05", "--T", "0.002", "--stop", "2", "--transient", "1", "--workers", "1",
+            "--no-progress"]
+    a = _hg("sweep", ssp, *axes, "--out", str(tmp_path / "ssp"))
+    assert a.returncode == 0, a.stderr
+    toml = tmp_path / "loop.toml"
+    toml.write_text(f'target = "example2"\nfmu_dir = "{out}"\nruntime = "native"\n[plant_fmu]\n'
+                    f'path = "{hand_fmus["plant"]}"\ny = "position"\nu = "force"\ny_depends_on_u = false\n'
+                    'parameters = {a = 1.0, c = 2.0}\n')
+    b = _hg("sweep", str(toml), *axes, "--out", str(tmp_path / "toml"))
+    assert b.returncode == 0, b.stderr
+    ra, rb = (list(csv.DictReader(open(tmp_path / d / "runs.csv"))) for d in ("ssp", "toml"))
+    assert len(ra) == len(rb) == 2
+    key = lambda r: r["epsilon"]  # noqa: E731
+    for r, s in zip(sorted(ra, key=key), sorted(rb, key=key)):
+        assert r["status"] == s["status"] == "ok"
+        for k in ("rms_e", "max_e", "peak_u", "saturated_fraction"):
+            assert r[k] == s[k], k

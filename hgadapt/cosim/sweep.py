@@ -201,11 +201,12 @@ class SweepSpec:
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
                  metric=None, tolerance=DEFAULT_TOLERANCE, seed=0, fmu_dir="build", observer_start="zero",
                  max_saturated=DEFAULT_MAX_SATURATED,
-                 runtime=None, plant_fmu=None, reference_fmu=None, ordering="gauss-seidel"):
+                 runtime=None, plant_fmu=None, reference_fmu=None, ordering="gauss-seidel", controller_fmu=None):
         from .master import check_ordering
         self.ordering = check_ordering(ordering)
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
+        self.controller_fmu = controller_fmu        # an SSP's controller (hgadapt sweep LOOP.ssp), else the target's
         self.plant_fmu = None if plant_fmu is None else dict(plant_fmu)
         self.reference_fmu = None if reference_fmu is None else dict(reference_fmu)
         third = self.plant_fmu is not None or self.reference_fmu is not None
@@ -363,7 +364,7 @@ def run_one(run, common):
                         seed=common["seed"], y0=run["y0"], plant=plant, record="minimal",
                         observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime"),
                         plant_fmu=plant_fmu, reference_fmu=common.get("reference_fmu"),
-                        ordering=common.get("ordering", "gauss-seidel"))
+                        ordering=common.get("ordering", "gauss-seidel"), controller_fmu=common.get("controller_fmu"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
         sf = None
@@ -528,13 +529,17 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     fields = CSV_FIELDS(sorted(spec.params))
     csv_path = os.path.join(out, "runs.csv")
     done = _prepare_folder(spec, out, fields)
-    paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)        # build once, before the workers start
+    if spec.controller_fmu and spec.plant_fmu and spec.reference_fmu:   # an SSP's loop: nothing to build
+        paths = {"controller": spec.controller_fmu, "plant": spec.plant_fmu["path"],
+                 "reference": spec.reference_fmu["path"]}
+    else:
+        paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)    # build once, before the workers start
     _check_params(spec, paths)
     todo = [r for r in runs if r["run_id"] not in done]
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
               "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu,
-              "ordering": spec.ordering}
+              "ordering": spec.ordering, "controller_fmu": spec.controller_fmu}
     new_file = not os.path.isfile(csv_path)
     bar = None
     if progress:
