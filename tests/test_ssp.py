@@ -355,3 +355,62 @@ def test_sweep_of_a_hand_written_ssp_equals_the_sweep_of_the_same_loop_given_as_
         assert r["status"] == s["status"] == "ok"
         for k in ("rms_e", "max_e", "peak_u", "saturated_fraction"):
             assert r[k] == s[k], k
+
+
+# ------------------------------------------------------------------ other tools' SSP readers
+
+def _jie(out, **kw):
+    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=str(out), runtime="native",
+                               ordering="jacobi-initial-exchange", **kw))
+    assert not run.failed
+    return run.result
+
+
+def test_libcosimpy_runs_the_ssp_as_hgadapt_does_with_jacobi_and_an_initial_exchange(ssp_build, tmp_path):
+    """libcosim reads the SSP (the components' parameter sets applied: here epsilon = 0.02 and the
+    bilinear observer) and gives y and u of hgadapt's loop in jacobi-initial-exchange, to 0 difference."""
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+    out, _ = ssp_build
+    ssp = tmp_path / "eps.ssp"
+    res = _hg("cosim", "example2", "--fmus", str(out), "--runtime", "native", "--epsilon", "0.02", "--method",
+              "bilinear", "--stop", "1", "--ordering", "jacobi-initial-exchange", "--out", str(tmp_path / "c"),
+              "--ssp-out", str(ssp))
+    assert res.returncode == 0, res.stderr
+    steps, h = 1000, 1e-3
+    ex = CosimExecution.from_ssp_file(str(ssp), step_size=int(round(h * 1e9)))
+    obs = CosimObserver.create_time_series(buffer_size=5 * steps)
+    ex.add_observer(obs)
+    got = {}
+    for comp, var in (("plant", "y"), ("controller", "u")):
+        i = ex.slave_index_from_instance_name(comp)
+        vr = {v.name.decode(): v.reference for v in ex.slave_variables(i)}[var]
+        assert obs.start_time_series(i, vr, CosimVariableType.REAL)
+        got[var] = (i, vr)
+    assert ex.step(steps)
+    want = _jie(out, epsilon=0.02, method="bilinear", stop=1.0)
+    for var, (i, vr) in got.items():
+        t_ns, step_no, values = obs.time_series_real_samples(i, vr, 0, steps + 1)    # (returns steps of them)
+        assert list(step_no) == list(range(steps))
+        assert np.asarray(values).tobytes() == want[var][:steps].tobytes(), var
+    assert _jie(out, stop=1.0)["y"][:steps].tobytes() != want["y"][:steps].tobytes()   # the parameters count
+
+
+def test_fmucontainer_makes_a_container_fmu_of_the_ssp_that_fmpy_runs_as_hgadapt_does(ssp_build, tmp_path):
+    """fmu-manipulation-toolbox's fmucontainer turns the SSP into one container FMU; fmpy runs it and gets
+    y and u of hgadapt's loop in jacobi-initial-exchange, to 0 difference.  The container does not apply
+    SSP parameter sets (its SSP reader takes FMUs and connections): this SSP has the FMUs' own values."""
+    from pathlib import Path
+    from fmpy import simulate_fmu
+    from fmu_manipulation_toolbox.assembly import Assembly
+    out, _ = ssp_build
+    folder = tmp_path / "container"
+    folder.mkdir()
+    (folder / "loop_example2.ssp").write_bytes((out / "loop_example2.ssp").read_bytes())
+    Assembly("loop_example2.ssp", fmu_directory=Path(folder), default_step_size=1e-3).make_fmu()
+    r = simulate_fmu(str(folder / "loop_example2.fmu"), stop_time=2.0, output_interval=1e-3, step_size=1e-3)
+    want = _jie(out, stop=2.0)
+    assert len(r) == len(want["y"]) == 2001
+    assert r["plant_example2_native.y"].tobytes() == want["y"].tobytes()
+    assert r["controller_example2_native.u"].tobytes() == want["u"].tobytes()

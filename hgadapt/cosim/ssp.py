@@ -10,9 +10,11 @@ and parameter sets (``.ssv``).  :func:`write_ssp` writes the loop hgadapt's mast
 - the connections exactly as the master connected them (:func:`hgadapt.cosim.closed_loop.run_loop`'s
   ``info["connections"]``); a connection with noise or a delay has no SSP form and is refused;
 - the parameters the master set (``info["parameters"]``: epsilon, the sampling period T as
-  ``controller.sampling_period``, the observer method, the plant's start) as a parameter set
-  ``resources/<name>.ssv`` bound to the system, and from a sweep one more ``.ssv`` per point
-  (``resources/points/<run_id>.ssv``, not bound: a tool applies the one it is given);
+  ``controller.sampling_period``, the observer method, what differs from the FMUs' start values):
+  each component's bound to it (``resources/<name>_<component>.ssv``, through parameter
+  connectors), all of them in one set ``resources/<name>.ssv`` (``component.variable`` names,
+  not bound: the file to hand a tool that takes one, such as fmpy's ``simulate_ssp``), and from
+  a sweep one more such set per point (``resources/points/<run_id>.ssv``);
 - the default experiment: start and stop in ``DefaultExperiment``, the step T in its
   annotation ``org.hgadapt.experiment`` (SSP 1.0 has no step size attribute).
 
@@ -77,17 +79,18 @@ def _literal(value):
     return "String", str(value)
 
 
-def ssp_parameter_set(parameters, name):
+def ssp_parameter_set(parameters, name, relative=False):
     """An ``ssv:ParameterSet`` Element of ``parameters`` ({fmu: {variable: value}}) named ``name``.
 
-    Parameter names are ``<component>.<variable>`` (the system-level names fmpy's ``simulate_ssp`` applies).
+    Parameter names are ``<component>.<variable>`` (the system-level names fmpy's ``simulate_ssp`` applies),
+    or with ``relative`` the variable's own (a set bound to its component).
     """
     root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": name})
     params = ET.SubElement(root, _q("ssv", "Parameters"))
     for fmu, values in parameters.items():
         for var, value in values.items():
             typ, text = _literal(value)
-            p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": f"{fmu}.{var}"})
+            p = ET.SubElement(params, _q("ssv", "Parameter"), {"name": var if relative else f"{fmu}.{var}"})
             ET.SubElement(p, _q("ssv", typ), {"value": text})
     return root
 
@@ -176,9 +179,8 @@ def write_ssp(path, fmus, connections, parameters, start, stop, step, name="loop
         raise HgadaptError(f"two components of the SSP would share one FMU file name: {sources}")
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {"version": "1.0", "name": name})
     system = ET.SubElement(root, _q("ssd", "System"), {"name": name})
-    bindings = ET.SubElement(system, _q("ssd", "ParameterBindings"))
     ssv_name = f"resources/{name}.ssv"
-    ET.SubElement(bindings, _q("ssd", "ParameterBinding"), {"source": ssv_name})
+    own_sets = {}
     elements = ET.SubElement(system, _q("ssd", "Elements"))
     for comp, src in sources.items():
         el = ET.SubElement(elements, _q("ssd", "Component"), {"name": comp, "source": src,
@@ -187,6 +189,15 @@ def write_ssp(path, fmus, connections, parameters, start, stop, step, name="loop
         for var, causality, typ in interfaces[comp]:
             c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": var, "kind": causality})
             ET.SubElement(c, _q("ssc", typ))
+        values = parameters.get(comp) or {}
+        for var, value in values.items():            # a parameter is set through a connector of its own
+            c = ET.SubElement(conns, _q("ssd", "Connector"), {"name": var, "kind": "parameter"})
+            ET.SubElement(c, _q("ssc", _literal(value)[0]))
+        if values:
+            own_sets[comp] = f"resources/{name}_{comp}.ssv"
+            binding = ET.SubElement(ET.SubElement(el, _q("ssd", "ParameterBindings")), _q("ssd", "ParameterBinding"),
+                                    {"source": own_sets[comp]})
+            binding.set("description", f"the {comp}'s parameters of the loop")
     links = ET.SubElement(system, _q("ssd", "Connections"))
     for src, dst, _, _ in connections:
         (se, sc), (de, dc) = src.split(".", 1), dst.split(".", 1)
@@ -212,6 +223,9 @@ def write_ssp(path, fmus, connections, parameters, start, stop, step, name="loop
             for comp, src in sources.items():
                 zf.write(fmus[comp], src)
             zf.writestr(ssv_name, _xml(ssp_parameter_set(parameters, name)))
+            for comp, member in own_sets.items():
+                zf.writestr(member, _xml(ssp_parameter_set({comp: parameters[comp]}, f"{name}_{comp}",
+                                                          relative=True)))
             for point, values in points or ():
                 zf.writestr(f"resources/points/{point}.ssv", _xml(ssp_parameter_set(values, point)))
     return path
