@@ -414,3 +414,14 @@ def test_fmucontainer_makes_a_container_fmu_of_the_ssp_that_fmpy_runs_as_hgadapt
     assert len(r) == len(want["y"]) == 2001
     assert r["plant_example2_native.y"].tobytes() == want["y"].tobytes()
     assert r["controller_example2_native.u"].tobytes() == want["u"].tobytes()
+
+
+def test_the_fmi3_ssp_runs_as_the_loop_with_the_fmi2_ssps_numbers(ssp_build, tmp_path):
+    out, _ = ssp_build
+    for stem in ("loop_example2", "loop_example2_fmi3"):
+        res = _hg("cosim", str(out / f"{stem}.ssp"), "--stop", "1", "--out", str(tmp_path / stem))
+        assert res.returncode == 0, res.stderr
+    assert (tmp_path / "loop_example2" / "cosim.csv").read_bytes() == \
+        (tmp_path / "loop_example2_fmi3" / "cosim.csv").read_bytes()
+    summary = __import__("json").load(open(tmp_path / "loop_example2_fmi3" / "summary.json"))
+    assert summary["fmus"]["controller"].endswith("controller_example2_native_fmi3.fmu")

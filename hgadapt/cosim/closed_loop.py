@@ -65,6 +65,14 @@ def _controller_params(spec, n):
     return prm
 
 
+def controller_parameters(spec, n):
+    """The controller FMU's parameters :func:`run_loop` sets for ``spec`` (a plant of order ``n``): a dict.
+
+    What :mod:`hgadapt.cosim.ssp` writes as a sweep point's parameter set.
+    """
+    return _controller_params(spec, n)
+
+
 def _check_names(inst, values, what):
     """Refuse, before running, a parameter the FMU does not have or cannot take (an output)."""
     for name in values:

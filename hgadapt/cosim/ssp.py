@@ -269,7 +269,7 @@ def sweep_ssp(path, spec, name):
     """``loop_<name>.ssp`` of a sweep (:class:`~hgadapt.cosim.sweep.SweepSpec`): the loop of its first point
     (one step of it run for the wiring) bound to that point's parameter set, and one ``.ssv`` per point
     (``resources/points/<run_id>.ssv``).  Refused when a point has measurement noise or a delay."""
-    from .closed_loop import _controller_params, run_loop
+    from .closed_loop import controller_parameters, run_loop
     from .loop_spec import LoopSpec
     from .sweep import plan_runs
     runs = plan_runs(spec)
@@ -290,7 +290,7 @@ def sweep_ssp(path, spec, name):
     points = []
     for r in runs:
         ls = point(r, spec.stop)
-        params = {"controller": _controller_params(ls, info["n"]), "plant": {"y0": float(ls.y0), **ls.plant},
+        params = {"controller": controller_parameters(ls, info["n"]), "plant": {"y0": float(ls.y0), **ls.plant},
                   "reference": dict(ls.reference)}
         params["controller"]["sampling_period"] = float(r["T"])
         points.append((r["run_id"], params))
