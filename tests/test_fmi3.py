@@ -332,3 +332,48 @@ def test_build_refuses_an_unknown_fmi_version_naming_the_allowed_ones(tmp_path):
     res = subprocess.run([exe, "build", "example2", "--out", str(tmp_path), "--fmi-version", "3",
                           "--runtime", "python"], capture_output=True, text=True)
     assert res.returncode == 2 and "FMI 3.0 FMUs are native (C) only" in res.stderr
+
+
+def _libasan():
+    out = subprocess.run(["cc", "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
+    assert os.path.isfile(out), f"no libasan beside cc ({out!r})"
+    return out
+
+
+def test_bad_fmi3_calls_under_address_and_undefined_behaviour_sanitizers(fmi3_dir, tmp_path):
+    """tests/fmi3_bad_calls.py (ctypes only) on the controller compiled from its sources/ with the
+    sanitizers, their runtime preloaded: every refusal answered as it should be, with a message, and no
+    sanitizer report (nor a leak in the FMU's own code)."""
+    _, records = fmi3_dir
+    rec = records["example3"]["controller"]
+    folder, ident, token, vr = _unzip(rec["path"], tmp_path / "fmu")
+    assert (vr["u"], vr["v_saturated"]) == ("20", "26")        # the driver's value references
+    src = folder / "sources"
+    files = [src / f.get("name") for f in ET.parse(src / "buildDescription.xml").getroot().iter("SourceFile")]
+    lib = tmp_path / "san.so"
+    cc = subprocess.run(["cc"] + native_compiler.FLAGS + SAN + ["-shared", "-fPIC", f"-I{src}"]
+                        + [str(f) for f in files] + ["-o", str(lib), "-lm"], capture_output=True, text=True)
+    assert cc.returncode == 0, cc.stderr
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
+    env.update(LD_PRELOAD=_libasan(), ASAN_OPTIONS="detect_leaks=1:abort_on_error=0:exitcode=99",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
+    out = subprocess.run([sys.executable, os.path.join(REPO, "tests", "fmi3_bad_calls.py"), str(lib), token,
+                          str(folder / "resources")], capture_output=True, text=True, env=env, timeout=300)
+    fmu_leaks = [b for b in out.stderr.split("\n\n") if "leak of" in b and ("/sources/hg_" in b or " in fmi3" in b)]
+    assert not fmu_leaks and "runtime error" not in out.stderr and "ERROR: AddressSanitizer" not in out.stderr, \
+        out.stderr[-3000:]
+    import json
+    got = json.loads(out.stdout)
+    results = dict(got["results"])
+    want = {"instantiate": 0, "get before init": 3, "enter init": 0, "exit init": 0, "get Boolean as Float64": 3,
+            "nValues": 3, "get Int8": 3, "set time": 3, "get time and u": 0, "get Boolean": 0, "step from 5": 2,
+            "step NULL outputs": 3, "step": 0, "get state": 0, "state size": 0, "serialize": 0,
+            "deserialize damaged": 3, "deserialize": 0, "set state": 0, "free state": 0, "free state 2": 0,
+            "event mode": 3, "get clock": 3, "update discrete states": 3, "terminate": 0, "reset": 0,
+            "instantiate with event mode": 3, "instantiate with another token": 3}
+    assert results == want
+    assert got["terminate"] is True
+    said = [m for s, m in got["messages"] if s >= 2]
+    assert len(said) == sum(1 for v in want.values() if v >= 2)           # every refusal says why
+    assert any("the state is damaged" in m for m in said)
+    assert any(m.startswith("fmi3GetClock: value reference 20 (u) is a Float64 variable, not a Clock") for m in said)
