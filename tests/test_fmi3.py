@@ -212,7 +212,7 @@ def test_an_fmi3_fmu_rebuilt_from_its_sources_with_fmpys_builder_gives_the_same_
     assert (folder / "binaries" / "x86_64-linux" / (rec["model_identifier"] + ".so")).is_file()
     rebuilt = shutil.make_archive(str(tmp_path / "rebuilt"), "zip", folder)
     os.replace(rebuilt, tmp_path / "rebuilt.fmu")
-    np.testing.assert_allclose(_run_controller(str(tmp_path / "rebuilt.fmu"), 300), original, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(_run_controller(str(tmp_path / "rebuilt.fmu"), 300), original)
 
 
 # ------------------------------------------------------------------ the refusals, in FMI 3.0 words
