@@ -377,3 +377,16 @@ def test_bad_fmi3_calls_under_address_and_undefined_behaviour_sanitizers(fmi3_di
     assert len(said) == sum(1 for v in want.values() if v >= 2)           # every refusal says why
     assert any("the state is damaged" in m for m in said)
     assert any(m.startswith("fmi3GetClock: value reference 20 (u) is a Float64 variable, not a Clock") for m in said)
+
+
+def test_an_fmi3_fmus_messages_reach_the_master_as_it_runs(fmi3_dir):
+    """A warning the FMI 3.0 controller logs in the run (a forward-Euler observer beyond its stability
+    limit, allowed) is in the run's report, and counted as received (what tells the master to look)."""
+    from hgadapt.cosim.fmu import message_count
+    folder, _ = fmi3_dir
+    before = message_count()
+    run, _ = run_loop(LoopSpec(target="example2", fmu_dir=folder, runtime="native", fmi_version=3, epsilon=1e-3,
+                               T=2e-3, stop=0.02))
+    assert message_count() > before
+    said = [m for m in run.report["messages"] if "forward-Euler observer unstable" in str(m)]
+    assert said, run.report["messages"]

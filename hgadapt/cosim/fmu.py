@@ -98,7 +98,7 @@ def _fmi3_logger(inst):
         target = ref()
         if target is not None:
             target.messages.append((int(status), message.decode("utf-8", "replace") if message else ""))
-            _RECEIVED[0] += 1
+            _RECEIVED.value += 1
     return on_log
 
 
