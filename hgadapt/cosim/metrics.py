@@ -127,18 +127,100 @@ class _Deadline:
         return self._physical.io_state(*args)
 
 
+_DESIGNS = {}
+_SF_FOLDER = [None]
+
+
+def _design_of(target):
+    """The target's design, computed once per process (the benchmark of every group uses it)."""
+    if target not in _DESIGNS:
+        _DESIGNS[target] = example_of(target).design()
+    return _DESIGNS[target]
+
+
+def sf_key(target, y0, params, stop):
+    """What the state-feedback benchmark depends on: (target, y0, sorted plant parameters, stop)."""
+    return (target, float(y0), tuple(sorted((k, float(v)) for k, v in params.items())), float(stop))
+
+
+def sf_file(folder, key):
+    """The file (without suffix) that holds the benchmark of ``key`` in a sweep's ``folder``."""
+    import hashlib
+    import json
+    import os
+    text = json.dumps([key[0], repr(key[1]), [[k, repr(v)] for k, v in key[2]], repr(key[3])])
+    return os.path.join(folder, "sf_" + hashlib.sha1(text.encode()).hexdigest()[:16])
+
+
+def use_benchmark_folder(folder):
+    """Look for state-feedback benchmarks in ``folder`` (a sweep's, see :func:`store_state_feedback`) first."""
+    _SF_FOLDER[0] = folder
+
+
+def _load(folder, key):
+    import os
+
+    import numpy as np
+
+    from ..result import Result
+    base = sf_file(folder, key)
+    if os.path.isfile(base + ".none"):
+        return True, None
+    try:
+        data = np.load(base + ".npy", allow_pickle=False)
+    except (OSError, ValueError):
+        return False, None
+    return True, Result(data, {"benchmark": "state feedback", "key": list(key[:2]) + [list(key[2]), key[3]]})
+
+
+def store_state_feedback(folder, key):
+    """The benchmark of ``key``, from ``folder`` when it is there, else computed and written there.
+
+    Written as ``sf_<hash>.npy`` (the structured array of the Result; ``sf_<hash>.none`` when
+    there is no benchmark: it failed or ran out of time), atomically, so that a sweep resumed
+    in the same folder reuses it and its workers read it instead of computing it again.
+    """
+    import os
+
+    import numpy as np
+
+    from .._files import atomic_path
+    found, res = _load(folder, key)
+    if found:
+        _SF_CACHE[key] = res
+        return res
+    res = state_feedback_solution(*key)
+    os.makedirs(folder, exist_ok=True)
+    base = sf_file(folder, key)
+    if res is None:
+        with atomic_path(base + ".none") as tmp:
+            with open(tmp, "w") as fh:
+                fh.write("no state-feedback benchmark (it failed or ran out of time)\n")
+    else:
+        with atomic_path(base + ".npy") as tmp:
+            with open(tmp, "wb") as fh:
+                np.save(fh, res.data, allow_pickle=False)
+    return res
+
+
 def state_feedback_solution(target, y0, params, stop, time_limit=None):
     """The continuous-time state-feedback solution (Theorem 2's benchmark), cached per process.
 
     None when it fails or takes more than ``time_limit`` seconds (default :data:`SF_TIME_LIMIT`).
+    With a benchmark folder (:func:`use_benchmark_folder`) one stored there is read instead of
+    computed.  ``params``: a dict, or the sorted pairs of :func:`sf_key`.
     """
-    key = (target, y0, tuple(sorted(params.items())), stop)
+    key = sf_key(target, y0, dict(params), stop)
+    if key not in _SF_CACHE and _SF_FOLDER[0]:
+        found, res = _load(_SF_FOLDER[0], key)
+        if found:
+            _SF_CACHE[key] = res
     if key not in _SF_CACHE:
         from ..simulate import simulate
         ex = example_of(target)
         prm = dict(ex.physical.params)
-        prm.update(params)
-        d = ex.design()
+        prm.update(dict(params))
+        d = _design_of(target)
         limit = SF_TIME_LIMIT if time_limit is None else float(time_limit)
         try:
             res = simulate(d, _Deadline(ex.physical, limit), ex.theta, ex.reference, t_end=stop, mode="state",

@@ -354,6 +354,9 @@ def run_one(run, common):
     try:
         if _POOL is None:
             _POOL = FMUPool()
+        if common.get("sf_dir"):
+            from .metrics import use_benchmark_folder
+            use_benchmark_folder(common["sf_dir"])
         plant, plant_fmu = dict(run["params"]), common.get("plant_fmu")
         if plant_fmu:                 # the parameter axes are the third-party plant's
             plant_fmu = dict(plant_fmu, parameters={**plant_fmu.get("parameters", {}), **plant})
@@ -535,6 +538,8 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
               "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu,
               "ordering": spec.ordering}
+    if todo and not (spec.plant_fmu or spec.reference_fmu):
+        common["sf_dir"] = _benchmarks(spec, todo, os.path.join(out, BENCHMARK_FOLDER))
     new_file = not os.path.isfile(csv_path)
     bar = None
     if progress:
@@ -569,6 +574,31 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     summary["figures"] = [os.path.basename(f) for f in figures]
     write_json(os.path.join(out, "summary.json"), summary)
     return rows
+
+
+BENCHMARK_FOLDER = "benchmark"
+"""The sweep folder's sub-folder of state-feedback benchmarks, one file per group (y0, plant parameters, stop)."""
+
+
+def _benchmarks(spec, todo, folder):
+    """Compute (or find) the state-feedback benchmark of every group of ``todo`` once, in ``folder``.
+
+    A group is what the benchmark depends on (:func:`hgadapt.cosim.metrics.sf_key`): y0, the
+    plant parameters and the stop time the run's T makes.  Returns the folder's absolute path,
+    where the workers read them (a worker that cannot, on another machine, computes its own).
+    """
+    from .loop_spec import check_times
+    from .metrics import sf_key, store_state_feedback
+    keys = set()
+    for r in todo:
+        try:
+            used = check_times(r["T"], spec.stop)[0]
+        except HgadaptError:
+            continue                   # the run reports it
+        keys.add(sf_key(spec.target, r["y0"], r["params"], used))
+    for key in sorted(keys):
+        store_state_feedback(folder, key)
+    return os.path.abspath(folder)
 
 
 def _connect(scheduler, timeout):

@@ -620,7 +620,11 @@ def error_vs_epsilon_figure(key, items, spec, n, col="T", edges=None):
     k = len(items)
     cols = min(k, 3)
     nrows = (k + cols - 1) // cols
-    fig = Figure(figsize=(max(7.0, 4.2 * cols), 3.6 * nrows + 0.6), layout="constrained")
+    width, height = max(7.0, 4.2 * cols), 3.6 * nrows + 0.6
+    fig = Figure(figsize=(width, height))
+    # Fixed margins (inches), not the constrained layout, which costs a second of drawing for this figure.
+    fig.subplots_adjust(left=1.1 / width, right=1 - 0.15 / width, bottom=0.55 / height, top=1 - 0.75 / height,
+                        wspace=0.55, hspace=0.42)
     axs = fig.subplots(nrows, cols, squeeze=False)
     unit = metric_units(spec.target).get(metric, "1")
     for ax in axs.ravel()[k:]:
