@@ -23,7 +23,18 @@ from ..targets import (
 )
 from .fmu import FMUInstance
 
-__all__ = ["ensure_fmus", "FMUPool"]
+__all__ = ["ensure_fmus", "FMUPool", "forbid_builds"]
+
+_NO_BUILDS = [None]
+
+
+def forbid_builds(reason):
+    """From now on, in this process, refuse to build an FMU (:func:`ensure_fmus` raises, saying ``reason``).
+
+    A dask worker runs the FMUs its client shipped (:mod:`hgadapt.cosim.shipping`): one missing
+    or stale there is an error, not a build.  ``None`` allows builds again.
+    """
+    _NO_BUILDS[0] = reason
 
 
 def _names(target):
@@ -55,6 +66,9 @@ def ensure_fmus(target, fmu_dir="build", runtime=None):
     for kind, path in paths.items():
         if not (os.path.isfile(path) and _built_by_this_version(path)):
             stale.setdefault(runtimes[kind], []).append(kind)
+    if stale and _NO_BUILDS[0]:
+        missing = [paths[k] for kinds in stale.values() for k in kinds]
+        raise HgadaptError(f"{', '.join(missing)}: missing or built by another hgadapt, and {_NO_BUILDS[0]}")
     for rt, kinds in stale.items():
         build_target(target, fmu_dir, kinds=kinds, validate=False, runtime=rt)
     return paths

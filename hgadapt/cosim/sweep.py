@@ -91,9 +91,15 @@ be computed) the three are None and no run passes them: use ``rms_e`` there.
 The error-vs-epsilon figure and ``measured`` use the criterion's metric, with
 ``rms_e`` in place of ``rms_e_excess`` (which can be negative).
 
+The state-feedback benchmark is computed once per group, in the main process before
+the runs start, and kept in the sweep folder (``benchmark/``, :data:`BENCHMARK_FOLDER`),
+where the workers read it and a resumed sweep finds it.
+
 Runs spread over local processes (``concurrent.futures``) by default, or over a
-dask.distributed cluster given its scheduler address.  Each worker process keeps
-its FMU instances and reuses them with ``fmi2Reset``.  Local workers ignore
+dask.distributed cluster given its scheduler address, with no shared file system
+needed: :mod:`hgadapt.cosim.shipping` checks the workers' hgadapt and sends them the
+FMUs and a design file.  Each worker process keeps one instance per FMU and reuses it
+with ``fmi2Reset``.  Local workers ignore
 SIGINT, watch their parent and exit when it is gone (also after SIGKILL); on
 KeyboardInterrupt the sweep terminates them before it re-raises.
 """
@@ -537,7 +543,7 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
               "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu,
-              "ordering": spec.ordering}
+              "ordering": spec.ordering, "paths": paths}
     if todo and not (spec.plant_fmu or spec.reference_fmu):
         common["sf_dir"] = _benchmarks(spec, todo, os.path.join(out, BENCHMARK_FOLDER))
     new_file = not os.path.isfile(csv_path)
@@ -638,10 +644,14 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
         try:
             if scheduler:
                 from distributed import as_completed
+                from .shipping import check_workers, run_shipped, ship, unship
                 client = stack.enter_context(_connect(scheduler, scheduler_timeout))
                 futures = {}
                 stop = lambda: client.cancel(list(futures))  # noqa: E731
-                futures.update({client.submit(run_one, r, common, pure=False): r for r in todo})
+                check_workers(client)                # the same hgadapt everywhere, else refused
+                shipped, plugin = ship(client, common, common["paths"])   # no shared file system needed
+                stack.callback(unship, client, plugin)
+                futures.update({client.submit(run_shipped, r, shipped, pure=False): r for r in todo})
                 finished = as_completed(list(futures))
             else:
                 import multiprocessing
