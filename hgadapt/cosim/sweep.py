@@ -544,8 +544,15 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
               "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu,
               "ordering": spec.ordering, "paths": paths}
-    if todo and not (spec.plant_fmu or spec.reference_fmu):
-        common["sf_dir"] = _benchmarks(spec, todo, os.path.join(out, BENCHMARK_FOLDER))
+
+    def prepare(common):
+        """The benchmarks, computed while the workers start (before any run is submitted)."""
+        if not (spec.plant_fmu or spec.reference_fmu):
+            common = dict(common, sf_dir=_benchmarks(spec, todo, os.path.join(out, BENCHMARK_FOLDER)))
+        return common
+
+    if todo:
+        _warm_figures()
     new_file = not os.path.isfile(csv_path)
     bar = None
     if progress:
@@ -553,7 +560,7 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
         bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep")
     try:
         with open(csv_path, "a", newline="") as fh, \
-                contextlib.closing(_execute(todo, common, scheduler, workers, scheduler_timeout)) as results:
+                contextlib.closing(_execute(todo, common, scheduler, workers, scheduler_timeout, prepare)) as results:
             writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
             if new_file:
                 writer.writeheader()
@@ -580,6 +587,31 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     summary["figures"] = [os.path.basename(f) for f in figures]
     write_json(os.path.join(out, "summary.json"), summary)
     return rows
+
+
+def _warm_figures():
+    """Import matplotlib and draw one throw-away text (fonts, mathtext) in a thread while the runs go on.
+
+    The figures are drawn once the last run is in; what matplotlib does once per process (about
+    half a second here) is then done already.  Without matplotlib nothing happens.
+    """
+    import threading
+
+    def warm():
+        try:
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+
+            from . import sweep_figures  # noqa: F401
+        except ImportError:
+            return
+        fig = Figure(figsize=(1, 1))
+        ax = fig.subplots()
+        ax.set_yscale("log")
+        ax.set_title("$10^{-3}$ 0.5")
+        FigureCanvasAgg(fig).draw()
+
+    threading.Thread(target=warm, name="hgadapt-warm-figures", daemon=True).start()
 
 
 BENCHMARK_FOLDER = "benchmark"
@@ -635,8 +667,21 @@ def _stop_pool(ex):
             proc.join(1.0)
 
 
-def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
-    """Yield CSV rows as runs finish, on local processes or on a dask cluster."""
+def _warm_worker():
+    """Import what a run needs and load the C loop, in a local worker that has just started."""
+    from . import closed_loop, metrics  # noqa: F401
+    from .master import c_loop_available
+    c_loop_available()
+
+
+def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0, prepare=None):
+    """Yield CSV rows as runs finish, on local processes or on a dask cluster.
+
+    ``prepare(common)``, when given, returns the ``common`` the runs get; it is called once the
+    workers are there (local ones are started first and warm up meanwhile), before any run is
+    submitted.
+    """
+    prepare = prepare or (lambda c: c)
     if not todo:
         return
     with contextlib.ExitStack() as stack:
@@ -649,6 +694,7 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
                 futures = {}
                 stop = lambda: client.cancel(list(futures))  # noqa: E731
                 check_workers(client)                # the same hgadapt everywhere, else refused
+                common = prepare(common)
                 shipped, plugin = ship(client, common, common["paths"])   # no shared file system needed
                 stack.callback(unship, client, plugin)
                 futures.update({client.submit(run_shipped, r, shipped, pure=False): r for r in todo})
@@ -660,6 +706,9 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
                 ex = stack.enter_context(ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx,
                                                              initializer=_worker_init, initargs=(os.getpid(),)))
                 stop = lambda: _stop_pool(ex)  # noqa: E731
+                for _ in range(max(1, int(workers))):
+                    ex.submit(_warm_worker)          # the workers start now, while prepare() computes
+                common = prepare(common)
                 futures = {ex.submit(run_one, r, common): r for r in todo}
                 finished = as_completed(futures)
             for fut in finished:
