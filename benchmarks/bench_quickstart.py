@@ -1,9 +1,10 @@
 """The README's quick-start sweep (25 runs of Example 3, 2 processes): this tree against an older revision.
 
-    python benchmarks/bench_quickstart.py [--before REV] [--repeats N]
+    python benchmarks/bench_quickstart.py [--before REV] [--repeats N] [--grid10]
 
 Runs ``hgadapt sweep --out DIR`` exactly as the README's quick start does (the defaults: epsilon
-0.005:0.2:5 x T 2e-4:1e-2:5, 10 s each, 2 local processes) with this tree's hgadapt and with
+0.005:0.2:5 x T 2e-4:1e-2:5, 10 s each, 2 local processes; ``--grid10``: bench_native.py's
+10 x 10 sweep instead, epsilon 0.01:0.2:10 x T 1e-4:1e-2:10, 15 s each) with this tree's hgadapt and with
 the one of git revision ``--before`` (default 6c8dafa, before the C stepping loop, the stored
 state-feedback benchmark and the cheaper figures), each in a fresh process and into a fresh
 folder, turn about, and prints the wall times (best of ``--repeats``) and their ratio.  The FMUs
@@ -48,7 +49,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--before", default="6c8dafa")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--grid10", action="store_true")
     args = ap.parse_args(argv)
+    grid = (["--epsilon", "0.01:0.2:10", "--T", "1e-4:1e-2:10", "--stop", "15", "--transient", "4"]
+            if args.grid10 else [])
     tmp = tempfile.mkdtemp(prefix="hgadapt_bench_quickstart_")
     try:
         old = os.path.join(tmp, "old")
@@ -64,9 +68,10 @@ def main(argv=None):
         for i in range(args.repeats):
             for label, tree in trees.items():
                 out = os.path.join(tmp, f"out_{i}_{label.replace(' ', '_')}")
-                best[label] = min(best[label], hgadapt(tree, "sweep", "--fmus", fmus[label], "--out", out,
+                best[label] = min(best[label], hgadapt(tree, "sweep", *grid, "--fmus", fmus[label], "--out", out,
                                                        "--no-progress"))
-        print(f"README quick-start sweep (25 runs, 2 processes), wall time, best of {args.repeats}:")
+        what = "the 10 x 10 sweep (100 runs of 15 s" if args.grid10 else "README quick-start sweep (25 runs"
+        print(f"{what}, 2 processes), wall time, best of {args.repeats}:")
         for label, s in best.items():
             print(f"  {label:12s} {s:6.1f} s")
         if len(best) == 2:
