@@ -91,9 +91,15 @@ be computed) the three are None and no run passes them: use ``rms_e`` there.
 The error-vs-epsilon figure and ``measured`` use the criterion's metric, with
 ``rms_e`` in place of ``rms_e_excess`` (which can be negative).
 
+The state-feedback benchmark is computed once per group, in the main process before
+the runs start, and kept in the sweep folder (``benchmark/``, :data:`BENCHMARK_FOLDER`),
+where the workers read it and a resumed sweep finds it.
+
 Runs spread over local processes (``concurrent.futures``) by default, or over a
-dask.distributed cluster given its scheduler address.  Each worker process keeps
-its FMU instances and reuses them with ``fmi2Reset``.  Local workers ignore
+dask.distributed cluster given its scheduler address, with no shared file system
+needed: :mod:`hgadapt.cosim.shipping` checks the workers' hgadapt and sends them the
+FMUs and a design file.  Each worker process keeps one instance per FMU and reuses it
+with ``fmi2Reset``.  Local workers ignore
 SIGINT, watch their parent and exit when it is gone (also after SIGKILL); on
 KeyboardInterrupt the sweep terminates them before it re-raises.
 """
@@ -355,6 +361,9 @@ def run_one(run, common):
     try:
         if _POOL is None:
             _POOL = FMUPool()
+        if common.get("sf_dir"):
+            from .metrics import use_benchmark_folder
+            use_benchmark_folder(common["sf_dir"])
         plant, plant_fmu = dict(run["params"]), common.get("plant_fmu")
         if plant_fmu:                 # the parameter axes are the third-party plant's
             plant_fmu = dict(plant_fmu, parameters={**plant_fmu.get("parameters", {}), **plant})
@@ -539,7 +548,16 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
               "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu,
-              "ordering": spec.ordering, "controller_fmu": spec.controller_fmu}
+              "ordering": spec.ordering, "paths": paths, "controller_fmu": spec.controller_fmu}
+
+    def prepare(common):
+        """The benchmarks, computed while the workers start (before any run is submitted)."""
+        if not (spec.plant_fmu or spec.reference_fmu):
+            common = dict(common, sf_dir=_benchmarks(spec, todo, os.path.join(out, BENCHMARK_FOLDER)))
+        return common
+
+    if todo:
+        _warm_figures()
     new_file = not os.path.isfile(csv_path)
     bar = None
     if progress:
@@ -547,7 +565,7 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
         bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep")
     try:
         with open(csv_path, "a", newline="") as fh, \
-                contextlib.closing(_execute(todo, common, scheduler, workers, scheduler_timeout)) as results:
+                contextlib.closing(_execute(todo, common, scheduler, workers, scheduler_timeout, prepare)) as results:
             writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
             if new_file:
                 writer.writeheader()
@@ -574,6 +592,56 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     summary["figures"] = [os.path.basename(f) for f in figures]
     write_json(os.path.join(out, "summary.json"), summary)
     return rows
+
+
+def _warm_figures():
+    """Import matplotlib and draw one throw-away text (fonts, mathtext) in a thread while the runs go on.
+
+    The figures are drawn once the last run is in; what matplotlib does once per process (about
+    half a second here) is then done already.  Without matplotlib nothing happens.
+    """
+    import threading
+
+    def warm():
+        try:
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+
+            from . import sweep_figures  # noqa: F401
+        except ImportError:
+            return
+        fig = Figure(figsize=(1, 1))
+        ax = fig.subplots()
+        ax.set_yscale("log")
+        ax.set_title("$10^{-3}$ 0.5")
+        FigureCanvasAgg(fig).draw()
+
+    threading.Thread(target=warm, name="hgadapt-warm-figures", daemon=True).start()
+
+
+BENCHMARK_FOLDER = "benchmark"
+"""The sweep folder's sub-folder of state-feedback benchmarks, one file per group (y0, plant parameters, stop)."""
+
+
+def _benchmarks(spec, todo, folder):
+    """Compute (or find) the state-feedback benchmark of every group of ``todo`` once, in ``folder``.
+
+    A group is what the benchmark depends on (:func:`hgadapt.cosim.metrics.sf_key`): y0, the
+    plant parameters and the stop time the run's T makes.  Returns the folder's absolute path,
+    where the workers read them (a worker that cannot, on another machine, computes its own).
+    """
+    from .loop_spec import check_times
+    from .metrics import sf_key, store_state_feedback
+    keys = set()
+    for r in todo:
+        try:
+            used = check_times(r["T"], spec.stop)[0]
+        except HgadaptError:
+            continue                   # the run reports it
+        keys.add(sf_key(spec.target, r["y0"], r["params"], used))
+    for key in sorted(keys):
+        store_state_feedback(folder, key)
+    return os.path.abspath(folder)
 
 
 def _connect(scheduler, timeout):
@@ -604,8 +672,21 @@ def _stop_pool(ex):
             proc.join(1.0)
 
 
-def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
-    """Yield CSV rows as runs finish, on local processes or on a dask cluster."""
+def _warm_worker():
+    """Import what a run needs and load the C loop, in a local worker that has just started."""
+    from . import closed_loop, metrics  # noqa: F401
+    from .master import c_loop_available
+    c_loop_available()
+
+
+def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0, prepare=None):
+    """Yield CSV rows as runs finish, on local processes or on a dask cluster.
+
+    ``prepare(common)``, when given, returns the ``common`` the runs get; it is called once the
+    workers are there (local ones are started first and warm up meanwhile), before any run is
+    submitted.
+    """
+    prepare = prepare or (lambda c: c)
     if not todo:
         return
     with contextlib.ExitStack() as stack:
@@ -613,10 +694,15 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
         try:
             if scheduler:
                 from distributed import as_completed
+                from .shipping import check_workers, run_shipped, ship, unship
                 client = stack.enter_context(_connect(scheduler, scheduler_timeout))
                 futures = {}
                 stop = lambda: client.cancel(list(futures))  # noqa: E731
-                futures.update({client.submit(run_one, r, common, pure=False): r for r in todo})
+                check_workers(client)                # the same hgadapt everywhere, else refused
+                common = prepare(common)
+                shipped, plugin = ship(client, common, common["paths"])   # no shared file system needed
+                stack.callback(unship, client, plugin)
+                futures.update({client.submit(run_shipped, r, shipped, pure=False): r for r in todo})
                 finished = as_completed(list(futures))
             else:
                 import multiprocessing
@@ -625,6 +711,9 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
                 ex = stack.enter_context(ProcessPoolExecutor(max_workers=max(1, int(workers)), mp_context=ctx,
                                                              initializer=_worker_init, initargs=(os.getpid(),)))
                 stop = lambda: _stop_pool(ex)  # noqa: E731
+                for _ in range(max(1, int(workers))):
+                    ex.submit(_warm_worker)          # the workers start now, while prepare() computes
+                common = prepare(common)
                 futures = {ex.submit(run_one, r, common): r for r in todo}
                 finished = as_completed(futures)
             for fut in finished:
