@@ -182,7 +182,9 @@ def run_loop(spec, pool=None, timing=False, progress=None):
             independent = [f"plant.{y_name}"] + [f"plant.{nm}" for nm in yd_names]
         master = Master(fmus, conns, T, record, seed=spec.seed, independent=independent, ordering=spec.ordering,
                         loop=spec.loop)
-        run = master.run(stop, parameters=params, free=own, timing=timing, progress=progress)
+        n_yd = len(yd_names) if full else 0
+        fields = _fields(master, n, n_yd)
+        run = master.run(stop, parameters=params, free=own, timing=timing, progress=progress, fields=fields)
     except Exception:
         for inst in fmus.values():
             try:
@@ -194,27 +196,40 @@ def run_loop(spec, pool=None, timing=False, progress=None):
         for path, inst in ((paths["controller"], ctrl), (plant_path, plant), (ref_path, ref)):
             pool.release(path, inst)
     S = float(params["controller"].get("S", ctrl.variables["S"].start))
-    run.result = _with_errors(run.result, n, len(yd_names) if full else 0, S)
+    _fill_errors(run.result.data, n, n_yd, S, "v_saturated" in record)
     run.result.meta.update({"spec": spec.to_dict(), "T": T, "epsilon": params["controller"].get("epsilon")})
     info = {"n": n, "p": p, "T": T, "stop": stop, "note": note,
             "paths": dict(paths, plant=plant_path, reference=ref_path)}
     return run, info
 
 
-def _with_errors(result, n, n_yd, S):
-    """Add e = y - yr, the true errors e_1 .. e_n (where the plant gives y's derivatives), v_saturated."""
-    import numpy as np
+def _fields(master, n, n_yd):
+    """The result's layout: the master's columns, with e = y - yr, the true errors e_1 .. and
+    v_saturated where they are computed (:func:`_fill_errors`), in the order of the CSV.
 
-    from ..result import Result
-    d = result.data
-    cols = {k: d[k] for k in d.dtype.names}
-    cols["e"] = d["y"] - d["yr"]
-    cols["e_1"] = cols["e"]
+    Given to the master, which allocates it once for the run (the C loop records into it), so
+    a long run holds its record once."""
+    kinds = {"time": "f8"}
+    for col, end in master.record.items():
+        fmu, var = Connection.split(end)
+        kinds[col] = "?" if master.fmus[fmu].variables[var].type == "Boolean" else "f8"
+    kinds["e"] = kinds["e_1"] = "f8"
     for k in range(1, min(n, n_yd + 1)):
-        cols[f"e_{k + 1}"] = d[f"y_d{k}"] - d[f"yr_d{k}"]
-    if "v_saturated" not in cols:
-        cols["v_saturated"] = np.abs(d["v"]) >= S * (1.0 - 1e-12)
-    order = ["time", "y", "yr", "e", "u", "v"] + [c for c in cols if c.startswith("theta_hat_")]
-    order += [f"e_{i + 1}" for i in range(n) if f"e_{i + 1}" in cols]
-    order += [c for c in cols if c not in order]
-    return Result.from_columns({k: np.asarray(cols[k]) for k in order}, result.meta)
+        kinds[f"e_{k + 1}"] = "f8"
+    kinds.setdefault("v_saturated", "?")
+    order = ["time", "y", "yr", "e", "u", "v"] + [c for c in kinds if c.startswith("theta_hat_")]
+    order += [f"e_{i + 1}" for i in range(n) if f"e_{i + 1}" in kinds]
+    order += [c for c in kinds if c not in order]
+    return [(c, kinds[c]) for c in order]
+
+
+def _fill_errors(data, n, n_yd, S, v_saturated_recorded):
+    """e = y - yr, the true errors e_1 .. e_n (where the plant gives y's derivatives) and, when it was
+    not recorded, v_saturated (|v| at S), written into the fields :func:`_fields` made for them."""
+    import numpy as np
+    np.subtract(data["y"], data["yr"], out=data["e"])
+    data["e_1"] = data["e"]
+    for k in range(1, min(n, n_yd + 1)):
+        np.subtract(data[f"y_d{k}"], data[f"yr_d{k}"], out=data[f"e_{k + 1}"])
+    if not v_saturated_recorded:
+        np.greater_equal(np.abs(data["v"]), S * (1.0 - 1e-12), out=data["v_saturated"])

@@ -335,7 +335,7 @@ class Master:
 
     # ------------------------------------------------------------------- run
     def run(self, stop_time, start_time=0.0, parameters=None, free=True, initialize=True, timing=False,
-            progress=None):
+            progress=None, fields=None):
         """Initialize every FMU with its parameters, step to ``stop_time``, and return a :class:`CosimRun`.
 
         Parameters
@@ -353,6 +353,12 @@ class Master:
             ``loop_s``, the whole stepping loop), for the benchmark.
         progress : callable, optional
             Called as ``progress(k, n_steps)`` every 4096 steps (for a progress bar).
+        fields : list of (str, str), optional
+            The layout of the result's structured array, as numpy ``(name, dtype)`` pairs:
+            ``time`` first, every recorded column (``"?"`` for a Boolean, ``"f8"`` otherwise)
+            and, in any order, further fields the caller fills afterwards (zero until then).
+            Default: time, then the record's columns.  The C loop writes every row straight
+            into this array, allocated once for the whole run, so the run holds its record once.
         """
 
         from ..result import Result
@@ -372,6 +378,8 @@ class Master:
         k = -1
         loop = None
         mode = _choose_loop(self.loop)
+        import numpy as np
+        dtype = self._dtype(fields)
 
         def collect(t):
             for n, inst in self.fmus.items():
@@ -390,7 +398,7 @@ class Master:
                         raise _Failure(n, getattr(exc, "function", "initialize"),
                                        getattr(exc, "status", 3), str(exc)) from None
             collect(t0)
-            loop = _Loop(self, n_steps + 1, timing, messages, collect, status_of, progress, mode)
+            loop = _Loop(self, n_steps + 1, timing, messages, collect, status_of, progress, mode, dtype)
             loop_s = loop.run(t0, h, n_steps)
         except _Failure as f:
             k = getattr(f, "step", -1)
@@ -404,26 +412,35 @@ class Master:
         finally:
             if free or failure:
                 self._release(status_of, failure)
-        arrays = loop.columns(t0, h) if loop is not None else self._empty_columns()
+        data = loop.result_data(t0, h) if loop is not None else np.zeros(0, dtype=dtype)
         meta = {"step": h, "start_time": t0, "stop_time": stop_time, "seed": self.seed}
         if failure:
             meta["error"] = failure["message"]
-        rows = len(arrays["time"])
+        rows = len(data)
         report = {"status": "failed" if failure else "ok", "steps": max(rows - 1, 0),
                   "failure": failure, "messages": messages}
         if timing and not failure:
             report["timing"] = {"do_step_s": loop.step_time, "get_set_s": loop.call_time, "loop_s": loop_s}
-        out = CosimRun(Result.from_columns(arrays, meta), report)
+        out = CosimRun(Result(data, meta), report)
         out.loop = mode
         return out
 
-    def _empty_columns(self):
+    def _dtype(self, fields):
+        """The result's dtype: ``fields`` checked against the record, or time and the record's columns."""
         import numpy as np
-        arrays = {"time": np.zeros(0)}
+        own = [("time", "f8")]
         for col, end in self.record.items():
             fmu, var = Connection.split(end)
-            arrays[col] = np.zeros(0, dtype=bool if self.fmus[fmu].variables[var].type == "Boolean" else float)
-        return arrays
+            own.append((col, "?" if self.fmus[fmu].variables[var].type == "Boolean" else "f8"))
+        if fields is None:
+            return np.dtype(own)
+        dtype = np.dtype(list(fields))
+        if dtype.names[0] != "time":
+            raise HgadaptError(f"fields: the first must be time, not {dtype.names[0]!r}")
+        for col, kind in own:
+            if col not in dtype.names or dtype.fields[col][0] != np.dtype(kind):
+                raise HgadaptError(f"fields: the recorded column {col!r} needs a field of dtype {np.dtype(kind)}")
+        return dtype
 
     def _release(self, status_of, failure):
         """Terminate and free every FMU as the standard allows after its last status."""
@@ -470,16 +487,20 @@ class _HgRing(ctypes.Structure):
     _fields_ = [("slot", ctypes.c_int), ("src", ctypes.c_int), ("offset", ctypes.c_int), ("len", ctypes.c_int)]
 
 
+class _HgRec(ctypes.Structure):
+    _fields_ = [("kind", ctypes.c_int), ("src", ctypes.c_int), ("offset", ctypes.c_longlong)]
+
+
 class _HgLoop(ctypes.Structure):
     """The mirror of ``hg_loop`` in hgadapt/native/c/hg_loop.c (its size is checked when loaded)."""
     _fields_ = ([(name, ctypes.c_void_p) for name in
-                 ("body0", "body1", "calls", "rings", "step_fn", "step_component", "rec_real", "rec_int", "V", "R",
-                  "NZ", "rec", "call_time", "step_time", "B", "recb", "status_of", "msg_count")]
+                 ("body0", "body1", "calls", "rings", "step_fn", "step_component", "rec_cols", "V", "R",
+                  "NZ", "call_time", "step_time", "rec", "B", "status_of", "msg_count")]
                 + [("t0", ctypes.c_double), ("h", ctypes.c_double)]
-                + [(name, ctypes.c_longlong) for name in ("k1", "cap", "nz_len")]
+                + [(name, ctypes.c_longlong) for name in ("k1", "cap", "nz_len", "stride")]
                 + [(name, ctypes.c_int) for name in
-                   ("n_body0", "n_body1", "n_calls", "n_rings", "n_fmus", "n_V", "n_R", "n_B", "n_rec_real",
-                    "n_rec_int", "n_sigma", "timing")]
+                   ("n_body0", "n_body1", "n_calls", "n_rings", "n_fmus", "n_V", "n_R", "n_B", "n_rec",
+                    "n_sigma", "timing", "pad")]
                 + [(name, ctypes.c_longlong) for name in ("k", "i", "j", "seen")]
                 + [(name, ctypes.c_int) for name in ("fail_index", "fail_status", "flags", "checked")])
 
@@ -564,7 +585,8 @@ class _Loop:
 
     NOISE_BLOCK = 1024          # noise is drawn for this many steps at a time
 
-    def __init__(self, master, total_rows, timing, messages, collect, status_of, progress=None, mode="python"):
+    def __init__(self, master, total_rows, timing, messages, collect, status_of, progress=None, mode="python",
+                 dtype=None):
         import numpy as np
         from time import perf_counter as clock
 
@@ -572,6 +594,7 @@ class _Loop:
 
         self.master = master
         self.mode = mode
+        self.dtype = dtype if dtype is not None else master._dtype(None)
         self.progress = progress
         self.timing = timing
         fmus = master.fmus
@@ -857,12 +880,17 @@ class _Loop:
         L.step_fn = arr(ctypes.c_void_p, [fmus[n].function_address("fmi2DoStep") for n in names])
         L.step_component = arr(ctypes.c_void_p, [fmus[n].component_address for n in names])
         L.n_fmus = len(names)
-        self.rec_real = list(self.real_cols.values())
-        self.rec_int = [j for j, _ in self.int_cols.values()]
-        self.rec_real_col = {col: q for q, col in enumerate(self.real_cols)}
-        self.rec_int_col = {col: q for q, col in enumerate(self.int_cols)}
-        L.rec_real, L.n_rec_real = arr(ctypes.c_int, self.rec_real), len(self.rec_real)
-        L.rec_int, L.n_rec_int = arr(ctypes.c_int, self.rec_int), len(self.rec_int)
+        dtype = self.dtype
+        recs = [_HgRec(3, 0, dtype.fields["time"][1])]
+        for col in self.master.record:
+            offset = dtype.fields[col][1]
+            if col in self.int_cols:
+                j, typ = self.int_cols[col]
+                recs.append(_HgRec(1 if typ == "Boolean" else 2, j, offset))
+            else:
+                recs.append(_HgRec(0, self.real_cols[col], offset))
+        L.rec_cols, L.n_rec = arr(_HgRec, recs), len(recs)
+        L.stride = dtype.itemsize
         L.V, L.n_V = ctypes.addressof(self.V), len(self.V)
         L.B, L.n_B = ctypes.addressof(self.B), len(self.B)
         self.NZ = (ctypes.c_double * max(len(self.sigmas) * self.NOISE_BLOCK, 1))()
@@ -881,7 +909,8 @@ class _Loop:
     def _run_c(self, t0, h, n_steps):
         np, L, lib = self._np, self.L, self.lib
         L.t0, L.h, L.k1 = t0, h, n_steps
-        L.k, L.i, L.cap, L.rec, L.recb = 0, 0, 0, None, None
+        self.data = np.zeros(n_steps + 1, dtype=self.dtype)       # every row of the run, filled by C
+        L.k, L.i, L.cap, L.rec = 0, 0, len(self.data), self.data.ctypes.data
         L.j = L.nz_len
         L.seen = self._count()
         names = list(self.master.fmus)
@@ -900,11 +929,6 @@ class _Loop:
                         L.seen = self._collect_new(t0 + k * h)
                     if L.flags & 2 and self.progress is not None:
                         self.progress(k, n_steps)
-                elif code == _GROW:
-                    rec = np.empty((self.chunk, max(len(self.rec_real), 1)))
-                    recb = np.empty((self.chunk, max(len(self.rec_int), 1)), dtype=np.intc)
-                    self.chunks.append((rec, recb))
-                    L.rec, L.recb, L.cap, L.i = rec.ctypes.data, recb.ctypes.data, self.chunk, 0
                 elif code == _REFILL:
                     self.NZ[:] = self._refill()
                     L.j = 0
@@ -989,23 +1013,17 @@ class _Loop:
         self.rows = max(len(self.chunks) - 1, 0) * self.chunk + i
         return self.clock() - start
 
-    def columns(self, t0, h):
-        """The recorded columns (time first, then the master's record order) as 1-D arrays."""
+    def result_data(self, t0, h):
+        """The recorded rows as a structured array of :attr:`dtype` (time, the record, the caller's fields).
+
+        The C loop wrote them there already (a view of its first :attr:`rows` rows); the Python
+        loop's chunks are copied in, column by column."""
         import numpy as np
         rows = self.rows
-        arrays = {"time": t0 + np.arange(rows) * h}
         if self.mode == "c":
-            def column(part, q):
-                if not self.chunks:
-                    return np.zeros(0, dtype=np.intc if part else float)
-                return np.concatenate([c[part][:, q] for c in self.chunks])[:rows]
-            for col in self.master.record:
-                if col in self.int_cols:
-                    ints = column(1, self.rec_int_col[col])
-                    arrays[col] = ints != 0 if self.int_cols[col][1] == "Boolean" else ints.astype(float)
-                else:
-                    arrays[col] = column(0, self.rec_real_col[col])
-            return arrays
+            return self.data[:rows]
+        data = np.zeros(rows, dtype=self.dtype)
+        data["time"] = t0 + np.arange(rows) * h
         if self.chunks:
             real = np.concatenate([c[0] for c in self.chunks])[:rows]
             ints = np.concatenate([c[1] for c in self.chunks])[:rows]
@@ -1015,7 +1033,7 @@ class _Loop:
         for col in self.master.record:
             if col in self.int_cols:
                 j, typ = self.int_cols[col]
-                arrays[col] = ints[:, j] != 0 if typ == "Boolean" else ints[:, j].astype(float)
+                data[col] = ints[:, j] != 0 if typ == "Boolean" else ints[:, j].astype(float)
             else:
-                arrays[col] = real[:, self.real_cols[col]].copy()
-        return arrays
+                data[col] = real[:, self.real_cols[col]]
+        return data

@@ -14,8 +14,8 @@ can read neither the client's FMU folder nor its design file.  So, before any ru
    hash and renamed into place whole).  A plugin is no task: the cluster's task list holds
    the runs only, and :func:`unship` removes the plugin when the sweep ends;
 3. each task (:func:`run_shipped`) points its run at those copies, forbids any FMU build in
-   that process (:func:`hgadapt.cosim.provision.forbid_builds`), and runs it with
-   :func:`hgadapt.cosim.sweep.run_one`.
+   that process (:func:`hgadapt.cosim.provision.forbid_builds`), and runs it with the sweep's
+   ``run_one``.
 """
 
 from __future__ import annotations
@@ -149,14 +149,17 @@ def _unpack(manifest, blobs=None):
     return local
 
 
-def run_shipped(run, common):
-    """On a dask worker: run one grid point on the files :class:`ShippedFiles` unpacked; returns its CSV row."""
+def run_shipped(run, common, run_one, failed_row):
+    """On a dask worker: run one grid point on the files :class:`ShippedFiles` unpacked; returns its CSV row.
+
+    ``run_one(run, common)`` runs it (:func:`hgadapt.cosim.sweep.run_one`, passed in by the sweep,
+    which imports this module); ``failed_row(run, error)`` is the row of a run that cannot start.
+    """
     from .provision import forbid_builds
-    from .sweep import _failed_row, run_one
     try:
         local = _unpack(common["shipped"])
     except Exception as exc:           # a run that cannot start is a row, not the end of the sweep
-        return _failed_row(run, f"{type(exc).__name__}: {exc}")
+        return failed_row(run, f"{type(exc).__name__}: {exc}")
     forbid_builds("this dask worker runs the FMUs the client sent and builds none")
     c = {k: v for k, v in common.items() if k != "shipped"}
     c["fmu_dir"] = os.path.dirname(local["fmu:controller"])

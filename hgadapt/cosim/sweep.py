@@ -697,7 +697,8 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0, prepare=N
                 common = prepare(common)
                 shipped, plugin = ship(client, common, common["paths"])   # no shared file system needed
                 stack.callback(unship, client, plugin)
-                futures.update({client.submit(run_shipped, r, shipped, pure=False): r for r in todo})
+                futures.update({client.submit(run_shipped, r, shipped, run_one, _failed_row, pure=False): r
+                                for r in todo})
                 finished = as_completed(list(futures))
             else:
                 import multiprocessing

@@ -5,11 +5,12 @@
  * (the same list unless the ordering is "jacobi-initial-exchange"), the FMI calls they make
  * (function pointers fmpy resolved, the FMU's component, the value references), the delay
  * rings, the recorded slots and the buffers (numpy arrays and ctypes arrays owned by Python).
- * hg_loop_run then steps until something needs Python: a new recording chunk, a new block of
- * noise, a log message, a progress/Ctrl-C pause every 4096 steps, a failure, or the end.  The
+ * hg_loop_run then steps until something needs Python: a full recording (never, as the master
+ * allocates every row of the run), a new block of noise, a log message, a progress/Ctrl-C pause every 4096 steps, a failure, or the end.  The
  * state (k, row, noise position) lives in the hg_loop structure, so a run resumes where it
  * paused.  Each step does, in this order, what the Python loop's generated code does:
- * the instructions, the recording of one row, and (unless k is the last step) fmi2DoStep on
+ * the instructions, the recording of one row (straight into the fields of the numpy structured
+ * array the run's Result will hold), and (unless k is the last step) fmi2DoStep on
  * every FMU; the values and the order of the FMI calls are the same, so the results are the
  * same bit for bit (compiled with -ffp-contract=off: t = t0 + k h and the noise additions are
  * the same IEEE operations as in Python).
@@ -67,19 +68,28 @@ typedef struct {
     int slot, src, offset, len;   /* V[slot] <- R[offset + k % len] <- V[src] */
 } hg_ring;
 
+/* A recorded column: what goes to byte ``offset`` of each row (a numpy structured array's field). */
+enum { HG_REC_REAL = 0, HG_REC_BOOLEAN = 1, HG_REC_INTEGER = 2, HG_REC_TIME = 3 };
+typedef struct {
+    int kind, src;                /* REAL: V[src] as a double; BOOLEAN: B[src] != 0 as one byte;
+                                     INTEGER: B[src] as a double; TIME: t_k as a double */
+    long long offset;
+} hg_rec;
+
 typedef struct {
     const hg_ins *body0, *body1;
     const hg_call *calls;
     const hg_ring *rings;
     fmi2DoStepTYPE *const *step_fn;
     void *const *step_component;
-    const int *rec_real, *rec_int;
-    double *V, *R, *NZ, *rec, *call_time, *step_time;
-    int *B, *recb, *status_of;
+    const hg_rec *rec_cols;
+    double *V, *R, *NZ, *call_time, *step_time;
+    unsigned char *rec;           /* the rows: cap rows of stride bytes */
+    int *B, *status_of;
     const volatile long long *msg_count;
     double t0, h;
-    long long k1, cap, nz_len;
-    int n_body0, n_body1, n_calls, n_rings, n_fmus, n_V, n_R, n_B, n_rec_real, n_rec_int, n_sigma, timing;
+    long long k1, cap, nz_len, stride;
+    int n_body0, n_body1, n_calls, n_rings, n_fmus, n_V, n_R, n_B, n_rec, n_sigma, timing, pad;
     /* state */
     long long k, i, j, seen;
     int fail_index, fail_status, flags, checked;
@@ -153,15 +163,17 @@ HG_EXPORT int hg_loop_check(hg_loop *L)
     for (c = 0; c < L->n_fmus; c++)
         if (L->step_fn[c] == NULL || L->step_component[c] == NULL)
             return 10;
-    if (L->n_rec_real < 0 || L->n_rec_int < 0 || (L->n_rec_real > 0 && L->rec_real == NULL)
-        || (L->n_rec_int > 0 && L->rec_int == NULL))
+    if (L->n_rec < 0 || (L->n_rec > 0 && L->rec_cols == NULL) || L->stride < 1)
         return 11;
-    for (c = 0; c < L->n_rec_real; c++)
-        if (L->rec_real[c] < 0 || L->rec_real[c] >= L->n_V)
+    for (c = 0; c < L->n_rec; c++) {
+        const hg_rec *r = &L->rec_cols[c];
+        long long size = r->kind == HG_REC_BOOLEAN ? 1 : (long long)sizeof(double);
+        if (r->kind < HG_REC_REAL || r->kind > HG_REC_TIME || r->offset < 0 || r->offset > L->stride - size)
             return 12;
-    for (c = 0; c < L->n_rec_int; c++)
-        if (L->rec_int[c] < 0 || L->rec_int[c] >= L->n_B)
+        if ((r->kind == HG_REC_REAL && (r->src < 0 || r->src >= L->n_V))
+            || ((r->kind == HG_REC_BOOLEAN || r->kind == HG_REC_INTEGER) && (r->src < 0 || r->src >= L->n_B)))
             return 12;
+    }
     if (L->n_sigma < 0 || (L->n_sigma > 0 && L->nz_len < L->n_sigma) || L->cap < 0)
         return 13;
     if (L->timing && (L->call_time == NULL || L->step_time == NULL))
@@ -269,12 +281,17 @@ HG_EXPORT int hg_loop_run(hg_loop *L)
             return r;
         L->j += L->n_sigma;
         {
-            double *row = L->rec + L->i * L->n_rec_real;
-            int *rowb = L->recb + L->i * L->n_rec_int;
-            for (q = 0; q < L->n_rec_real; q++)
-                row[q] = L->V[L->rec_real[q]];
-            for (q = 0; q < L->n_rec_int; q++)
-                rowb[q] = L->B[L->rec_int[q]];
+            unsigned char *row = L->rec + L->i * L->stride;
+            for (q = 0; q < L->n_rec; q++) {
+                const hg_rec *c = &L->rec_cols[q];
+                double v;
+                if (c->kind == HG_REC_BOOLEAN) {
+                    row[c->offset] = (unsigned char)(L->B[c->src] != 0);
+                    continue;
+                }
+                v = c->kind == HG_REC_REAL ? L->V[c->src] : c->kind == HG_REC_INTEGER ? (double)L->B[c->src] : t;
+                memcpy(row + c->offset, &v, sizeof v);
+            }
         }
         L->i++;
         if (k == L->k1)
