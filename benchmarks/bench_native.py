@@ -168,9 +168,10 @@ def main(argv=None):
         print(f"  native FMUs in the C loop host              {host:8.3f}   (tests/c_host/loop_host.c, no Python, "
               "no recording)")
         print(f"  hgadapt's master (C loop, recording) / the C host = {nat * 1e6 / host:.2f}")
-    mb, wall, cols = memory_of_a_long_run(fmu_dir, "c")
-    print(f"1e6 steps (T = 1e-5, 10 s), full record ({cols} columns), C loop: peak resident {mb:.0f} MB, "
-          f"{wall:.1f} s wall")
+    for loop in ("c", "python"):
+        mb, wall, cols = memory_of_a_long_run(fmu_dir, loop)
+        print(f"1e6 steps (T = 1e-5, 10 s), full record ({cols} columns), {loop} loop: peak resident {mb:.0f} MB, "
+              f"{wall:.1f} s wall")
     if not args.no_sweep:
         tn, n = sweep_time(fmu_dir, "native", args.quick, os.path.join(tmp, "sweep_native"), "c")
         to, _ = sweep_time(fmu_dir, "native", args.quick, os.path.join(tmp, "sweep_native_old"), "python")
