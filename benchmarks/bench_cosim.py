@@ -157,14 +157,26 @@ def main(argv=None):
     print(f"building the Example 3 FMUs: {time.perf_counter() - t0:.1f} s")
     cheap = os.path.join(tmp, "cheap")
     cheap_loop_fmus(fmus, cheap)
-    masters = [("after", current.Master)]
+    masters = [("after", current.Master)]          # its default loop: C where it compiles
     old = load_master(args.before) if args.before else None
     if old is not None:
         class Before(old.Master):
-            """The old master under today's run_loop, which passes a progress callback it did not take."""
+            """The old master under today's run_loop, which passes a progress callback and the result's
+            layout (``fields``), neither of which it took: the result is copied into that layout.  It
+            had one ordering (Gauss-Seidel) and one loop (Python)."""
 
-            def run(self, *a, progress=None, **k):
-                return super().run(*a, **k)
+            def __init__(self, *a, ordering="gauss-seidel", loop=None, **k):
+                super().__init__(*a, **k)
+
+            def run(self, *a, progress=None, fields=None, **k):
+                run = super().run(*a, **k)
+                if fields is not None:
+                    import numpy as np
+                    data = np.zeros(len(run.result.data), dtype=fields)
+                    for name in run.result.data.dtype.names:
+                        data[name] = run.result.data[name]
+                    run.result.data = data
+                return run
         masters.insert(0, (f"before ({args.before})", Before))
     elif args.before:
         print(f"(git cannot show revision {args.before}: no before figures)")
@@ -180,8 +192,8 @@ def main(argv=None):
                    per_step(spec, pool, masters, args.repeats, extra={"calls": burst}).items()}
         calls = figures.pop("calls")
         print(f"  record={record:7s} " + "   ".join(f"{label}: {v:5.2f}" for label, v in figures.items())
-              + f"   (the {n_calls} FMI calls alone, bare loop: {calls:.2f}; "
-              f"the master's Python after: {figures['after'] - calls:.2f})")
+              + f"   (the {n_calls} FMI calls alone through ctypes, a bare Python loop: {calls:.2f}; "
+              "after steps in C, without ctypes)")
 
     from fmpy import read_model_description
     for f in sorted(os.listdir(cheap)):          # what ran is what this section names: the cheap copies
