@@ -215,3 +215,27 @@ def test_ordering_on_the_command_line_and_in_a_config(fmu_dir, tmp_path, capsys)
     cfg.write_text('target = "example3"\nordering = "sideways"\n')
     assert main(["cosim", str(cfg)]) == 2
     assert "ordering = 'sideways': choose one of gauss-seidel, jacobi, jacobi-initial-exchange" in capsys.readouterr().err
+
+
+def test_ctrl_c_between_chunks_stops_the_c_loop_and_frees_the_fmus(fmu_dir):
+    """SIGINT arrives while the C loop steps: Python raises KeyboardInterrupt at the next chunk
+    boundary (4096 steps), and the master terminates and frees every FMU on the way out."""
+    import signal
+    from hgadapt.cosim.fmu import FMUInstance
+    from hgadapt.cosim.master import Connection, Master
+    from hgadapt.cosim.provision import ensure_fmus
+    paths = ensure_fmus("example3", fmu_dir, "native")
+    fmus = {n: FMUInstance(p, f"sigint_{n}") for n, p in paths.items()}
+    conns = [Connection("plant.y", "controller.y"), Connection("controller.u", "plant.u")]
+    conns += [Connection(f"reference.{v}", f"controller.{v}") for v in ("yr", "yr_d1", "yr_d2", "yr_d3")]
+    master = Master(fmus, conns, 1e-4, {"y": "plant.y"}, loop="c")
+    seen = []
+
+    def progress(k, n):
+        seen.append(k)
+        if k == 4096:
+            signal.raise_signal(signal.SIGINT)      # as Ctrl-C: handled when C hands back to Python
+    with pytest.raises(KeyboardInterrupt):
+        master.run(100.0, parameters={"plant": {"y0": 0.2}}, progress=progress)
+    assert seen == [0, 4096]                          # it stopped at the next chunk boundary
+    assert all(f.freed for f in fmus.values())
