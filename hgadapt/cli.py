@@ -3,8 +3,9 @@
     hgadapt design EXAMPLE|FILE [--out PATH] [--epsilon EPS] [--compute-levels]
     hgadapt reproduce [--out DIR]
     hgadapt build [TARGET ...] [--out DIR] [--kind KIND ...] [--epsilon EPS] [--runtime python|native]
-                  [--platforms linux64,win64,darwin64]
-    hgadapt cosim TARGET|CONFIG.toml [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--out DIR]
+                  [--platforms linux64,win64,darwin64] [--fmi-version 2|3|2,3] [--real-flags] [--ssp]
+    hgadapt cosim TARGET|CONFIG.toml|LOOP.ssp [--epsilon] [--T] [--stop] [--method] [--delay] [--noise] [--ordering]
+                  [--out DIR] [--ssp-out LOOP.ssp]
     hgadapt sweep [TARGET] [--epsilon AXIS] [--T AXIS | --alpha AXIS] [--method LIST] [--noise LIST] ...
     hgadapt limits [TARGET] [--T AXIS] [--noise AXIS|auto] [--method LIST] [--ratio R] [--scan AXIS] [--out DIR]
     hgadapt check [CHECKS.toml] [--fmu X.fmu ...] [--junit FILE] [--out DIR]
@@ -112,8 +113,40 @@ def cmd_build(args):
     targets = args.targets or ["example1", "example2", "example3"]
     overrides = {"epsilon": args.epsilon} if args.epsilon is not None else None
     platforms = tuple(p.strip() for p in args.platforms.split(",") if p.strip()) if args.platforms else ("linux64",)
-    results = build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
-                    design_overrides=overrides, runtime=_runtime(args.runtime), platforms=platforms)
+    versions = _fmi_versions(args.fmi_version)
+    if (3 in versions or args.real_flags) and args.runtime is None:
+        runtime = "native"                 # the FMI 3.0 FMUs are native only
+    else:
+        runtime = _runtime(args.runtime)
+    if 3 in versions and runtime != "native":
+        raise HgadaptError("--fmi-version 3: the FMI 3.0 FMUs are native (C) only; use --runtime native")
+    if args.real_flags and runtime != "native":
+        raise HgadaptError("--real-flags: the Real-flag controller is native (C) only; use --runtime native")
+    results = []
+    for version in versions:
+        results += build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
+                         design_overrides=overrides, runtime=runtime, platforms=platforms, fmi_version=version,
+                         real_flags=args.real_flags)
+    ssps = []
+    if args.ssp:
+        if args.kind or args.real_flags:
+            raise HgadaptError("--ssp writes the loop of all three FMUs: leave out --kind and --real-flags")
+        if overrides:
+            raise HgadaptError("--ssp writes the loop of the FMUs in --out, which carry the design's own epsilon: "
+                               "leave out --epsilon (the loop's parameter set states epsilon; hgadapt cosim --epsilon "
+                               "--ssp-out writes a loop with another)")
+        from .cosim.closed_loop import run_loop
+        from .cosim.loop_spec import LoopSpec
+        from .cosim.ssp import ssp_from_run
+        for target in targets:
+            for version in versions:
+                # One step of the loop: the wiring and parameters as the master makes them.
+                spec = LoopSpec(target=target, fmu_dir=args.out, runtime=runtime, fmi_version=version, stop=None)
+                probe = LoopSpec(**dict(spec.to_dict(), stop=_default_step(spec)))
+                run, info = run_loop(probe)
+                name = _ssp_name(target)
+                path = os.path.join(args.out, name + ("_fmi3" if version == 3 else "") + ".ssp")
+                ssps.append(ssp_from_run(path, info, name, stop=_default_stop(spec), target=target))
     bad = 0
     for note in dict.fromkeys(r["note"] for r in results if r.get("note")):     # each once, in order
         print(f"hgadapt: note: {note}", file=sys.stderr)
@@ -127,8 +160,42 @@ def cmd_build(args):
         else:
             status = "fmpy validate: 0 problems"
         where = f", {r['runtime']}" + (f" {'/'.join(r['platforms'])}" if r.get("platforms") else "")
+        where += f", FMI {r.get('fmi_version', 2)}.0"
         print(f"{r['path']}  ({r['kind']}{where}, model identifier {r['model_identifier']}): {status}")
+    for path in ssps:
+        from .cosim.ssp import validate_ssp
+        probs = validate_ssp(path)
+        bad += bool(probs)
+        print(f"{path}  (SSP 1.0): " + ("; ".join(probs) if probs else "validates against fmpy's SSP schemas"))
     return 1 if bad else 0
+
+
+def _default_step(spec):
+    from .cosim.provision import ensure_fmus
+    from fmpy import read_model_description
+    path = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime, spec.fmi_version)["controller"]
+    return float(read_model_description(path).defaultExperiment.stepSize)
+
+
+def _default_stop(spec):
+    from .cosim.provision import ensure_fmus
+    from fmpy import read_model_description
+    path = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime, spec.fmi_version)["controller"]
+    return float(read_model_description(path).defaultExperiment.stopTime)
+
+
+def _fmi_versions(text):
+    """``--fmi-version``: 2, 3 or a comma list of them (default 2); exit 2 naming the allowed values."""
+    from .native.build import FMI_VERSIONS, check_fmi_version
+    if text is None:
+        return [2]
+    items = [t.strip() for t in str(text).split(",") if t.strip()]
+    if not items:
+        raise HgadaptError(f"--fmi-version {text!r}: choose from {', '.join(map(str, FMI_VERSIONS))} (or a comma list)")
+    try:
+        return list(dict.fromkeys(check_fmi_version(t) for t in items))
+    except HgadaptError as exc:
+        raise HgadaptError(f"--fmi-version: {exc}") from None
 
 
 def _positive(value, name):
@@ -257,9 +324,14 @@ def cmd_cosim(args):
         kw = load_config(args.target)
         origin = {k: f"config {args.target}: {k} =" for k in kw}
         origin["controller.epsilon"] = f"config {args.target}: [controller] epsilon ="
+    elif args.target.endswith(".ssp"):
+        from .cosim.ssp import read_loop_ssp
+        kw = dict(read_loop_ssp(args.target))
+        origin = {k: f"{args.target}: {k} =" for k in kw}
     else:
         kw = {"target": args.target}
-    for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start"):
+    for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start",
+                "ordering"):
         value = getattr(args, key)
         if value is not None:
             kw[key] = value
@@ -322,7 +394,30 @@ def cmd_cosim(args):
         for line in f["log"]:
             print(f"  {f['fmu']} said: {line}", file=sys.stderr)
     print(f"wrote {csv_name}, {summary_name} and {pngs} to {os.path.abspath(out)}")
+    if args.ssp_out:
+        from .cosim.ssp import ssp_from_run
+        print(f"wrote {ssp_from_run(args.ssp_out, info, _ssp_name(spec.target), stop=info['stop'], target=spec.target)}")
     return 1 if run.failed else 0
+
+
+def _sweep_ssp(path):
+    """``hgadapt sweep LOOP.ssp``: the SSP's loop (FMUs, wiring, the plant's and reference's parameters); the
+    sweep's axes (--epsilon, --T, --method, ...) replace its epsilon, T and method."""
+    from .cosim.ssp import read_loop_ssp
+    kw = read_loop_ssp(path)
+    if kw.get("controller"):
+        raise HgadaptError(f"{path}: sets controller parameters {', '.join(sorted(kw['controller']))}, which a "
+                           "sweep does not carry (it sweeps epsilon, T and the method only); run it with hgadapt "
+                           "cosim, or leave them out of the SSP's parameter set")
+    if kw.get("mode") == "state":
+        raise HgadaptError(f"{path}: a state-feedback loop; hgadapt sweep runs output feedback")
+    return {k: kw[k] for k in ("target", "controller_fmu", "plant_fmu", "reference_fmu") if k in kw}
+
+
+def _ssp_name(target):
+    """``loop_<name>``: the system name of a target's SSP file."""
+    from .targets import example_of, resolve
+    return "loop_" + resolve(target, load=example_of)[1]
 
 
 def _runtime(choice):
@@ -360,7 +455,10 @@ def cmd_sweep(args):
         params[name] = parse_axis(values, name=f"param {name}")
     alpha = parse_axis(args.alpha, name="alpha") if args.alpha is not None else None
     T = None if alpha is not None else parse_axis(args.T or "2e-4:1e-2:5", name="T")
-    kw = load_config(args.target, SWEEP_SCHEMA) if args.target.endswith(".toml") else {"target": args.target}
+    if args.target.endswith(".ssp"):
+        kw = _sweep_ssp(args.target)
+    else:
+        kw = load_config(args.target, SWEEP_SCHEMA) if args.target.endswith(".toml") else {"target": args.target}
     fmus_name = "--fmus" if args.fmus or "fmu_dir" not in kw else f"config {args.target}: fmu_dir ="
     args.fmus = args.fmus or kw.get("fmu_dir") or "build"
     spec = SweepSpec(kw["target"], epsilon=parse_axis(args.epsilon, name="epsilon"), T=T, alpha=alpha,
@@ -370,7 +468,8 @@ def cmd_sweep(args):
                      tolerance=args.tolerance, seed=args.seed, fmu_dir=args.fmus,
                      observer_start=args.observer_start, max_saturated=args.max_saturated,
                      runtime=_runtime(args.runtime or kw.get("runtime")), plant_fmu=kw.get("plant_fmu"),
-                     reference_fmu=kw.get("reference_fmu"))
+                     reference_fmu=kw.get("reference_fmu"), ordering=args.ordering or kw.get("ordering", "gauss-seidel"),
+                     controller_fmu=kw.get("controller_fmu"))
     if args.workers < 1:
         raise HgadaptError(f"--workers {args.workers}: must be >= 1")
     _epsilon_rule(spec.target, spec.epsilon, "--epsilon")
@@ -409,6 +508,9 @@ def cmd_sweep(args):
         return interrupted()
     with open(os.path.join(args.out, "summary.json")) as fh:
         summary = json.load(fh)
+    if args.ssp_out:
+        from .cosim.ssp import sweep_ssp
+        print(f"wrote {sweep_ssp(args.ssp_out, spec, _ssp_name(spec.target))}")
     c = summary["counts"]
     unmeasured = (f"; {c['not_measured']} before measuring anything, left out of the windows, limits and "
                   "figures") if c.get("not_measured") else ""
@@ -550,6 +652,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser():
+    from .cosim.master import ORDERINGS
     from . import __version__
     p = _Parser(prog="hgadapt", description="Khalil's adaptive output-feedback controller with a high-gain observer",
                                 epilog="Exit status: 0 success, 1 a run failed (partial results written), "
@@ -580,6 +683,14 @@ def build_parser():
                         "Python 3). Default native when a C compiler is available")
     b.add_argument("--platforms", help="native only: comma list of linux64, win64, darwin64 "
                    "(default linux64; win64 and darwin64 are cross-compiled with zig)")
+    b.add_argument("--fmi-version", dest="fmi_version",
+                   help="2 (default), 3 or 2,3: FMI 3.0 writes *_native_fmi3.fmu from the same C (native only)")
+    b.add_argument("--ssp", action="store_true",
+                   help="also write loop_<name>.ssp per target (and FMI version): the three FMUs connected as "
+                        "hgadapt's master connects them, the design's parameter set, the default experiment")
+    b.add_argument("--real-flags", dest="real_flags", action="store_true",
+                   help="the controller's Boolean and Integer outputs as Real outputs (1.0/0.0), "
+                        "controller_*_native_realflags.fmu, for masters that read every output as Real (native only)")
     b.set_defaults(func=cmd_build)
     c = sub.add_parser("cosim", help="co-simulate controller, plant and reference FMUs (needs hgadapt[cosim])")
     c.add_argument("target", help="example1 | example2 | example3 | path/to/plant.py | CONFIG.toml")
@@ -594,10 +705,16 @@ def build_parser():
     c.add_argument("--mode", choices=("output", "state"), help="output (observer) or state feedback")
     c.add_argument("--observer-start", dest="observer_start", choices=("zero", "consistent"),
                    help="observer start: e_hat(0) = 0 (default) or the true initial error (no peaking)")
+    c.add_argument("--ordering", choices=ORDERINGS,
+                   help="how a step exchanges values: gauss-seidel (default: the controller answers y(t_k) within "
+                        "the step), jacobi (every output read before any input is set), jacobi-initial-exchange "
+                        "(the first step as gauss-seidel, the rest as jacobi)")
     c.add_argument("--fmus", help="FMU folder (default build/; built there when missing)")
     c.add_argument("--runtime", choices=("native", "python"),
                    help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
     c.add_argument("--out", help="output folder (default cosim_<target>/)")
+    c.add_argument("--ssp-out", dest="ssp_out", help="also write the loop as an SSP file (FMUs, connections, the "
+                   "parameter set, the default experiment) to SSP_OUT (loop_<name>.ssp)")
     c.add_argument("--no-progress", action="store_true", help="no progress bar (shown on a terminal for long runs)")
     c.set_defaults(func=cmd_cosim)
     w = sub.add_parser("sweep", help="sweep the co-simulation over epsilon x T (needs hgadapt[cosim])")
@@ -629,6 +746,10 @@ def build_parser():
     w.add_argument("--scheduler", help="dask.distributed scheduler address, tcp://host:port")
     w.add_argument("--scheduler-timeout", dest="scheduler_timeout", type=_number, default=10.0,
                    help="seconds to wait for the scheduler (default 10)")
+    w.add_argument("--ssp-out", dest="ssp_out", help="also write the loop as an SSP file with one parameter set "
+                   "(.ssv) per point, to SSP_OUT (loop_<name>.ssp)")
+    w.add_argument("--ordering", choices=ORDERINGS,
+                   help="the master's ordering of every run: gauss-seidel (default), jacobi, jacobi-initial-exchange")
     w.add_argument("--fmus", help="FMU folder (default the config's fmu_dir, else build/)")
     w.add_argument("--runtime", choices=("native", "python"),
                    help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")

@@ -72,6 +72,14 @@ _VALUE_KINDS = {"Real": ("a number", lambda v: isinstance(v, (int, float)) and n
                 "String": ("a string", lambda v: isinstance(v, str))}
 
 
+def controller_parameters(spec, n):
+    """The controller FMU's parameters :func:`run_loop` sets for ``spec`` (a plant of order ``n``): a dict.
+
+    What :mod:`hgadapt.cosim.ssp` writes as a sweep point's parameter set.
+    """
+    return _controller_params(spec, n)
+
+
 def _check_names(inst, values, what):
     """Refuse, before running, a parameter the FMU does not have, cannot take (an output), or a value of
     another type than the variable's (a string for a Real, a number for a Boolean, ...)."""
@@ -93,15 +101,23 @@ def run_loop(spec, pool=None, timing=False, progress=None):
 
     ``info`` has ``n``, ``p``, ``T`` (the sampling period = communication step),
     ``stop`` (the one used: a whole number of T), ``note`` (None, or what was
-    rounded) and ``paths`` (the three FMUs that ran, a third-party plant's
-    included).  Failures of the run are in the CosimRun's report, not raised; bad
+    rounded), ``paths`` (the three FMUs that ran, a third-party plant's
+    included), ``connections`` (``(source, target, noise, delay)`` as the master
+    connected them) and ``parameters`` (per FMU, what the master set: what an SSP
+    file of the loop carries, :mod:`hgadapt.cosim.ssp`).  Failures of the run are in the CosimRun's report, not raised; bad
     specifications (see :func:`check_times`, unknown FMU parameters) raise
     HgadaptError.  ``progress(k, steps)``, when given, is called every few
     thousand steps.
     """
     if spec.mode not in ("output", "state"):
         raise HgadaptError(f"mode must be 'output' or 'state', got {spec.mode!r}")
-    paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)
+    if spec.controller_fmu and spec.plant_fmu and spec.reference_fmu:      # an SSP's loop: nothing to build
+        paths = {"controller": spec.controller_fmu, "plant": spec.plant_fmu["path"],
+                 "reference": spec.reference_fmu["path"]}
+    else:
+        paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime, getattr(spec, "fmi_version", 2))
+        if spec.controller_fmu:
+            paths["controller"] = spec.controller_fmu
     own = pool is None
     pool = pool or FMUPool()
     ctrl = pool.acquire(paths["controller"], "controller")
@@ -192,8 +208,11 @@ def run_loop(spec, pool=None, timing=False, progress=None):
         independent = ()
         if third and third.get("y_depends_on_u") is False:
             independent = [f"plant.{y_name}"] + [f"plant.{nm}" for nm in yd_names]
-        master = Master(fmus, conns, T, record, seed=spec.seed, independent=independent)
-        run = master.run(stop, parameters=params, free=own, timing=timing, progress=progress)
+        master = Master(fmus, conns, T, record, seed=spec.seed, independent=independent, ordering=spec.ordering,
+                        loop=spec.loop)
+        n_yd = len(yd_names) if full else 0
+        fields = _fields(master, n, n_yd)
+        run = master.run(stop, parameters=params, free=own, timing=timing, progress=progress, fields=fields)
     except Exception:
         for inst in fmus.values():
             try:
@@ -205,27 +224,42 @@ def run_loop(spec, pool=None, timing=False, progress=None):
         for path, inst in ((paths["controller"], ctrl), (plant_path, plant), (ref_path, ref)):
             pool.release(path, inst)
     S = float(params["controller"].get("S", ctrl.variables["S"].start))
-    run.result = _with_errors(run.result, n, len(yd_names) if full else 0, S)
+    _fill_errors(run.result.data, n, n_yd, S, "v_saturated" in record)
     run.result.meta.update({"spec": spec.to_dict(), "T": T, "epsilon": params["controller"].get("epsilon")})
     info = {"n": n, "p": p, "T": T, "stop": stop, "note": note,
-            "paths": dict(paths, plant=plant_path, reference=ref_path)}
+            "paths": dict(paths, plant=plant_path, reference=ref_path),
+            "connections": [(c.source, c.target, float(c.noise), int(c.delay)) for c in conns],
+            "parameters": params}
     return run, info
 
 
-def _with_errors(result, n, n_yd, S):
-    """Add e = y - yr, the true errors e_1 .. e_n (where the plant gives y's derivatives), v_saturated."""
-    import numpy as np
+def _fields(master, n, n_yd):
+    """The result's layout: the master's columns, with e = y - yr, the true errors e_1 .. and
+    v_saturated where they are computed (:func:`_fill_errors`), in the order of the CSV.
 
-    from ..result import Result
-    d = result.data
-    cols = {k: d[k] for k in d.dtype.names}
-    cols["e"] = d["y"] - d["yr"]
-    cols["e_1"] = cols["e"]
+    Given to the master, which allocates it once for the run (the C loop records into it), so
+    a long run holds its record once."""
+    kinds = {"time": "f8"}
+    for col, end in master.record.items():
+        fmu, var = Connection.split(end)
+        kinds[col] = "?" if master.fmus[fmu].variables[var].type == "Boolean" else "f8"
+    kinds["e"] = kinds["e_1"] = "f8"
     for k in range(1, min(n, n_yd + 1)):
-        cols[f"e_{k + 1}"] = d[f"y_d{k}"] - d[f"yr_d{k}"]
-    if "v_saturated" not in cols:
-        cols["v_saturated"] = np.abs(d["v"]) >= S * (1.0 - 1e-12)
-    order = ["time", "y", "yr", "e", "u", "v"] + [c for c in cols if c.startswith("theta_hat_")]
-    order += [f"e_{i + 1}" for i in range(n) if f"e_{i + 1}" in cols]
-    order += [c for c in cols if c not in order]
-    return Result.from_columns({k: np.asarray(cols[k]) for k in order}, result.meta)
+        kinds[f"e_{k + 1}"] = "f8"
+    kinds.setdefault("v_saturated", "?")
+    order = ["time", "y", "yr", "e", "u", "v"] + [c for c in kinds if c.startswith("theta_hat_")]
+    order += [f"e_{i + 1}" for i in range(n) if f"e_{i + 1}" in kinds]
+    order += [c for c in kinds if c not in order]
+    return [(c, kinds[c]) for c in order]
+
+
+def _fill_errors(data, n, n_yd, S, v_saturated_recorded):
+    """e = y - yr, the true errors e_1 .. e_n (where the plant gives y's derivatives) and, when it was
+    not recorded, v_saturated (|v| at S), written into the fields :func:`_fields` made for them."""
+    import numpy as np
+    np.subtract(data["y"], data["yr"], out=data["e"])
+    data["e_1"] = data["e"]
+    for k in range(1, min(n, n_yd + 1)):
+        np.subtract(data[f"y_d{k}"], data[f"yr_d{k}"], out=data[f"e_{k + 1}"])
+    if not v_saturated_recorded:
+        np.greater_equal(np.abs(data["v"]), S * (1.0 - 1e-12), out=data["v_saturated"])

@@ -95,9 +95,15 @@ be computed) the three are None and no run passes them: use ``rms_e`` there.
 The error-vs-epsilon figure and ``measured`` use the criterion's metric, with
 ``rms_e`` in place of ``rms_e_excess`` (which can be negative).
 
+The state-feedback benchmark is computed once per group, in the main process before
+the runs start, and kept in the sweep folder (``benchmark/``, :data:`BENCHMARK_FOLDER`),
+where the workers read it and a resumed sweep finds it.
+
 Runs spread over local processes (``concurrent.futures``) by default, or over a
-dask.distributed cluster given its scheduler address.  Each worker process keeps
-its FMU instances and reuses them with ``fmi2Reset``.  Local workers ignore
+dask.distributed cluster given its scheduler address, with no shared file system
+needed: :mod:`hgadapt.cosim.shipping` checks the workers' hgadapt and sends them the
+FMUs and a design file.  Each worker process keeps one instance per FMU and reuses it
+with ``fmi2Reset``.  Local workers ignore
 SIGINT, watch their parent and exit when it is gone (also after SIGKILL); on
 KeyboardInterrupt the sweep terminates them before it re-raises.
 """
@@ -201,15 +207,20 @@ class SweepSpec:
         the controller is the target's.  Its initial state is its own, so ``y0`` stays
         [0.0] (set the FMU's parameter instead, e.g. as a ``params`` axis), and the
         observer starts at zero.
+    ordering : {"gauss-seidel", "jacobi", "jacobi-initial-exchange"}
+        The master's ordering for every run (see :class:`~hgadapt.cosim.loop_spec.LoopSpec`).
     """
 
     def __init__(self, target="example3", epsilon=(0.01,), T=None, alpha=None, method=("forward_euler",),
                  noise=(0.0,), delay=(0,), y0=(0.0,), params=None, stop=15.0, transient=5.0,
                  metric=None, tolerance=DEFAULT_TOLERANCE, seed=0, fmu_dir="build", observer_start="zero",
                  max_saturated=DEFAULT_MAX_SATURATED,
-                 runtime=None, plant_fmu=None, reference_fmu=None):
+                 runtime=None, plant_fmu=None, reference_fmu=None, ordering="gauss-seidel", controller_fmu=None):
+        from .master import check_ordering
+        self.ordering = check_ordering(ordering)
         if (T is None) == (alpha is None):
             raise HgadaptError("give the sampling axis as T or as alpha (= T / epsilon), not both")
+        self.controller_fmu = controller_fmu        # an SSP's controller (hgadapt sweep LOOP.ssp), else the target's
         self.plant_fmu = None if plant_fmu is None else dict(plant_fmu)
         self.reference_fmu = None if reference_fmu is None else dict(reference_fmu)
         third = self.plant_fmu is not None or self.reference_fmu is not None
@@ -276,7 +287,7 @@ class SweepSpec:
         return {k: getattr(self, k) for k in ("target", "epsilon", "T", "alpha", "method", "noise", "delay",
                                               "y0", "params", "stop", "transient", "metric", "tolerance",
                                               "seed", "observer_start", "max_saturated", "runtime",
-                                              "plant_fmu", "reference_fmu")}
+                                              "plant_fmu", "reference_fmu", "ordering")}
 
 
 CSV_FIELDS_HEAD = ["run_id", "epsilon", "T", "alpha", "method", "noise", "delay", "y0"]
@@ -339,6 +350,8 @@ def plan_runs(spec):
         what = [spec.target, spec.stop, spec.transient, spec.seed, spec.observer_start, run]
         if spec.plant_fmu or spec.reference_fmu:           # (absent otherwise: the ids of earlier sweeps stay)
             what.append([spec.plant_fmu, spec.reference_fmu])
+        if spec.ordering != "gauss-seidel":                 # (absent for the default, as above)
+            what.append({"ordering": spec.ordering})
         key = json.dumps(what, sort_keys=True)
         run["run_id"] = hashlib.sha1(key.encode()).hexdigest()[:12]
         runs.append(run)
@@ -358,6 +371,9 @@ def run_one(run, common):
     try:
         if _POOL is None:
             _POOL = FMUPool()
+        if common.get("sf_dir"):
+            from .metrics import use_benchmark_folder
+            use_benchmark_folder(common["sf_dir"])
         plant, plant_fmu = dict(run["params"]), common.get("plant_fmu")
         if plant_fmu:                 # the parameter axes are the third-party plant's
             plant_fmu = dict(plant_fmu, parameters={**plant_fmu.get("parameters", {}), **plant})
@@ -366,7 +382,8 @@ def run_one(run, common):
                         stop=common["stop"], method=run["method"], delay=run["delay"], noise=run["noise"],
                         seed=common["seed"], y0=run["y0"], plant=plant, record="minimal",
                         observer_start=common.get("observer_start", "zero"), runtime=common.get("runtime"),
-                        plant_fmu=plant_fmu, reference_fmu=common.get("reference_fmu"))
+                        plant_fmu=plant_fmu, reference_fmu=common.get("reference_fmu"),
+                        ordering=common.get("ordering", "gauss-seidel"), controller_fmu=common.get("controller_fmu"))
         res, info = run_loop(spec, _POOL)
         row.update(spec_metrics(spec, res.result, info, common["transient"]))
         sf = None
@@ -418,7 +435,8 @@ def _read_done(path):
 
 # What defines the runs of a sweep (a folder resumes only when these match); the rest only judges them.
 _RUN_KEYS = ("target", "epsilon", "T", "alpha", "method", "noise", "delay", "y0", "params", "stop", "transient",
-             "seed", "observer_start", "plant_fmu", "reference_fmu")
+             "seed", "observer_start", "plant_fmu", "reference_fmu", "ordering")
+_RUN_DEFAULTS = {"ordering": "gauss-seidel"}         # a key a sweep.json written before it existed lacks
 _SPEC_FORMAT = "hgadapt sweep 1"
 
 
@@ -441,7 +459,7 @@ def _prepare_folder(spec, out, fields):
         if not isinstance(stored, dict) or stored.get("format") != _SPEC_FORMAT:
             raise HgadaptError(f"--out {out}: its runs.csv was not written by this version of hgadapt sweep "
                                "(no sweep.json describes it); it is left as it is: choose another --out")
-        diff = [k for k in _RUN_KEYS if stored["spec"].get(k) != now["spec"].get(k)]
+        diff = [k for k in _RUN_KEYS if stored["spec"].get(k, _RUN_DEFAULTS.get(k)) != now["spec"].get(k)]
         if diff:
             said = "; ".join(f"{k}: {stored['spec'].get(k)} there, {now['spec'].get(k)} now" for k in diff)
             raise HgadaptError(f"--out {out} holds another sweep ({said}); a folder holds one sweep: "
@@ -518,12 +536,26 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     fields = CSV_FIELDS(sorted(spec.params))
     csv_path = os.path.join(out, "runs.csv")
     done = _prepare_folder(spec, out, fields)
-    paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)        # build once, before the workers start
+    if spec.controller_fmu and spec.plant_fmu and spec.reference_fmu:   # an SSP's loop: nothing to build
+        paths = {"controller": spec.controller_fmu, "plant": spec.plant_fmu["path"],
+                 "reference": spec.reference_fmu["path"]}
+    else:
+        paths = ensure_fmus(spec.target, spec.fmu_dir, spec.runtime)    # build once, before the workers start
     _check_params(spec, paths)
     todo = [r for r in runs if r["run_id"] not in done]
     common = {"target": spec.target, "fmu_dir": os.path.abspath(spec.fmu_dir), "stop": spec.stop,
               "transient": spec.transient, "seed": spec.seed, "observer_start": spec.observer_start,
-              "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu}
+              "runtime": spec.runtime, "plant_fmu": spec.plant_fmu, "reference_fmu": spec.reference_fmu,
+              "ordering": spec.ordering, "paths": paths, "controller_fmu": spec.controller_fmu}
+
+    def prepare(common):
+        """The benchmarks, computed while the workers start (before any run is submitted)."""
+        if not (spec.plant_fmu or spec.reference_fmu):
+            common = dict(common, sf_dir=_benchmarks(spec, todo, os.path.join(out, BENCHMARK_FOLDER)))
+        return common
+
+    if todo:
+        _warm_figures()
     new_file = not os.path.isfile(csv_path)
     bar = None
     if progress:
@@ -531,7 +563,7 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
         bar = tqdm(total=len(runs), initial=len(runs) - len(todo), unit="run", desc="sweep")
     try:
         with open(csv_path, "a", newline="") as fh, \
-                contextlib.closing(_execute(todo, common, scheduler, workers, scheduler_timeout)) as results:
+                contextlib.closing(_execute(todo, common, scheduler, workers, scheduler_timeout, prepare)) as results:
             writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
             if new_file:
                 writer.writeheader()
@@ -560,6 +592,56 @@ def sweep(spec, out, scheduler=None, workers=2, progress=True, scheduler_timeout
     return rows
 
 
+def _warm_figures():
+    """Import matplotlib and draw one throw-away text (fonts, mathtext) in a thread while the runs go on.
+
+    The figures are drawn once the last run is in; what matplotlib does once per process (about
+    half a second here) is then done already.  Without matplotlib nothing happens.
+    """
+    import threading
+
+    def warm():
+        try:
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+
+            from . import sweep_figures  # noqa: F401
+        except ImportError:
+            return
+        fig = Figure(figsize=(1, 1))
+        ax = fig.subplots()
+        ax.set_yscale("log")
+        ax.set_title("$10^{-3}$ 0.5")
+        FigureCanvasAgg(fig).draw()
+
+    threading.Thread(target=warm, name="hgadapt-warm-figures", daemon=True).start()
+
+
+BENCHMARK_FOLDER = "benchmark"
+"""The sweep folder's sub-folder of state-feedback benchmarks, one file per group (y0, plant parameters, stop)."""
+
+
+def _benchmarks(spec, todo, folder):
+    """Compute (or find) the state-feedback benchmark of every group of ``todo`` once, in ``folder``.
+
+    A group is what the benchmark depends on (:func:`hgadapt.cosim.metrics.sf_key`): y0, the
+    plant parameters and the stop time the run's T makes.  Returns the folder's absolute path,
+    where the workers read them (a worker that cannot, on another machine, computes its own).
+    """
+    from .loop_spec import check_times
+    from .metrics import sf_key, store_state_feedback
+    keys = set()
+    for r in todo:
+        try:
+            used = check_times(r["T"], spec.stop)[0]
+        except HgadaptError:
+            continue                   # the run reports it
+        keys.add(sf_key(spec.target, r["y0"], r["params"], used))
+    for key in sorted(keys):
+        store_state_feedback(folder, key)
+    return os.path.abspath(folder)
+
+
 def _connect(scheduler, timeout):
     try:
         from distributed import Client
@@ -572,8 +654,21 @@ def _connect(scheduler, timeout):
                            f"({type(exc).__name__}: {exc})") from None
 
 
-def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
-    """Yield CSV rows as runs finish, on local processes or on a dask cluster."""
+def _warm_worker():
+    """Import what a run needs and load the C loop, in a local worker that has just started."""
+    from . import closed_loop, metrics  # noqa: F401
+    from .master import c_loop_available
+    c_loop_available()
+
+
+def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0, prepare=None):
+    """Yield CSV rows as runs finish, on local processes or on a dask cluster.
+
+    ``prepare(common)``, when given, returns the ``common`` the runs get; it is called once the
+    workers are there (local ones are started first and warm up meanwhile), before any run is
+    submitted.
+    """
+    prepare = prepare or (lambda c: c)
     if not todo:
         return
     with contextlib.ExitStack() as stack:
@@ -581,10 +676,16 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
         try:
             if scheduler:
                 from distributed import as_completed
+                from .shipping import check_workers, run_shipped, ship, unship
                 client = stack.enter_context(_connect(scheduler, scheduler_timeout))
                 futures = {}
                 stop = lambda: client.cancel(list(futures))  # noqa: E731
-                futures.update({client.submit(run_one, r, common, pure=False): r for r in todo})
+                check_workers(client)                # the same hgadapt everywhere, else refused
+                common = prepare(common)
+                shipped, plugin = ship(client, common, common["paths"])   # no shared file system needed
+                stack.callback(unship, client, plugin)
+                futures.update({client.submit(run_shipped, r, shipped, run_one, _failed_row, pure=False): r
+                                for r in todo})
                 finished = as_completed(list(futures))
             else:
                 import multiprocessing
@@ -594,6 +695,10 @@ def _execute(todo, common, scheduler, workers, scheduler_timeout=10.0):
                                                              initializer=_worker_init, initargs=(os.getpid(),)))
                 stop = lambda: _stop_pool(ex)  # noqa: E731
                 with _sigint_held():                          # the workers are spawned by the submits
+                    for _ in range(max(1, int(workers))):
+                        ex.submit(_warm_worker)      # the workers start now, while prepare() computes
+                common = prepare(common)
+                with _sigint_held():
                     futures = {ex.submit(run_one, r, common): r for r in todo}
                 finished = as_completed(futures)
             for fut in finished:
