@@ -51,7 +51,7 @@ def test_ensure_fmus_and_build_target_default_to_the_resolvers(compiler, monkeyp
     from hgadapt.cosim import provision
     chosen = resolve_runtime(None)[0]
     asked = []
-    monkeypatch.setattr(provision, "build_target", lambda target, out, kinds, validate, runtime: asked.append(runtime))
+    monkeypatch.setattr(provision, "build_target", lambda target, out, kinds, validate, runtime, **kw: asked.append(runtime))
     paths = provision.ensure_fmus("example3", str(tmp_path))
     assert set(asked) == {chosen}
     assert paths["controller"].endswith("controller_example3" + ("_native" if chosen == "native" else "") + ".fmu")
