@@ -15,7 +15,9 @@ from hgadapt.cosim.loop_spec import LoopSpec
 from hgadapt.cosim.master import ORDERINGS, AlgebraicLoopError, c_loop_available
 from hgadapt.errors import HgadaptError
 
-from conftest import USER_DESIGN
+from conftest import REPO, USER_DESIGN
+
+THIRD_ORDER_ZERO = os.path.join(REPO, "tests", "plants", "third_order_zero.py")     # n = 3, m = 1: z = u
 
 pytestmark = pytest.mark.skipif(not c_loop_available()[0], reason="no C compiler for the C loop")
 
@@ -35,7 +37,8 @@ def assert_same(a, b):
 
 
 @pytest.mark.parametrize("target,runtime", [("example1", "native"), ("example2", "native"), ("example3", "native"),
-                                            (USER_DESIGN, "native"), ("example3", "python")])
+                                            (USER_DESIGN, "native"), (THIRD_ORDER_ZERO, "native"),
+                                            ("example3", "python")])
 def test_the_c_loop_equals_the_python_loop_with_delay_and_noise(fmu_dir, target, runtime):
     a, b = both(dict(target=target, fmu_dir=fmu_dir, T=1e-3, stop=2.0, y0=0.2, delay=1, noise=1e-3, seed=5,
                      runtime=runtime))
