@@ -511,10 +511,16 @@ def test_sigint_exits_130_in_every_phase_of_a_sweep(fmu_dir, tmp_path, phase):
     """Issue 18: Ctrl-C while the loop is designed and checked, while the runs run, and while the figures are
     drawn: exit 130 and one line naming what is kept and the command that resumes."""
     out = tmp_path / "s"
+    runs, env = 2, None
     argv = ["sweep", "example3", "--epsilon", "0.02,0.05", "--T", "2e-3", "--stop", "2", "--transient", "1",
             "--workers", "2", "--no-progress", "--fmus", fmu_dir, "--out", str(out)]
+    if phase == "runs":
+        # The runs phase must last long enough to be caught: 40 runs of 20,000 steps in the Python stepping
+        # loop (about 0.1 s each; the C loop would finish them all within a few polls).
+        runs, env = 40, dict(os.environ, HGADAPT_LOOP="python")
+        argv[2:8] = ["--epsilon", "0.01:0.05:40", "--T", "2e-4", "--stop", "4"]
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, env=env)
     try:
         if phase == "design":         # the folder is prepared (sweep.json) before the workers start
             _wait_for("the sweep did not start", lambda: (out / "sweep.json").exists(), proc, 120)
@@ -531,9 +537,11 @@ def test_sigint_exits_130_in_every_phase_of_a_sweep(fmu_dir, tmp_path, phase):
     assert proc.returncode == 130 and "Traceback" not in err, err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     done = len(_rows(out / "runs.csv")) if (out / "runs.csv").exists() else 0
-    assert len(lines) == 1 and lines[0].startswith(f"interrupted: {done} of 2 runs are in"), err
+    assert len(lines) == 1 and lines[0].startswith(f"interrupted: {done} of {runs} runs are in"), err
     if phase == "figures":
         assert done == 2
+    if phase == "runs":
+        assert done < runs                           # interrupted while runs were still to do
 
 
 @pytest.mark.parametrize("runtime", ["native", "python"])
