@@ -470,15 +470,37 @@ def _wait_for(what, condition, proc, seconds):
     raise AssertionError(f"{what} (exit status {proc.poll()})")
 
 
+#: The environment of a command whose runs must last: the Python stepping loop (about 4 us a step; the C
+#: loop runs 1,000,000 steps in well under a second, which a poll every 0.1 s may miss on an idle machine).
+SLOW_LOOP = dict(os.environ, HGADAPT_LOOP="python")
+
+
+def _interrupt_when(proc, what, condition, seconds, settle=0.0, before=None):
+    """Wait (bounded) until ``condition``, call ``before``, send SIGINT to the process group after ``settle``
+    seconds, and return its standard error; on a failed wait, leave nothing behind."""
+    try:
+        _wait_for(what, condition, proc, seconds)
+        if before is not None:
+            before()
+        time.sleep(settle)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    return err
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL], ids=["SIGINT", "SIGTERM", "SIGKILL"])
 def test_killing_a_sweep_leaves_no_worker_alive(fmu_dir, tmp_path, sig):
     out = tmp_path / "s"
-    # 1,000,000 steps a run (the most a run may take): each lasts seconds even on an idle machine, so the
+    # 1,000,000 steps a run (the most a run may take) in the Python loop: each lasts seconds even on an idle machine, so the
     # signal comes while the workers are inside their runs, however slowly the machine reaches that point
     argv = ["sweep", "example3", "--epsilon", "0.01,0.02,0.03,0.04,0.05,0.06", "--T", "1e-4", "--stop", "100",
             "--workers", "2", "--no-progress", "--fmus", fmu_dir, "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, env=SLOW_LOOP)
     try:
         # ready: both workers inside a run (an FMU's library loaded); bounded, and failing if the sweep ended
         _wait_for("the workers did not start", lambda: sum(map(_running_an_fmu, _children(proc.pid))) >= 2,
@@ -517,23 +539,18 @@ def test_sigint_exits_130_in_every_phase_of_a_sweep(fmu_dir, tmp_path, phase):
     if phase == "runs":
         # The runs phase must last long enough to be caught: 40 runs of 20,000 steps in the Python stepping
         # loop (about 0.1 s each; the C loop would finish them all within a few polls).
-        runs, env = 40, dict(os.environ, HGADAPT_LOOP="python")
+        runs, env = 40, SLOW_LOOP
         argv[2:8] = ["--epsilon", "0.01:0.05:40", "--T", "2e-4", "--stop", "4"]
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True, env=env)
-    try:
-        if phase == "design":         # the folder is prepared (sweep.json) before the workers start
-            _wait_for("the sweep did not start", lambda: (out / "sweep.json").exists(), proc, 120)
-        elif phase == "runs":
-            _wait_for("the workers did not start", lambda: any(map(_running_an_fmu, _children(proc.pid))), proc, 120)
-        else:                         # the summary is written before the figures, which take seconds to draw
-            _wait_for("the sweep did not reach its summary", lambda: (out / "summary.json").exists(), proc, 180)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate()
+    if phase == "design":             # the folder is prepared (sweep.json) before the workers start
+        err = _interrupt_when(proc, "the sweep did not start", lambda: (out / "sweep.json").exists(), 120)
+    elif phase == "runs":
+        err = _interrupt_when(proc, "the workers did not start",
+                              lambda: any(map(_running_an_fmu, _children(proc.pid))), 120)
+    else:                             # the summary is written before the figures, which take seconds to draw
+        err = _interrupt_when(proc, "the sweep did not reach its summary", lambda: (out / "summary.json").exists(),
+                              180)
     assert proc.returncode == 130 and "Traceback" not in err, err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     done = len(_rows(out / "runs.csv")) if (out / "runs.csv").exists() else 0
@@ -551,16 +568,9 @@ def test_sigint_in_the_middle_of_a_cosim_exits_130(fmu_dir, tmp_path, runtime):
     argv = ["cosim", "example3", "--T", "1e-4", "--stop", "100", "--runtime", runtime, "--fmus", fmu_dir,
             "--no-progress", "--out", str(tmp_path / "c")]
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        _wait_for("the FMUs did not load", lambda: _running_an_fmu(proc.pid), proc, 180)
-        time.sleep(1.0)                                 # inside the run: 1,000,000 steps take far longer
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate()
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, env=SLOW_LOOP)
+    # inside the run: 1,000,000 steps of the Python loop take far longer than the second waited
+    err = _interrupt_when(proc, "the FMUs did not load", lambda: _running_an_fmu(proc.pid), 180, settle=1.0)
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
 
@@ -569,15 +579,9 @@ def test_sigint_in_the_middle_of_limits_exits_130_and_leaves_no_worker(fmu_dir, 
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli", "limits", "example3", "--fmus", fmu_dir, "--out",
                              str(tmp_path / "l")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
-    try:
-        _wait_for("the workers did not start", lambda: any(map(_running_an_fmu, _children(proc.pid))), proc, 180)
-        kids = _children(proc.pid)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate()
+    kids = []
+    err = _interrupt_when(proc, "the workers did not start", lambda: any(map(_running_an_fmu, _children(proc.pid))),
+                          180, before=lambda: kids.extend(_children(proc.pid)))
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
     deadline = time.monotonic() + 30
