@@ -286,3 +286,22 @@ def test_the_predicted_upper_edge_is_drawn_across_each_row_at_its_epsilon():
               .get_legend().get_texts()]
     assert "predicted upper edge of epsilon (necessary): beyond the grid, from 4" in labels
     assert by_gid(F.pass_fail_map(rows, spec(), ALPHA_STAR), "upper_edge") == []
+
+
+def test_the_legend_fits_across_the_figure():
+    """Every category and the longest label (an edge beyond the grid): the legend, as drawn in the saved
+    figure, lies within the figure's width (it lost its last column at the right edge before)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    rows = pattern_rows()
+    far = {1e-4: 5.0, 1e-3: 5.0, 1e-2: 4.0}
+    near = {1e-4: 0.03, 1e-3: 0.025, 1e-2: 0.02}
+    for fig in (F.pass_fail_map(rows, spec(), ALPHA_STAR, edges=far), F.pass_fail_map(rows, spec(), ALPHA_STAR, edges=near),
+                F.metric_map(rows, spec(), "rms_e", ALPHA_STAR, unit="1", edges=far)):
+        canvas = FigureCanvasAgg(fig)
+        canvas.draw()
+        leg = the_ax(fig, "legend").get_legend()
+        box = leg.get_window_extent(canvas.get_renderer())
+        assert 0 <= box.x0 and box.x1 <= fig.bbox.width, (box, fig.bbox)
+        assert 0 <= box.y0 and box.y1 <= fig.bbox.height, (box, fig.bbox)
+        texts = [t.get_text() for t in leg.get_texts()]
+        assert any(t.startswith("predicted upper edge of epsilon (necessary)") for t in texts)

@@ -390,9 +390,29 @@ def _title(what, key, spec):
 
 
 def _legend(lax, handles, ncol):
-    """The legend in its own axes below the map (outside the cells), left out of the layout engine."""
-    leg = lax.legend(handles=handles, loc="center", ncol=ncol, fontsize=8, frameon=False, handlelength=2.2)
-    leg.set_in_layout(False)
+    """The legend in its own axes below the map (outside the cells), left out of the layout engine.
+
+    At most ``ncol`` columns, fewer (and then a smaller font) where the labels would not fit
+    across the figure: no entry is cut at the figure's edge.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.transforms import blended_transform_factory
+
+    fig = lax.figure
+    # centred on the figure (the layout moves the axes right of the tick labels), in the legend axes' height
+    anchor = dict(bbox_to_anchor=(0.5, 0.5), bbox_transform=blended_transform_factory(fig.transFigure, lax.transAxes))
+    canvas = fig.canvas if hasattr(fig.canvas, "get_renderer") else FigureCanvasAgg(fig)
+    renderer = canvas.get_renderer()
+    width = fig.bbox.width
+    leg = None
+    for cols, size in [(c, 8) for c in range(ncol, 0, -1)] + [(1, 7), (1, 6)]:
+        if leg is not None:
+            leg.remove()
+        leg = lax.legend(handles=handles, loc="center", ncol=cols, fontsize=size, frameon=False, handlelength=2.2,
+                         **anchor)
+        leg.set_in_layout(False)
+        if leg.get_window_extent(renderer).width <= 0.98 * width:
+            break
     return leg
 
 
