@@ -19,9 +19,17 @@ __all__ = ["sigint_held", "worker_init", "stop_pool"]
 
 @contextlib.contextmanager
 def sigint_held():
-    """SIGINT blocked in this thread while local workers are spawned (they inherit the mask, so a Ctrl-C
-    cannot reach one before :func:`worker_init` ignores it); one that arrives meanwhile is delivered after."""
+    """SIGINT held while local workers are spawned; one that arrives meanwhile is delivered after.
+
+    Two parts, both needed: SIGINT is blocked in this thread (the workers inherit the mask, so a Ctrl-C
+    cannot reach one before :func:`worker_init` ignores it), and, in the main thread, a handler that only
+    notes it stands in for the usual one.  The kernel hands a process-directed SIGINT to any thread
+    that does not block it (a pool's manager thread, a warm-up thread), and Python then runs the handler
+    in the main thread at once: without the stand-in a KeyboardInterrupt would land in the middle of a
+    spawn, and the half-started worker would print a traceback (EOFError) on its way out.
+    """
     import signal
+    import threading
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
@@ -29,6 +37,11 @@ def sigint_held():
     # SIGINT after it whatever it was: started first, it leaves the mask held here alone
     from multiprocessing import resource_tracker
     resource_tracker.ensure_running()
+    pending = []
+    previous = signal.getsignal(signal.SIGINT)
+    swapped = threading.current_thread() is threading.main_thread() and previous is not None
+    if swapped:
+        signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
     old = None
     try:
         # inside the try: pthread_sigmask runs a handler already due, whose KeyboardInterrupt must not leave
@@ -40,6 +53,10 @@ def sigint_held():
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
         else:
             signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        if swapped:
+            signal.signal(signal.SIGINT, previous)
+            if pending:                  # the Ctrl-C that came meanwhile, to the usual handler now
+                signal.raise_signal(signal.SIGINT)
 
 
 def worker_init(parent):
