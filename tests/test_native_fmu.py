@@ -544,7 +544,7 @@ def test_unchanged_c_is_compiled_once_and_copied_after(tmp_path, monkeypatch):
     assert len(cached) == 1 and cached[0].read_bytes() == first.read_bytes()
     broken = dataclasses.replace(cc, argv=("false",), zig=False)
     same = cc.identity()
-    monkeypatch.setattr(native_compiler, "_cc_version", lambda argv: same)     # "the same compiler"
+    monkeypatch.setattr(native_compiler, "compiler_identity", lambda argv, zig: same)     # "the same compiler"
     again = broken.compile([src], [inc], tmp_path / "two.so")
     assert again.read_bytes() == first.read_bytes()
     (inc / "k.h").write_text("#define HG_K 4\n")

@@ -24,7 +24,7 @@ from pathlib import Path
 from ..errors import HgadaptError
 
 __all__ = ["Compiler", "find_compiler", "PLATFORMS", "FLAGS", "WARNINGS", "have_compiler", "cache_root",
-           "zig_environment", "zig_version"]
+           "zig_environment", "zig_version", "compiler_identity"]
 
 # FMI 2.0 platform folder -> (zig target, shared-library suffix)
 PLATFORMS = {"linux64": ("x86_64-linux-gnu.2.17", ".so"), "win64": ("x86_64-windows-gnu", ".dll"),
@@ -96,10 +96,8 @@ class Compiler:
         return output
 
     def identity(self):
-        """What names this compiler's output: its version text (zig: the ziglang version)."""
-        if self.zig:
-            return f"zig {zig_version()}"
-        return _cc_version(tuple(self.argv))
+        """What names this compiler's output: :func:`compiler_identity`."""
+        return compiler_identity(tuple(self.argv), self.zig)
 
     def _cache_key(self, cmd, sources, include_dirs, platform):
         digest = hashlib.sha256()
@@ -116,12 +114,17 @@ class Compiler:
 
 
 @functools.lru_cache(maxsize=None)
-def _cc_version(argv):
+def compiler_identity(argv, zig):
+    """What makes a compiler's output what it is: zig's version, or the cc binary and its --version
+    (a part of every cache key: the compile cache, the status shims', the C loop's)."""
+    if zig:
+        return f"zig {zig_version()}"
+    path = os.path.realpath(shutil.which(argv[0]) or argv[0])
     try:
-        res = subprocess.run(list(argv) + ["--version"], capture_output=True, text=True, timeout=60)
-    except OSError:
-        return argv[0]
-    return f"{argv[0]}: {res.stdout.strip()}"
+        out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        out = ""
+    return f"{path} {out.strip()}"
 
 
 def _compile_cache_path(key, output):

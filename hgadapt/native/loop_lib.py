@@ -53,7 +53,7 @@ def loop_library(compiler=None, extra=(), folder=None):
     """
     from .build import fmi_headers_dir
     from .compiler import cache_root
-    from .pyshim import compiler_identity
+    from .compiler import compiler_identity
     compiler = compiler or find_compiler()
     headers = fmi_headers_dir()
     platform, suffix = _host_platform()

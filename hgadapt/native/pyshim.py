@@ -38,19 +38,17 @@ one entry added).
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import os
 import re
-import shutil
-import subprocess
 import tempfile
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..errors import HgadaptError
-from .compiler import FLAGS, PLATFORMS, _zig, cache_root, find_compiler, zig_version
+from .compiler import FLAGS, PLATFORMS, _zig, cache_root, find_compiler
+from .compiler import compiler_identity as _compiler_identity
 
 __all__ = ["shim_fmu", "compile_shim", "shim_cache_dir", "unshimmed_copy", "SHIM_SOURCE", "SHIM_HEADERS",
            "REAL_SUFFIX", "GUID_FILE"]
@@ -90,23 +88,6 @@ def _compiler_for(platform, default):
     if default is not None and default.zig:
         return default
     return _zig()
-
-
-@functools.lru_cache(maxsize=None)
-def _compiler_identity(argv, zig):
-    """What makes a compiler's output what it is: zig's version, or the cc binary and its --version."""
-    if zig:
-        return f"zig {zig_version()}"
-    path = os.path.realpath(shutil.which(argv[0]) or argv[0])
-    try:
-        out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=60).stdout
-    except (OSError, subprocess.SubprocessError):
-        out = ""
-    return f"{path} {out.strip()}"
-
-
-compiler_identity = _compiler_identity
-"""What makes a compiler's output what it is (a cache key's part; the C loop's cache uses it too)."""
 
 
 def _shim_key(platform, compiler, headers):
