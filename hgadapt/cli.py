@@ -853,6 +853,15 @@ class _Interrupts:
         import threading
         del _SIGNALLED[:]
         self.old = None
+        # The handler can run inside a finalizer or a weakref callback (matplotlib's transforms have them),
+        # where Python prints the KeyboardInterrupt as "Exception ignored in ..." with a traceback and goes on.
+        # It is remembered (the command ends with 130): nothing to print.
+        self.unraisable = sys.unraisablehook
+
+        def unraisable(info, default=self.unraisable):
+            if not (_SIGNALLED and isinstance(info.exc_value, KeyboardInterrupt)):
+                default(info)
+        sys.unraisablehook = unraisable
         if threading.current_thread() is threading.main_thread():
             # a signal the process was started ignoring (a background job's SIGINT) stays ignored
             self.old = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
@@ -861,6 +870,7 @@ class _Interrupts:
 
     def __exit__(self, *exc):
         import signal
+        sys.unraisablehook = self.unraisable
         for sig, handler in (self.old or {}).items():
             # interrupted: the command ends with 130 now, and a late repeat of the signal must not turn that
             # into a KeyboardInterrupt at the top level (or death by the signal while Python shuts down)

@@ -614,7 +614,10 @@ def _warm_figures():
         ax.set_title("$10^{-3}$ 0.5")
         FigureCanvasAgg(fig).draw()
 
-    threading.Thread(target=warm, name="hgadapt-warm-figures", daemon=True).start()
+    # Not a daemon: the interpreter waits for it (half a second at most) before it shuts down.  A daemon thread
+    # still inside matplotlib's C++ when an interrupted sweep exits is ended by the interpreter's shutdown in a
+    # way C++ cannot unwind ("terminate called without an active exception", SIGABRT).
+    threading.Thread(target=warm, name="hgadapt-warm-figures", daemon=False).start()
 
 
 BENCHMARK_FOLDER = "benchmark"
