@@ -24,7 +24,7 @@ from pathlib import Path
 from ..errors import HgadaptError
 
 __all__ = ["Compiler", "find_compiler", "PLATFORMS", "FLAGS", "WARNINGS", "have_compiler", "cache_root",
-           "zig_environment", "zig_version", "compiler_identity"]
+           "zig_environment", "zig_version", "compiler_identity", "content_key", "compile_once"]
 
 # FMI 2.0 platform folder -> (zig target, shared-library suffix)
 PLATFORMS = {"linux64": ("x86_64-linux-gnu.2.17", ".so"), "win64": ("x86_64-windows-gnu", ".dll"),
@@ -100,17 +100,44 @@ class Compiler:
         return compiler_identity(tuple(self.argv), self.zig)
 
     def _cache_key(self, cmd, sources, include_dirs, platform):
-        digest = hashlib.sha256()
         flags = cmd[len(self.argv):]          # the compiler itself is named by its identity
-        for part in [self.identity(), platform] + [c for c in flags if not c.startswith("-I")
-                                                   and c not in {str(s) for s in sources}]:
-            digest.update(part.encode() + b"\0")
-        for src in sources:
-            digest.update(b"source\0" + Path(src).read_bytes() + b"\0")
-        for folder in include_dirs:            # the headers a source may include, by content
-            for header in sorted(Path(folder).glob("*.h")):
-                digest.update(header.name.encode() + b"\0" + header.read_bytes() + b"\0")
-        return digest.hexdigest()
+        parts = [self.identity(), platform] + [c for c in flags if not c.startswith("-I")
+                                               and c not in {str(s) for s in sources}]
+        # the headers a source may include, by content
+        headers = [h for folder in include_dirs for h in sorted(Path(folder).glob("*.h"))]
+        return content_key(parts, list(sources) + headers)
+
+
+def content_key(parts, files):
+    """A cache key: the SHA-256 (hex) of the strings ``parts`` and of each file's name and content, in order."""
+    digest = hashlib.sha256()
+    for part in parts:
+        digest.update(str(part).encode() + b"\0")
+    for f in files:
+        f = Path(f)
+        digest.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+def compile_once(compiler, sources, include_dirs, path, platform="linux64", extra=(), check=None):
+    """The library at ``path`` (a cache entry named by its key), compiled there when it is missing.
+
+    It is compiled in a temporary folder beside ``path`` and renamed into place: whole or not at
+    all, whoever else compiles it meanwhile.  ``check(built)``, when given, may raise before the
+    library takes its place.
+    """
+    path = Path(path)
+    if path.is_file():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stem = path.name.split("-", 1)[0]
+    with tempfile.TemporaryDirectory(prefix=".compiling-", dir=path.parent) as tmp:
+        out = Path(tmp) / (stem + path.suffix)
+        compiler.compile(sources, include_dirs, out, platform=platform, extra=list(extra))
+        if check is not None:
+            check(out)
+        os.replace(out, path)
+    return path
 
 
 @functools.lru_cache(maxsize=None)

@@ -12,10 +12,7 @@ Python loop when there is no compiler (or the compiler fails), with a one-line n
 
 from __future__ import annotations
 
-import hashlib
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from ..errors import HgadaptError
@@ -52,25 +49,14 @@ def loop_library(compiler=None, extra=(), folder=None):
         No compiler, no FMI 2.0 headers (fmpy), or the compiler's own message when it fails.
     """
     from .build import fmi_headers_dir
-    from .compiler import cache_root
-    from .compiler import compiler_identity
+    from .compiler import cache_root, compile_once, compiler_identity, content_key
     compiler = compiler or find_compiler()
     headers = fmi_headers_dir()
     platform, suffix = _host_platform()
     if platform not in compiler.platforms():
         raise HgadaptError(f"{compiler.name} does not build for this machine ({platform})")
-    digest = hashlib.sha256()
-    for part in (platform, compiler_identity(compiler.argv, compiler.zig), " ".join(FLAGS), " ".join(extra)):
-        digest.update(part.encode() + b"\0")
-    for f in [LOOP_SOURCE] + sorted(Path(headers).glob("fmi2*.h")):
-        digest.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    key = content_key((platform, compiler_identity(compiler.argv, compiler.zig), " ".join(FLAGS), " ".join(extra)),
+                      [LOOP_SOURCE] + sorted(Path(headers).glob("fmi2*.h")))
     folder = Path(folder) if folder else Path(cache_root()) / "loop"
-    path = folder / f"hg_loop-{digest.hexdigest()[:20]}{suffix}"
-    if path.is_file():
-        return path
-    folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".compiling-", dir=folder) as tmp:
-        out = Path(tmp) / f"hg_loop{suffix}"
-        compiler.compile([LOOP_SOURCE], [headers], out, platform=platform, extra=list(extra))
-        os.replace(out, path)          # whole or not at all, whoever else compiles it meanwhile
-    return path
+    return compile_once(compiler, [LOOP_SOURCE], [headers], folder / f"hg_loop-{key[:20]}{suffix}",
+                        platform=platform, extra=extra)

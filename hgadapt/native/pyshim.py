@@ -38,16 +38,14 @@ one entry added).
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
-import tempfile
 import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from ..errors import HgadaptError
-from .compiler import FLAGS, PLATFORMS, _zig, cache_root, find_compiler
+from .compiler import FLAGS, PLATFORMS, _zig, cache_root, compile_once, content_key, find_compiler
 from .compiler import compiler_identity as _compiler_identity
 
 __all__ = ["shim_fmu", "compile_shim", "shim_cache_dir", "unshimmed_copy", "SHIM_SOURCE", "SHIM_HEADERS",
@@ -91,12 +89,8 @@ def _compiler_for(platform, default):
 
 
 def _shim_key(platform, compiler, headers):
-    digest = hashlib.sha256()
-    for part in (platform, _compiler_identity(compiler.argv, compiler.zig), " ".join(FLAGS)):
-        digest.update(part.encode() + b"\0")
-    for f in [SHIM_SOURCE] + SHIM_HEADERS + sorted(Path(headers).glob("fmi2*.h")):
-        digest.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
-    return digest.hexdigest()[:20]
+    return content_key((platform, _compiler_identity(compiler.argv, compiler.zig), " ".join(FLAGS)),
+                       [SHIM_SOURCE] + SHIM_HEADERS + sorted(Path(headers).glob("fmi2*.h")))[:20]
 
 
 def compile_shim(platform, compiler):
@@ -115,19 +109,16 @@ def compile_shim(platform, compiler):
     suffix = PLATFORMS[platform][1]
     folder = shim_cache_dir()
     path = folder / f"hg_pyshim-{platform}-{_shim_key(platform, compiler, headers)}{suffix}"
-    if path.is_file():
-        return path
-    folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".compiling-", dir=folder) as tmp:
-        out = Path(tmp) / f"hg_pyshim{suffix}"
-        extra = ["-ldl"] if platform == "linux64" else []   # dlopen, dladdr: libdl before glibc 2.34
-        compiler.compile([SHIM_SOURCE], [headers, SHIM_HEADERS[0].parent], out, platform=platform, extra=extra)
+
+    def exports(built):
         if platform != "linux64" or compiler.zig:
-            missing = check_exports(out, platform)
+            missing = check_exports(built, platform)
             if missing:
                 raise HgadaptError(f"the {platform} status shim does not export {', '.join(missing)}")
-        os.replace(out, path)          # whole or not at all, whoever else compiles it meanwhile
-    return path
+
+    extra = ["-ldl"] if platform == "linux64" else []   # dlopen, dladdr: libdl before glibc 2.34
+    return compile_once(compiler, [SHIM_SOURCE], [headers, SHIM_HEADERS[0].parent], path, platform=platform,
+                        extra=extra, check=exports)
 
 
 def shim_fmu(path, compiler=None):
