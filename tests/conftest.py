@@ -19,6 +19,14 @@ INTEGRATION = {"test_fmu_built.py", "test_fmu_slaves.py", "test_master_prepared.
                "test_sweep_reuse.py", "test_dask_shipping.py"}
 
 
+def pytest_ignore_collect(collection_path, config):
+    # The fast tier does not import (and have pytest rewrite) the integration files only to deselect
+    # every test in them: the same tests run, collection costs a third.
+    if " ".join((config.option.markexpr or "").split()) == "not integration" and collection_path.name in INTEGRATION:
+        return True
+    return None
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if os.path.basename(str(item.fspath)) in INTEGRATION:
@@ -34,16 +42,16 @@ _BACKGROUND = {}
 
 
 def pytest_collection_finish(session):
-    if not any("reports" in getattr(item, "fixturenames", ()) and os.path.basename(str(item.fspath)) ==
-               "test_limits.py" for item in session.items):
+    if session.config.option.collectonly or not any(
+            "reports" in getattr(item, "fixturenames", ()) and os.path.basename(str(item.fspath)) == "test_limits.py"
+            for item in session.items):
         return
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
 
     import limits_targets
-    pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+    pool = multiprocessing.get_context("spawn").Pool(2)
     _BACKGROUND["pool"] = pool
-    _BACKGROUND["limits"] = [pool.submit(limits_targets.report, name) for name in limits_targets.TARGETS]
+    _BACKGROUND["limits"] = [pool.apply_async(limits_targets.report, (name,)) for name in limits_targets.TARGETS]
 
 
 def limits_reports():
@@ -53,13 +61,15 @@ def limits_reports():
     if futures is None:
         import limits_targets
         return dict(limits_targets.report(name) for name in limits_targets.TARGETS)
-    return dict(f.result() for f in futures)
+    return dict(f.get() for f in futures)
 
 
 def pytest_sessionfinish(session, exitstatus):
+    # A session that ends before the limits tests (-x, Ctrl-C, -k) does not wait for the reports.
     pool = _BACKGROUND.pop("pool", None)
     if pool is not None:
-        pool.shutdown(wait=False, cancel_futures=True)
+        pool.terminate()
+        pool.join()
 
 
 @pytest.fixture(scope="session")

@@ -241,11 +241,11 @@ def test_no_module_uses_fmpys_private_attributes():
     private = {"_functions", "_fmi2Function", "_fmi2Functions", "_preamble", "_log_fmi_args"}
     bad = []
     for p in FILES:
-        tree = _tree(p)
-        bad += [(_module_name(p), node.lineno) for node in ast.walk(tree)
-                if isinstance(node, ast.Attribute) and node.attr in private]
-        bad += [(_module_name(p), node.lineno) for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
-                and node.module and node.module.startswith("fmpy") and any(a.name.startswith("_") for a in node.names)]
+        for node in ast.walk(_tree(p)):
+            if (isinstance(node, ast.Attribute) and node.attr in private) or (
+                    isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("fmpy")
+                    and any(a.name.startswith("_") for a in node.names)):
+                bad.append((_module_name(p), node.lineno))
     assert not bad, f"uses of fmpy internals (module, line): {bad}"
 
 
@@ -285,11 +285,12 @@ def test_the_layering_check_sees_an_upward_import_also_inside_a_function():
         "hgadapt.native.build", "hgadapt.native.build.build_native"]
 
 
+@functools.lru_cache(maxsize=None)
 def _moved_tables():
     """module -> its ``_MOVED`` table (old name -> new place), read from the source."""
     out = {}
     for p in FILES:
-        for node in ast.parse(p.read_text()).body:
+        for node in _tree(p).body:
             if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "_MOVED" for t in node.targets):
                 out[_module_name(p)] = ast.literal_eval(node.value)
     return out
