@@ -162,6 +162,8 @@ def cmd_build(args):
         where = f", {r['runtime']}" + (f" {'/'.join(r['platforms'])}" if r.get("platforms") else "")
         where += f", FMI {r.get('fmi_version', 2)}.0"
         print(f"{r['path']}  ({r['kind']}{where}, model identifier {r['model_identifier']}): {status}")
+        if r.get("reference_files"):
+            print("  with its reference results: " + ", ".join(os.path.basename(f) for f in r["reference_files"]))
     for path in ssps:
         from .cosim.ssp import validate_ssp
         probs = validate_ssp(path)

@@ -111,6 +111,11 @@ def test_build_command_writes_valid_fmus(tmp_path, capsys):
     assert sorted(os.listdir(tmp_path / "py")) == sorted(f"{s}{x}" for s in stems
                                                          for x in (".fmu", "_in.csv", "_ref.csv", "_ref.opt"))
     assert out.count("fmpy validate: 0 problems") == 2
+    # ... and the output names them, under the FMU's line
+    lines = out.splitlines()
+    for stem in stems:
+        at = next(i for i, ln in enumerate(lines) if ln.startswith(str(tmp_path / "py" / stem) + ".fmu  ("))
+        assert lines[at + 1] == f"  with its reference results: {stem}_in.csv, {stem}_ref.csv, {stem}_ref.opt"
     # the default, with a C compiler on this machine: native FMUs
     assert main(["build", "example2", "--out", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out

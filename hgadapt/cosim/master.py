@@ -44,8 +44,8 @@ The loop is prepared once per run (:class:`_Loop`): value references and buffers
 through :class:`~hgadapt.cosim.fmu.FMUInstance`'s prepared calls, so that a step makes
 one fmi2GetReal or fmi2SetReal per FMU and direction group of the ordering, one
 fmi2GetBoolean/fmi2GetInteger per FMU only for recorded flags, and one fmi2DoStep per
-FMU; the recording goes into preallocated arrays (chunks of ``chunk_rows`` rows) and the
-structured result is built at the end.  The steps then run in C
+FMU; the rows go into the run's one structured result array (the Python loop through a
+chunk of ``chunk_rows`` rows, moved there each time it is full).  The steps then run in C
 (``hgadapt/native/c/hg_loop.c``, compiled once per machine by
 :func:`hgadapt.native.loop_lib.loop_library`), which calls the FMUs' fmi2SetReal,
 fmi2GetReal and fmi2DoStep through the function pointers fmpy resolved, in chunks of
@@ -195,8 +195,9 @@ class Master:
         ModelStructure says (for third-party FMUs that declare no dependencies: a
         physical plant's y does not depend on u at the same instant).
     chunk_rows : int
-        The recording is preallocated in chunks of this many rows (at most the run's
-        number of rows), added as the run goes; the result is assembled at the end.
+        The Python loop records every value of a step into a chunk of this many rows (at
+        most the run's number of rows), whose recorded columns move into the result array
+        each time it is full; the C loop writes the result array directly.
     ordering : {"gauss-seidel", "jacobi", "jacobi-initial-exchange"}
         How a step exchanges values (:data:`ORDERINGS`; module docstring).
     loop : {"c", "python"} or None
@@ -743,8 +744,8 @@ class _Loop:
         # ---- recorder: chunks of rows
         self.chunk = max(1, min(total_rows, master.chunk_rows))
         self.n_slots, self.n_ints = n_slots, max(n_ints, 1)
-        self.chunks = []
-        self.rows = 0
+        self._buf = None                     # the Python loop's recording chunk, reused
+        self.rows = 0                        # rows in self.data
         self._rng = random.Random(master.seed)
         if mode == "c":
             self._prepare_c()
@@ -993,11 +994,30 @@ class _Loop:
                                                  f"returned {_status_name(res)}")
 
     def _grow(self):
+        """The chunk to record into: the full one moved into the run's array first (the first: made)."""
         import numpy as np
-        rec = np.empty((self.chunk, self.n_slots))
-        recb = np.empty((self.chunk, self.n_ints), dtype=np.intc)
-        self.chunks.append((rec, recb))
-        return rec, recb, 0, self.chunk
+        if self._buf is None:
+            self._buf = (np.empty((self.chunk, self.n_slots)), np.empty((self.chunk, self.n_ints), dtype=np.intc))
+        else:
+            self._flush(self.chunk)
+        return self._buf[0], self._buf[1], 0, self.chunk
+
+    def _flush(self, n):
+        """Move the chunk's first ``n`` rows into :attr:`data` (the recorded columns only), after its rows."""
+        import numpy as np
+        if not n or self._buf is None:
+            return
+        real, ints = self._buf[0][:n], self._buf[1][:n]
+        a, b = self.rows, self.rows + n
+        out = self.data[a:b]
+        out["time"] = self._t0 + np.arange(a, b) * self._h
+        for col in self.master.record:
+            if col in self.int_cols:
+                j, typ = self.int_cols[col]
+                out[col] = ints[:, j] != 0 if typ == "Boolean" else ints[:, j].astype(float)
+            else:
+                out[col] = real[:, self.real_cols[col]]
+        self.rows = b
 
     def _refill(self):
         gauss = self._rng.gauss
@@ -1012,38 +1032,29 @@ class _Loop:
     def run(self, t0, h, n_steps):
         """Step 0 .. n_steps (recording each row); returns the wall time of the loop (s)."""
         start = self.clock()
+        if self.mode == "c":
+            try:
+                self.rows = self._run_c(t0, h, n_steps)
+            except _Failure as f:
+                self.rows = getattr(f, "rows", 0)
+                raise
+            return self.clock() - start
+        import numpy as np
+        # Every row of the run in one array, as the C loop's (pages untouched stay unallocated);
+        # the rows go there one chunk at a time, so the run holds its record once.
+        self.data = np.zeros(n_steps + 1, dtype=self.dtype)
+        self._t0, self._h = t0, h
         try:
-            if self.mode == "c":
-                i = self._run_c(t0, h, n_steps)
-            else:
-                _, _, i = self._steps(n_steps, t0, h, None, None, 0, 0, [], len(self.sigmas) * self.NOISE_BLOCK)
+            _, _, i = self._steps(n_steps, t0, h, None, None, 0, 0, [], len(self.sigmas) * self.NOISE_BLOCK)
         except _Failure as f:
-            self.rows = max(len(self.chunks) - 1, 0) * self.chunk + getattr(f, "rows", 0)
+            self._flush(getattr(f, "rows", 0))
             raise
-        self.rows = max(len(self.chunks) - 1, 0) * self.chunk + i
+        self._flush(i)
         return self.clock() - start
 
     def result_data(self, t0, h):
-        """The recorded rows as a structured array of :attr:`dtype` (time, the record, the caller's fields).
-
-        The C loop wrote them there already (a view of its first :attr:`rows` rows); the Python
-        loop's chunks are copied in, column by column."""
+        """The recorded rows as a structured array of :attr:`dtype` (time, the record, the caller's fields):
+        a view of the first :attr:`rows` rows of the run's array, which both loops fill as they go."""
         import numpy as np
-        rows = self.rows
-        if self.mode == "c":
-            return self.data[:rows]
-        data = np.zeros(rows, dtype=self.dtype)
-        data["time"] = t0 + np.arange(rows) * h
-        if self.chunks:
-            real = np.concatenate([c[0] for c in self.chunks])[:rows]
-            ints = np.concatenate([c[1] for c in self.chunks])[:rows]
-        else:
-            real = np.zeros((0, self.n_slots))
-            ints = np.zeros((0, self.n_ints), dtype=np.intc)
-        for col in self.master.record:
-            if col in self.int_cols:
-                j, typ = self.int_cols[col]
-                data[col] = ints[:, j] != 0 if typ == "Boolean" else ints[:, j].astype(float)
-            else:
-                data[col] = real[:, self.real_cols[col]]
-        return data
+        data = getattr(self, "data", None)
+        return data[:self.rows] if data is not None else np.zeros(0, dtype=self.dtype)
