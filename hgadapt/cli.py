@@ -362,16 +362,25 @@ def cmd_cosim(args):
     t0 = time.perf_counter()
     try:
         run, info = run_loop(spec, progress=progress)
+    except KeyboardInterrupt as exc:
+        if not hasattr(exc, "partial"):
+            raise
+        run, info = exc.partial              # Ctrl-C (or SIGTERM) in the steps: the rows so far are kept
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - t0
+    if _SIGNALLED and run.report["status"] == "failed":
+        # the interrupt reached a Python FMU's code, which pythonfmu turned into a refused step: the run
+        # was interrupted, not failed
+        run.report["status"] = "interrupted"
     if info["note"]:
         print(f"note: {info['note']}", file=sys.stderr)
     res = run.result
     status = run.report["status"]
-    # A failed run never replaces a good one: its files carry the suffix _failed.
-    tag = "_failed" if run.failed else ""
+    interrupted = status == "interrupted"
+    # A failed or interrupted run never replaces a good one: its files carry the suffix _failed / _interrupted.
+    tag = "_interrupted" if interrupted else "_failed" if run.failed else ""
     csv_name, summary_name = f"cosim{tag}.csv", f"summary{tag}.json"
     res.to_csv(os.path.join(out, csv_name))
     metrics = spec_metrics(spec, res, info, min(5.0, info["stop"] / 3))
@@ -381,7 +390,9 @@ def cmd_cosim(args):
     write_json(os.path.join(out, summary_name), summary)
     pngs = "PNGs"
     try:
-        if len(res):
+        if interrupted:
+            pngs = "no PNGs (interrupted)"
+        elif len(res):
             _cosim_plots(res, info, out, tag)
         else:
             pngs = "no PNGs (no rows)"
@@ -390,12 +401,17 @@ def cmd_cosim(args):
         print("matplotlib is not installed: no PNGs (pip install 'hgadapt[plots]')", file=sys.stderr)
     print(f"co-simulation of {spec.target}: {status}, {run.report['steps']} steps of T = {info['T']:g} s "
           f"in {wall:.2f} s; rms e after the transient {metrics['rms_e']:.4g}, peak |u| {metrics['peak_u']:.4g}")
-    if run.failed:
+    if interrupted:
+        print(f"interrupted: {run.report['steps']} steps recorded, up to t = {res.data['time'][-1]:.6g}"
+              if len(res) else "interrupted before the first step", file=sys.stderr)
+    elif run.failed:
         f = run.report["failure"]
         print(f"FAILED: {f['fmu']} at t = {f['time']:.6g} ({f['status']}): {f['message']}", file=sys.stderr)
         for line in f["log"]:
             print(f"  {f['fmu']} said: {line}", file=sys.stderr)
     print(f"wrote {csv_name}, {summary_name} and {pngs} to {os.path.abspath(out)}")
+    if interrupted:
+        return 130
     if args.ssp_out:
         from .cosim.ssp import ssp_from_run
         print(f"wrote {ssp_from_run(args.ssp_out, info, _ssp_name(spec.target), stop=info['stop'], target=spec.target)}")

@@ -107,6 +107,31 @@ def test_algebraic_loop_is_refused_and_a_delay_breaks_it(fmu_dir):
     assert not run.failed and len(run.result) == 11
 
 
+@pytest.mark.parametrize("loop", ["c", "python"])
+def test_a_ctrl_c_keeps_the_rows_recorded_so_far(fmu_dir, loop):
+    """A KeyboardInterrupt in the steps (here raised by the progress hook at step 8192, as Ctrl-C is
+    honoured between the C loop's chunks) ends the run with the FMUs freed; the interrupt carries the
+    rows recorded up to it, the same rows as a run that stopped there by itself."""
+    spec = LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-4, stop=100.0, y0=0.3, noise=1e-3, delay=1,
+                    runtime="native", loop=loop)
+
+    def progress(k, n):
+        if k == 8192:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt) as caught:
+        run_loop(spec, progress=progress)
+    run, info = caught.value.partial
+    assert run.report["status"] == "interrupted" and run.failed and run.loop == loop
+    assert run.report["steps"] == 8192 and len(run.result) == 8193
+    f = run.report["failure"]
+    assert f["fmu"] is None and f["status"] == "interrupted" and abs(f["time"] - 0.8192) < 1e-12
+    short, _ = run_loop(LoopSpec(**dict(spec.to_dict(), stop=0.8192)))
+    assert not short.failed
+    for name in short.result.data.dtype.names:
+        np.testing.assert_array_equal(run.result.data[name], short.result.data[name], err_msg=name)
+    assert info["stop"] == 100.0 and info["T"] == 1e-4
+
+
 def test_failure_stops_cleanly_keeps_the_rows_and_says_who(fmu_dir):
     """Forward Euler beyond its limit (T / eps = 1 > 1/3): the loop diverges and the plant refuses a step."""
     run, info = run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, epsilon=0.01, T=0.01, stop=15.0,

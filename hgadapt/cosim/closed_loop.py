@@ -107,7 +107,9 @@ def run_loop(spec, pool=None, timing=False, progress=None):
     file of the loop carries, :mod:`hgadapt.cosim.ssp`).  Failures of the run are in the CosimRun's report, not raised; bad
     specifications (see :func:`check_times`, unknown FMU parameters) raise
     HgadaptError.  ``progress(k, steps)``, when given, is called every few
-    thousand steps.
+    thousand steps.  A KeyboardInterrupt during the steps is raised on with
+    ``partial``: the ``(CosimRun, info)`` of the rows recorded so far (report
+    status "interrupted"; the FMUs are freed).
     """
     if spec.mode not in ("output", "state"):
         raise HgadaptError(f"mode must be 'output' or 'state', got {spec.mode!r}")
@@ -212,7 +214,13 @@ def run_loop(spec, pool=None, timing=False, progress=None):
                         loop=spec.loop)
         n_yd = len(yd_names) if full else 0
         fields = _fields(master, n, n_yd)
-        run = master.run(stop, parameters=params, free=own, timing=timing, progress=progress, fields=fields)
+        stopped = None
+        try:
+            run = master.run(stop, parameters=params, free=own, timing=timing, progress=progress, fields=fields)
+        except KeyboardInterrupt as exc:
+            if not hasattr(exc, "run"):
+                raise
+            stopped, run = exc, exc.run       # the master freed the FMUs and kept the rows
     except Exception:
         for inst in fmus.values():
             try:
@@ -230,6 +238,9 @@ def run_loop(spec, pool=None, timing=False, progress=None):
             "paths": dict(paths, plant=plant_path, reference=ref_path),
             "connections": [(c.source, c.target, float(c.noise), int(c.delay)) for c in conns],
             "parameters": params}
+    if stopped is not None:
+        stopped.partial = (run, info)          # what run_loop would have returned, up to the interrupt
+        raise stopped
     return run, info
 
 

@@ -153,9 +153,10 @@ class CosimRun:
     result : hgadapt.result.Result
         The recorded rows (all of them, also when the run failed).
     report : dict
-        ``status`` ("ok" or "failed"), ``steps``, ``failure`` (None, or ``fmu``,
-        ``time``, ``status``, ``function``, ``message``, ``log``), ``messages`` (every
-        log message: ``fmu``, ``time``, ``status``, ``message``).
+        ``status`` ("ok", "failed", or "interrupted": see :meth:`Master.run`), ``steps``,
+        ``failure`` (None, or ``fmu``, ``time``, ``status``, ``function``, ``message``,
+        ``log``; an interrupted run's has ``fmu`` None and ``status`` "interrupted"),
+        ``messages`` (every log message: ``fmu``, ``time``, ``status``, ``message``).
     loop : {"c", "python"}
         Which stepping loop ran (the results are the same either way).
     """
@@ -360,6 +361,13 @@ class Master:
             and, in any order, further fields the caller fills afterwards (zero until then).
             Default: time, then the record's columns.  The C loop writes every row straight
             into this array, allocated once for the whole run, so the run holds its record once.
+
+        Raises
+        ------
+        KeyboardInterrupt
+            Ctrl-C during the steps (honoured between chunks of 4096 steps in the C loop):
+            the FMUs are terminated and freed, and the exception's ``run`` attribute is the
+            :class:`CosimRun` of the rows recorded so far (report status "interrupted").
         """
 
         from ..result import Result
@@ -375,6 +383,7 @@ class Master:
         if unknown:
             raise HgadaptError(f"parameters given for unknown FMUs: {', '.join(sorted(unknown))}")
         failure = None
+        stopped = None                     # the KeyboardInterrupt (Ctrl-C, or SIGTERM in the CLI) that ended the run
         messages = []
         seen = {n: 0 for n in self.fmus}
         status_of = {n: 0 for n in self.fmus}
@@ -402,7 +411,15 @@ class Master:
                                        getattr(exc, "status", 3), str(exc)) from None
             collect(t0)
             loop = _Loop(self, n_steps + 1, timing, messages, collect, status_of, progress, mode, dtype)
-            loop_s = loop.run(t0, h, n_steps)
+            try:
+                loop_s = loop.run(t0, h, n_steps)
+            except KeyboardInterrupt as exc:
+                stopped = exc
+                t_last = t0 + max(loop.rows - 1, 0) * h
+                collect(t_last)
+                failure = {"fmu": None, "time": t_last, "status": "interrupted", "function": None,
+                           "message": f"interrupted after t = {t_last:.9g} ({max(loop.rows - 1, 0)} steps)",
+                           "log": []}
         except _Failure as f:
             k = getattr(f, "step", -1)
             if f.status is not None:
@@ -420,12 +437,15 @@ class Master:
         if failure:
             meta["error"] = failure["message"]
         rows = len(data)
-        report = {"status": "failed" if failure else "ok", "steps": max(rows - 1, 0),
+        report = {"status": "interrupted" if stopped else "failed" if failure else "ok", "steps": max(rows - 1, 0),
                   "failure": failure, "messages": messages}
         if timing and not failure:
             report["timing"] = {"do_step_s": loop.step_time, "get_set_s": loop.call_time, "loop_s": loop_s}
         out = CosimRun(Result(data, meta), report)
         out.loop = mode
+        if stopped is not None:
+            stopped.run = out              # what was recorded, for the caller that catches the interrupt
+            raise stopped
         return out
 
     def _dtype(self, fields):
@@ -835,7 +855,7 @@ class _Loop:
             lines += [pad + "if k:"] + [pad + "    " + line for line in emit_body(later)]
             lines += [pad + "else:"] + [pad + "    " + line for line in emit_body(first)]
         lines += [pad + line for line in tail]
-        lines += ["    except _Failure as f:",
+        lines += ["    except (_Failure, KeyboardInterrupt) as f:",
                   "        f.step, f.rows = k, i",
                   "        raise",
                   "    return rec, recb, i"]
@@ -1038,6 +1058,9 @@ class _Loop:
             except _Failure as f:
                 self.rows = getattr(f, "rows", 0)
                 raise
+            except KeyboardInterrupt:
+                self.rows = int(self.L.i)        # the rows the C loop wrote before it handed back
+                raise
             return self.clock() - start
         import numpy as np
         # Every row of the run in one array, as the C loop's (pages untouched stay unallocated);
@@ -1046,7 +1069,7 @@ class _Loop:
         self._t0, self._h = t0, h
         try:
             _, _, i = self._steps(n_steps, t0, h, None, None, 0, 0, [], len(self.sigmas) * self.NOISE_BLOCK)
-        except _Failure as f:
+        except (_Failure, KeyboardInterrupt) as f:
             self._flush(getattr(f, "rows", 0))
             raise
         self._flush(i)

@@ -8,10 +8,12 @@ import csv
 import json
 import os
 import signal
+import re
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from hgadapt.cli import main
@@ -572,7 +574,17 @@ def test_sigint_in_the_middle_of_a_cosim_exits_130(fmu_dir, tmp_path, runtime):
     # inside the run: 1,000,000 steps of the Python loop take far longer than the second waited
     err = _interrupt_when(proc, "the FMUs did not load", lambda: _running_an_fmu(proc.pid), 180, settle=1.0)
     assert proc.returncode == 130 and "Traceback" not in err, err
-    assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
+    # what was recorded up to the interrupt is written, under names that never replace a finished run's
+    last = re.fullmatch(r"interrupted: (\d+) steps recorded, up to t = (\S+)", err.strip().splitlines()[-1])
+    assert last, err
+    steps = int(last.group(1))
+    assert sorted(os.listdir(tmp_path / "c")) == ["cosim_interrupted.csv", "summary_interrupted.json"]
+    summary = json.loads((tmp_path / "c" / "summary_interrupted.json").read_text())
+    assert summary["status"] == "interrupted" and summary["report"]["steps"] == steps > 0
+    time_col = np.loadtxt(tmp_path / "c" / "cosim_interrupted.csv", delimiter=",", skiprows=1, usecols=0)
+    assert len(time_col) == steps + 1
+    np.testing.assert_allclose(time_col, np.arange(steps + 1) * 1e-4, rtol=0, atol=1e-9)
+    assert abs(time_col[-1] - float(last.group(2))) < 1e-5
 
 
 def test_sigint_in_the_middle_of_limits_exits_130_and_leaves_no_worker(fmu_dir, tmp_path):
