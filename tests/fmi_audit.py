@@ -20,9 +20,8 @@ from __future__ import annotations
 
 import ctypes
 import math
-import os
 import sys
-from ctypes import POINTER, byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p
+from ctypes import byref, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p
 from pathlib import Path
 
 from fmpy import read_model_description

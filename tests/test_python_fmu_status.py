@@ -639,7 +639,7 @@ def test_plain_fmpy_simulate_fmu_runs_a_python_fmu(fmus):
 
 
 def test_the_shim_is_one_cached_binary_for_every_fmu_and_has_no_guid_in_it(fmus):
-    shims, reals = {}, {}
+    shims = {}
     for kind, rec in fmus.items():
         ident = rec["model_identifier"]
         with zipfile.ZipFile(rec["path"]) as zf:
