@@ -380,7 +380,7 @@ class Master:
         status_of = {n: 0 for n in self.fmus}
         k = -1
         loop = None
-        mode = _choose_loop(self.loop, fmi3=any(getattr(f, "fmi_version", 2) == 3 for f in self.fmus.values()))
+        mode = _choose_loop(self.loop)
         import numpy as np
         dtype = self._dtype(fields)
 
@@ -486,6 +486,12 @@ class _HgCall(ctypes.Structure):
                 ("pad", ctypes.c_int)]
 
 
+class _HgStep(ctypes.Structure):
+    _fields_ = [("fn", ctypes.c_void_p), ("component", ctypes.c_void_p), ("event_handling_needed", ctypes.c_void_p),
+                ("terminate_simulation", ctypes.c_void_p), ("early_return", ctypes.c_void_p),
+                ("last_successful_time", ctypes.c_void_p), ("version", ctypes.c_int), ("pad", ctypes.c_int)]
+
+
 class _HgRing(ctypes.Structure):
     _fields_ = [("slot", ctypes.c_int), ("src", ctypes.c_int), ("offset", ctypes.c_int), ("len", ctypes.c_int)]
 
@@ -497,8 +503,8 @@ class _HgRec(ctypes.Structure):
 class _HgLoop(ctypes.Structure):
     """The mirror of ``hg_loop`` in hgadapt/native/c/hg_loop.c (its size is checked when loaded)."""
     _fields_ = ([(name, ctypes.c_void_p) for name in
-                 ("body0", "body1", "calls", "rings", "step_fn", "step_component", "rec_cols", "V", "R",
-                  "NZ", "call_time", "step_time", "rec", "B", "status_of", "msg_count")]
+                 ("body0", "body1", "calls", "rings", "steps", "rec_cols", "V", "R",
+                  "NZ", "call_time", "step_time", "rec", "B", "status_of", "BB", "msg_count")]
                 + [("t0", ctypes.c_double), ("h", ctypes.c_double)]
                 + [(name, ctypes.c_longlong) for name in ("k1", "cap", "nz_len", "stride")]
                 + [(name, ctypes.c_int) for name in
@@ -510,7 +516,8 @@ class _HgLoop(ctypes.Structure):
 
 # Instruction codes, call kinds and return codes of hg_loop.c.
 _LOAD, _STORE, _COPY, _NOISE, _CALL = range(5)
-_KINDS = {"fmi2GetReal": 0, "fmi2SetReal": 1, "fmi2GetInteger": 2, "fmi2GetBoolean": 3}
+_KINDS = {"fmi2GetReal": 0, "fmi2SetReal": 1, "fmi2GetInteger": 2, "fmi2GetBoolean": 3,
+          "fmi3GetFloat64": 4, "fmi3SetFloat64": 5, "fmi3GetInt32": 6, "fmi3GetBoolean": 7}
 _DONE, _PAUSE, _GROW, _REFILL, _FAIL_CALL, _NONFINITE, _FAIL_STEP = range(7)
 
 _C_LIBRARY = None           # (ctypes library or None, note or None), once per process
@@ -543,11 +550,10 @@ def c_loop_available():
 _NOTED = []
 
 
-def _choose_loop(loop, fmi3=False):
+def _choose_loop(loop):
     """"c" or "python" for a Master's ``loop`` (None: $HGADAPT_LOOP, else C when available).
 
-    ``fmi3``: an FMU of the loop is an FMI 3.0 one, which the C loop (FMI 2.0 calls) does not drive:
-    the Python loop, or an error when ``loop`` asks for C."""
+    Either loop drives FMI 2.0 and FMI 3.0 FMUs (per FMU: a loop may mix them)."""
     import os
     import sys
     if loop is None:
@@ -557,11 +563,6 @@ def _choose_loop(loop, fmi3=False):
                 raise HgadaptError(f"HGADAPT_LOOP = {env!r}: choose one of {', '.join(LOOPS)}")
             loop = env
     if loop == "python":
-        return "python"
-    if fmi3:
-        if loop == "c":
-            raise HgadaptError("the C stepping loop drives FMI 2.0 FMUs only; an FMI 3.0 loop steps in Python "
-                               "(loop = 'python')")
         return "python"
     ok, why = c_loop_available()
     if ok:
@@ -632,7 +633,8 @@ class _Loop:
                 try:
                     v0 = float(fmus[sf].get([sv])[0])
                 except Exception as exc:
-                    raise _Failure(sf, "fmi2GetReal", getattr(exc, "status", 3), str(exc)) from None
+                    raise _Failure(sf, "fmi3GetFloat64" if getattr(fmus[sf], "fmi_version", 2) == 3 else "fmi2GetReal",
+                                   getattr(exc, "status", 3), str(exc)) from None
                 rings.append((c, len(slots), index[c.source], v0))
                 slots.append(f"{c.source}@-{int(c.delay)}")
         ring_of = {id(c): r for r, (c, *_rest) in enumerate(rings)}
@@ -888,8 +890,17 @@ class _Loop:
                 R[ring.offset + q] = v0
         keep.append(R)
         L.rings, L.n_rings, L.R, L.n_R = arr(_HgRing, rings), len(rings), ctypes.addressof(R), max(offsets, 1)
-        L.step_fn = arr(ctypes.c_void_p, [fmus[n].function_address("fmi2DoStep") for n in names])
-        L.step_component = arr(ctypes.c_void_p, [fmus[n].component_address for n in names])
+        steps = []
+        for n in names:
+            inst = fmus[n]
+            if getattr(inst, "fmi_version", 2) == 3:       # fmi3DoStep writes its outputs into the FMU's cells
+                cells = [ctypes.addressof(c) for c in inst._step_outputs()]
+                steps.append(_HgStep(inst.function_address("fmi3DoStep"), inst.component_address, *cells, 3, 0))
+            else:
+                steps.append(_HgStep(inst.function_address("fmi2DoStep"), inst.component_address, None, None, None,
+                                     None, 2, 0))
+        L.steps = arr(_HgStep, steps)
+        keep.append([fmus[n].step_outputs for n in names if getattr(fmus[n], "fmi_version", 2) == 3])
         L.n_fmus = len(names)
         dtype = self.dtype
         recs = [_HgRec(3, 0, dtype.fields["time"][1])]
@@ -904,6 +915,8 @@ class _Loop:
         L.stride = dtype.itemsize
         L.V, L.n_V = ctypes.addressof(self.V), len(self.V)
         L.B, L.n_B = ctypes.addressof(self.B), len(self.B)
+        self.BB = (ctypes.c_bool * len(self.B))()           # what fmi3GetBoolean reads (copied into B)
+        L.BB = ctypes.addressof(self.BB)
         self.NZ = (ctypes.c_double * max(len(self.sigmas) * self.NOISE_BLOCK, 1))()
         L.NZ, L.n_sigma = ctypes.addressof(self.NZ), len(self.sigmas)
         L.nz_len = len(self.sigmas) * self.NOISE_BLOCK
@@ -983,15 +996,15 @@ class _Loop:
         n, pc, _ = self.calls[ci]
         for i, x in enumerate(self.S[start:start + len(pc.names)]):
             if not math.isfinite(x):
-                raise _Failure(n, "fmi2GetReal", None,
+                raise _Failure(n, pc.function, None,
                                f"output {self.slots[start + i]} turned non-finite ({x}) at t = {t:.9g}")
 
     def _stepped(self, s, res, t):
         n = self.steppers[s]
         self.status_of[n] = max(self.status_of[n], res)
         if res > 1:
-            raise _Failure(n, "fmi2DoStep", res, f"{n}: fmi2DoStep(t = {t:.9g}, h = {self.master.step:g}) "
-                                                 f"returned {_status_name(res)}")
+            fn = "fmi3DoStep" if getattr(self.master.fmus[n], "fmi_version", 2) == 3 else "fmi2DoStep"
+            raise _Failure(n, fn, res, f"{n}: {fn}(t = {t:.9g}, h = {self.master.step:g}) returned {_status_name(res)}")
 
     def _grow(self):
         """The chunk to record into: the full one moved into the run's array first (the first: made)."""

@@ -10,14 +10,25 @@
  * state (k, row, noise position) lives in the hg_loop structure, so a run resumes where it
  * paused.  Each step does, in this order, what the Python loop's generated code does:
  * the instructions, the recording of one row (straight into the fields of the numpy structured
- * array the run's Result will hold), and (unless k is the last step) fmi2DoStep on
+ * array the run's Result will hold), and (unless k is the last step) fmi2DoStep or fmi3DoStep on
  * every FMU; the values and the order of the FMI calls are the same, so the results are the
  * same bit for bit (compiled with -ffp-contract=off: t = t0 + k h and the noise additions are
  * the same IEEE operations as in Python).
  *
+ * FMI 2.0 and FMI 3.0 FMUs, per FMU (a loop may mix them), as hgadapt/cosim/fmu.py's prepared
+ * calls make them: an FMI 3.0 FMU's calls are fmi3GetFloat64/fmi3SetFloat64 (nValues =
+ * nValueReferences: every variable is a scalar), fmi3GetInt32, and fmi3GetBoolean into a buffer
+ * of fmi3Booleans (BB, indexed as B) copied into B as 0/1; its step is fmi3DoStep with the
+ * FMU's four output cells (Python's FMUInstance.step_outputs, for a look after a refused step).
+ * The status is taken as it is returned, as the Python loop takes it (fmi3Status and fmi2Status
+ * share the values 0..4): fmi3Discard, with terminateSimulation true or not, is a refused step.
+ * earlyReturn is not looked at: the FMUs are instantiated with earlyReturnAllowed false, and the
+ * Python loop does not look either.
+ *
  * hg_loop_check validates a program before it runs: every slot, ring, call and buffer index
- * within its array, every call with a function, component and value references, every size
- * positive.  hg_loop_run refuses a loop that was not checked.
+ * within its array, every call with a function, component and value references and of its FMU's
+ * FMI version, every step with a function and component (FMI 3.0: and its four output cells),
+ * every size positive.  hg_loop_run refuses a loop that was not checked.
  */
 #define _POSIX_C_SOURCE 199309L   /* clock_gettime */
 #include <math.h>
@@ -26,6 +37,16 @@
 #include <time.h>
 
 #include "fmi2FunctionTypes.h"
+/* The standard's fmi3FunctionTypes.h declares the two preemption callbacks without a prototype
+ * (`void (*)()`): that header only is read without -Wstrict-prototypes (as in hg_fmi2.h). */
+#if defined(__GNUC__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wstrict-prototypes"
+#endif
+#include "fmi3FunctionTypes.h"
+#if defined(__GNUC__)
+#pragma GCC diagnostic pop
+#endif
 
 #if defined(_WIN32)
 #define HG_EXPORT __declspec(dllexport)
@@ -36,7 +57,8 @@
 /* Instruction codes. */
 enum { HG_LOAD = 0, HG_STORE = 1, HG_COPY = 2, HG_NOISE = 3, HG_CALL = 4 };
 /* Call kinds. */
-enum { HG_GET_REAL = 0, HG_SET_REAL = 1, HG_GET_INTEGER = 2, HG_GET_BOOLEAN = 3 };
+enum { HG_GET_REAL = 0, HG_SET_REAL = 1, HG_GET_INTEGER = 2, HG_GET_BOOLEAN = 3,           /* FMI 2.0 */
+       HG_GET_FLOAT64 = 4, HG_SET_FLOAT64 = 5, HG_GET_INT32 = 6, HG_GET_BOOLEAN3 = 7 };      /* FMI 3.0 */
 /* What hg_loop_run returns. */
 enum { HG_DONE = 0, HG_PAUSE = 1, HG_GROW = 2, HG_REFILL = 3, HG_FAIL_CALL = 4, HG_NONFINITE = 5,
        HG_FAIL_STEP = 6, HG_UNCHECKED = -1 };
@@ -49,20 +71,41 @@ typedef struct {
     int code, a, b, c;
 } hg_ins;
 
+/* The value references and the Integer buffer are passed to both versions' functions as they are. */
+typedef char hg_same_value_reference[sizeof(fmi2ValueReference) == sizeof(fmi3ValueReference) ? 1 : -1];
+typedef char hg_same_integer[sizeof(fmi2Integer) == sizeof(fmi3Int32) ? 1 : -1];
+
 typedef union {                   /* the function of a call, by its kind */
     fmi2GetRealTYPE *get_real;
     fmi2SetRealTYPE *set_real;
     fmi2GetIntegerTYPE *get_integer;
     fmi2GetBooleanTYPE *get_boolean;
+    fmi3GetFloat64TYPE *get_float64;
+    fmi3SetFloat64TYPE *set_float64;
+    fmi3GetInt32TYPE *get_int32;
+    fmi3GetBooleanTYPE *get_boolean3;
 } hg_function;
 
 typedef struct {
-    hg_function fn;               /* fmi2GetReal, fmi2SetReal, fmi2GetInteger or fmi2GetBoolean */
+    hg_function fn;               /* by kind: fmi2GetReal .. fmi2GetBoolean, fmi3GetFloat64 .. fmi3GetBoolean */
     void *component;
     const fmi2ValueReference *vr;
     long long n;                  /* values */
-    int kind, offset, fmu, pad;   /* offset: first slot in V (Real) or B (Integer, Boolean) */
+    int kind, offset, fmu, pad;   /* offset: first slot in V (Real, Float64) or B (Integer, Boolean) */
 } hg_call;
+
+typedef union {
+    fmi2DoStepTYPE *v2;
+    fmi3DoStepTYPE *v3;
+} hg_step_function;
+
+typedef struct {                  /* one FMU's step */
+    hg_step_function fn;          /* fmi2DoStep (version 2) or fmi3DoStep (version 3) */
+    void *component;
+    fmi3Boolean *event_handling_needed, *terminate_simulation, *early_return;  /* fmi3DoStep's outputs */
+    fmi3Float64 *last_successful_time;
+    int version, pad;
+} hg_step;
 
 typedef struct {
     int slot, src, offset, len;   /* V[slot] <- R[offset + k % len] <- V[src] */
@@ -80,12 +123,12 @@ typedef struct {
     const hg_ins *body0, *body1;
     const hg_call *calls;
     const hg_ring *rings;
-    fmi2DoStepTYPE *const *step_fn;
-    void *const *step_component;
+    const hg_step *steps;         /* n_fmus */
     const hg_rec *rec_cols;
     double *V, *R, *NZ, *call_time, *step_time;
     unsigned char *rec;           /* the rows: cap rows of stride bytes */
     int *B, *status_of;
+    fmi3Boolean *BB;              /* n_B: what fmi3GetBoolean reads, before it is copied into B */
     const volatile long long *msg_count;
     double t0, h;
     long long k1, cap, nz_len, stride;
@@ -136,21 +179,33 @@ HG_EXPORT int hg_loop_check(hg_loop *L)
     L->checked = 0;
     if (!(L->h > 0) || !isfinite(L->h) || !isfinite(L->t0) || L->k1 < 0)
         return 2;
-    if (L->n_V < 1 || L->V == NULL || L->n_B < 1 || L->B == NULL || L->n_fmus < 1 || L->step_fn == NULL
-        || L->step_component == NULL || L->status_of == NULL || L->msg_count == NULL)
+    if (L->n_V < 1 || L->V == NULL || L->n_B < 1 || L->B == NULL || L->BB == NULL || L->n_fmus < 1
+        || L->steps == NULL || L->status_of == NULL || L->msg_count == NULL)
         return 3;
     if (!check_body(L, L->body0, L->n_body0) || !check_body(L, L->body1, L->n_body1))
         return 4;
     if (L->n_calls < 0 || (L->n_calls > 0 && L->calls == NULL))
         return 5;
+    for (c = 0; c < L->n_fmus; c++) {
+        const hg_step *st = &L->steps[c];
+        if (st->fn.v2 == NULL || st->component == NULL || (st->version != 2 && st->version != 3))
+            return 10;
+        if (st->version == 3 && (st->event_handling_needed == NULL || st->terminate_simulation == NULL
+                                 || st->early_return == NULL || st->last_successful_time == NULL))
+            return 10;
+    }
     for (c = 0; c < L->n_calls; c++) {
         const hg_call *call = &L->calls[c];
-        long long size = call->kind == HG_GET_REAL || call->kind == HG_SET_REAL ? L->n_V : L->n_B;
+        int real = call->kind == HG_GET_REAL || call->kind == HG_SET_REAL || call->kind == HG_GET_FLOAT64
+                   || call->kind == HG_SET_FLOAT64;
+        long long size = real ? L->n_V : L->n_B;
         if (call->fn.get_real == NULL || call->component == NULL || call->vr == NULL || call->n < 1)
             return 6;
-        if (call->kind < HG_GET_REAL || call->kind > HG_GET_BOOLEAN || call->offset < 0
+        if (call->kind < HG_GET_REAL || call->kind > HG_GET_BOOLEAN3 || call->offset < 0
             || call->offset > size - call->n || call->fmu < 0 || call->fmu >= L->n_fmus)
             return 7;
+        if ((call->kind >= HG_GET_FLOAT64) != (L->steps[call->fmu].version == 3))
+            return 7;             /* a call of the other FMI version than its FMU's */
     }
     if (L->n_rings < 0 || (L->n_rings > 0 && (L->rings == NULL || L->R == NULL)))
         return 8;
@@ -160,9 +215,6 @@ HG_EXPORT int hg_loop_check(hg_loop *L)
             || r->offset > L->n_R - r->len)
             return 9;
     }
-    for (c = 0; c < L->n_fmus; c++)
-        if (L->step_fn[c] == NULL || L->step_component[c] == NULL)
-            return 10;
     if (L->n_rec < 0 || (L->n_rec > 0 && L->rec_cols == NULL) || L->stride < 1)
         return 11;
     for (c = 0; c < L->n_rec; c++) {
@@ -205,9 +257,29 @@ static int call_fmi(hg_loop *L, int c)
     case HG_GET_INTEGER:
         r = (int)call->fn.get_integer((fmi2Component)call->component, call->vr, n, L->B + call->offset);
         break;
-    default:
+    case HG_GET_BOOLEAN:
         r = (int)call->fn.get_boolean((fmi2Component)call->component, call->vr, n, L->B + call->offset);
         break;
+    case HG_GET_FLOAT64:
+        r = (int)call->fn.get_float64((fmi3Instance)call->component, (const fmi3ValueReference *)call->vr, n,
+                                      L->V + call->offset, n);
+        break;
+    case HG_SET_FLOAT64:
+        r = (int)call->fn.set_float64((fmi3Instance)call->component, (const fmi3ValueReference *)call->vr, n,
+                                      L->V + call->offset, n);
+        break;
+    case HG_GET_INT32:
+        r = (int)call->fn.get_int32((fmi3Instance)call->component, (const fmi3ValueReference *)call->vr, n,
+                                    (fmi3Int32 *)(L->B + call->offset), n);
+        break;
+    default: {                    /* fmi3GetBoolean: into BB, then B as 0/1 (as the Python prepared call copies) */
+        size_t q;
+        r = (int)call->fn.get_boolean3((fmi3Instance)call->component, (const fmi3ValueReference *)call->vr, n,
+                                       L->BB + call->offset, n);
+        for (q = 0; q < n; q++)
+            L->B[(size_t)call->offset + q] = L->BB[(size_t)call->offset + q] ? 1 : 0;
+        break;
+    }
     }
     if (L->timing)
         L->call_time[call->fmu] += now() - t;
@@ -245,7 +317,7 @@ static int run_body(hg_loop *L, const hg_ins *body, int n, long long k, long lon
                 L->fail_status = r;
                 return HG_FAIL_CALL;
             }
-            if (call->kind == HG_GET_REAL) {
+            if (call->kind == HG_GET_REAL || call->kind == HG_GET_FLOAT64) {
                 long long q;
                 for (q = 0; q < call->n; q++) {
                     if (!isfinite(L->V[call->offset + q])) {
@@ -297,8 +369,13 @@ HG_EXPORT int hg_loop_run(hg_loop *L)
         if (k == L->k1)
             return HG_DONE;
         for (s = 0; s < L->n_fmus; s++) {
+            const hg_step *st = &L->steps[s];
             double t1 = L->timing ? now() : 0.0;
-            r = (int)L->step_fn[s]((fmi2Component)L->step_component[s], t, L->h, fmi2True);
+            if (st->version == 3)
+                r = (int)st->fn.v3((fmi3Instance)st->component, t, L->h, fmi3True, st->event_handling_needed,
+                                   st->terminate_simulation, st->early_return, st->last_successful_time);
+            else
+                r = (int)st->fn.v2((fmi2Component)st->component, t, L->h, fmi2True);
             if (L->timing)
                 L->step_time[s] += now() - t1;
             if (r) {
