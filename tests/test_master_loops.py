@@ -267,3 +267,192 @@ def test_without_a_compiler_the_python_loop_runs_with_a_one_line_note(fmu_dir, t
     notes = [ln for ln in out.stderr.splitlines() if "steps in Python" in ln]
     assert notes == ["hgadapt: note: the co-simulation master steps in Python (slower), no C loop: "
                      "HGADAPT_CC = 'no-such-cc' is not a command on PATH"], out.stderr
+
+
+# ------------------------------------------------------------------ FMI 3.0 FMUs in the C loop
+
+DUFFING = os.path.join(REPO, "tests", "plants", "duffing.py")       # k3 < 0: a softening spring that escapes
+
+
+@pytest.mark.parametrize("target", ["example1", "example2", "example3", USER_DESIGN, THIRD_ORDER_ZERO])
+def test_the_fmi3_c_loop_equals_the_fmi3_python_loop_and_the_fmi2_c_loop_with_delay_and_noise(fmu_dir, target):
+    """FMI 3.0 FMUs through the C loop (fmi3GetFloat64/SetFloat64/GetBoolean, fmi3DoStep) give the Python
+    loop's rows and report bit for bit, and the FMI 2.0 C loop's rows (the same engine behind both versions)."""
+    kw = dict(target=target, fmu_dir=fmu_dir, T=1e-3, stop=2.0, y0=0.2, delay=1, noise=1e-3, seed=5, runtime="native")
+    a, b = both(dict(kw, fmi_version=3))
+    assert not a.failed and len(a.result) == 2001
+    assert np.any(a.result["y_measured"] != a.result["y"])            # the noise is there
+    assert_same(a, b)
+    two, info = run_loop(LoopSpec(loop="c", **kw))
+    assert two.loop == "c" and all(p.endswith("_native.fmu") for p in info["paths"].values())
+    for name in two.result.names:
+        assert two.result[name].tobytes() == b.result[name].tobytes(), name
+
+
+def test_every_ordering_is_the_same_in_both_loops_with_fmi3_fmus(fmu_dir):
+    kw = dict(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=1.0, y0=0.2, delay=2, noise=1e-3, runtime="native",
+              fmi_version=3, method="backward_euler")
+    for ordering in ORDERINGS:
+        a, b = both(dict(kw, ordering=ordering))
+        assert not a.failed and len(a.result) == 1001
+        assert_same(a, b)
+
+
+def test_a_loop_mixing_fmi2_and_fmi3_fmus_is_the_same_in_both_loops(fmu_dir, third_party):
+    """FMI 3.0 controller and reference with the third-party FMI 2.0 plant (which refuses a step at
+    t = 2.91); and FMI 2.0 controller and reference with our FMI 3.0 plant."""
+    plant = {"path": third_party, "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+             "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "discard_after": 2.91}}
+    kw = dict(target="example2", fmu_dir=fmu_dir, T=1e-2, stop=5.0, noise=1e-3, delay=1, runtime="native")
+    a, b = both(dict(kw, plant_fmu=plant, fmi_version=3))
+    f = b.report["failure"]
+    assert b.failed and f["fmu"] == "plant" and f["status"] == "Discard" and f["function"] == "fmi2DoStep"
+    assert abs(f["time"] - 2.91) < 1e-9 and len(b.result) == 292
+    assert_same(a, b)
+    _, info = run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, runtime="native", fmi_version=3, stop=1e-2))
+    plant3 = {"path": info["paths"]["plant"], "y": "y", "u": "u", "y_d": ["y_d1"], "parameters": {"y0": 0.3}}
+    a, b = both(dict(kw, stop=1.0, plant_fmu=plant3))
+    assert not a.failed and len(a.result) == 101 and b.result["y"][0] == 0.3
+    assert np.any(np.diff(b.result["y"]) != 0)
+    assert_same(a, b)
+
+
+def test_an_fmi3_step_refused_mid_run_gives_the_same_report_and_rows_from_both_loops(fmu_dir):
+    """The Duffing plant with a softening spring (k3 = -50) escapes: its fmi3DoStep refuses the step from
+    t = 1.69 (fmi3Discard, terminateSimulation true), as the rows and the report of both loops say."""
+    a, b = both(dict(target=DUFFING, fmu_dir=fmu_dir, T=1e-2, stop=5.0, y0=0.5, plant={"k3": -50.0}, noise=1e-3,
+                     delay=1, runtime="native", fmi_version=3))
+    f = b.report["failure"]
+    assert b.failed and f["fmu"] == "plant" and f["status"] == "Discard" and f["function"] == "fmi3DoStep"
+    assert f["message"] == "plant: fmi3DoStep(t = 1.69, h = 0.01) returned Discard"
+    assert abs(f["time"] - 1.69) < 1e-9 and f["log"][-1].startswith("t = 1.69: the plant state became non-finite")
+    assert len(b.result) == 170 and b.result.time[-1] == f["time"]      # rows up to t = 1.69, kept
+    assert_same(a, b)
+
+
+def _fmi3_master(fmu_dir, target, n, loop, prefix, step=1e-2):
+    from hgadapt.cosim.fmu import FMUInstance
+    from hgadapt.cosim.master import Connection, Master
+    from hgadapt.cosim.provision import ensure_fmus
+    paths = ensure_fmus(target, fmu_dir, "native", 3)
+    fmus = {name: FMUInstance(p, f"{prefix}_{name}") for name, p in paths.items()}
+    assert all(f.fmi_version == 3 for f in fmus.values())
+    conns = [Connection("plant.y", "controller.y"), Connection("controller.u", "plant.u")]
+    conns += [Connection(f"reference.{v}", f"controller.{v}") for v in ["yr"] + [f"yr_d{i}" for i in range(1, n + 1)]]
+    record = {"y": "plant.y", "u": "controller.u", "v_saturated": "controller.v_saturated",
+              "invalid_samples": "controller.invalid_samples"}                 # Float64, Boolean, Int32
+    return fmus, Master(fmus, conns, step, record, loop=loop)
+
+
+def test_the_c_loop_hands_fmi3_step_outputs_to_the_fmus_cells_as_the_python_loop_does(fmu_dir):
+    """After the refused step the plant's fmi3DoStep outputs (FMUInstance.step_outputs) say terminateSimulation
+    and lastSuccessfulTime = 1.72 in either loop; the controller's say it ended its step at 1.73."""
+    cells, runs = {}, {}
+    for loop in ("python", "c"):
+        fmus, master = _fmi3_master(fmu_dir, DUFFING, 2, loop, f"cells_{loop}")
+        assert fmus["controller"].fmi_types["invalid_samples"] == "Int32"
+        runs[loop] = run = master.run(5.0, parameters={"plant": {"y0": 0.5, "k3": -50.0}})
+        assert run.loop == loop and run.failed and run.report["failure"]["function"] == "fmi3DoStep"
+        assert all(f.freed for f in fmus.values())
+        cells[loop] = {n: [c.value for c in fmus[n].step_outputs] for n in ("controller", "plant")}
+    assert cells["c"] == cells["python"]
+    assert_same(runs["python"], runs["c"])
+    assert len(runs["c"].result) == 173 and runs["c"].result["v_saturated"].any()     # the Boolean read moves
+    assert cells["c"]["plant"] == [False, True, False, pytest.approx(1.72, abs=1e-12)]
+    assert cells["c"]["controller"] == [False, False, False, pytest.approx(1.73, abs=1e-12)]
+
+
+def test_the_c_loop_refuses_an_fmi3_program_with_a_missing_cell_or_a_call_of_the_wrong_version(fmu_dir):
+    """hg_loop_check: an FMI 3.0 step without its output cells (code 10), a call made with the other
+    version's kind (code 7)."""
+    import ctypes
+    from hgadapt.cosim import master as m
+    fmus, master = _fmi3_master(fmu_dir, "example2", 2, "c", "check")
+    try:
+        for inst in fmus.values():
+            inst.initialize(0.0, parameters={"y0": 0.2} if inst is fmus["plant"] else None)
+        loop = m._Loop(master, 11, False, [], lambda t: None, {n: 0 for n in fmus}, None, "c")
+        L, lib = loop.L, loop.lib
+        L.t0, L.h, L.k1, L.cap = 0.0, 1e-2, 10, 11
+        assert lib.hg_loop_check(ctypes.byref(L)) == 0
+        steps = ctypes.cast(L.steps, ctypes.POINTER(m._HgStep))
+        cell, steps[1].terminate_simulation = steps[1].terminate_simulation, None
+        assert lib.hg_loop_check(ctypes.byref(L)) == 10
+        assert lib.hg_loop_run(ctypes.byref(L)) == -1
+        steps[1].terminate_simulation = cell
+        calls = ctypes.cast(L.calls, ctypes.POINTER(m._HgCall))
+        kinds = [calls[c].kind for c in range(L.n_calls)]
+        assert kinds[:2] == [7, 6] and set(kinds[2:]) == {4, 5}           # fmi3GetBoolean, fmi3GetInt32, Float64s
+        calls[0].kind -= 4                                             # fmi3GetBoolean -> fmi2GetBoolean
+        assert lib.hg_loop_check(ctypes.byref(L)) == 7
+        calls[0].kind += 4
+        assert lib.hg_loop_check(ctypes.byref(L)) == 0
+    finally:
+        for inst in fmus.values():
+            inst.free()
+
+
+SANITIZED_RUN_FMI3 = r"""
+import ctypes, os, sys
+import numpy as np
+import hgadapt.cosim.master as master
+from hgadapt.native.loop_lib import loop_library
+from hgadapt.cosim.closed_loop import run_loop
+from hgadapt.cosim.loop_spec import LoopSpec
+lib = ctypes.CDLL(str(loop_library(extra=sys.argv[3].split(), folder=sys.argv[2])))
+lib.hg_loop_check.argtypes = lib.hg_loop_run.argtypes = [ctypes.POINTER(master._HgLoop)]
+master._C_LIBRARY = (lib, None)
+third = {"path": sys.argv[4], "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+         "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "discard_after": 0.5}}
+failed = 0
+for ordering in master.ORDERINGS:
+    for kw in (dict(target="example3", T=1e-3, stop=0.3, y0=0.2, delay=2, noise=1e-3, record="full"),
+               dict(target="example2", T=1e-2, stop=1.0, plant_fmu=third, delay=1, noise=1e-3),
+               dict(target=sys.argv[5], T=1e-2, stop=2.0, y0=0.5, plant={"k3": -50.0}, delay=1, noise=1e-3)):
+        runs = [run_loop(LoopSpec(fmu_dir=sys.argv[1], runtime="native", fmi_version=3, ordering=ordering, loop=loop,
+                                  **kw))[0] for loop in ("python", "c")]
+        assert [r.loop for r in runs] == ["python", "c"]
+        for name in runs[0].result.names:
+            assert np.array_equal(runs[0].result[name], runs[1].result[name]), name
+        assert runs[0].report == runs[1].report
+        failed += runs[1].failed
+assert failed == 2 * len(master.ORDERINGS), failed
+print("sanitized fmi3 loop ok")
+"""
+
+
+def test_the_fmi3_c_loop_under_address_and_undefined_behaviour_sanitizers(fmu_dir, third_party, tmp_path):
+    """hg_loop.c compiled with -fsanitize=address,undefined (the runtime preloaded) drives FMI 3.0 FMUs in
+    every ordering, with delays, noise, Boolean reads (fmi3GetBoolean), a mixed loop whose FMI 2.0 plant
+    refuses a step and an FMI 3.0 plant that refuses one: no sanitizer report, the Python loop's results."""
+    import subprocess
+    import sys
+    for target in ("example3", "example2", DUFFING):                                          # built
+        run_loop(LoopSpec(target=target, fmu_dir=fmu_dir, T=1e-2, stop=0.02, runtime="native", fmi_version=3))
+    libasan = subprocess.run(["cc", "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
+    assert os.path.isfile(libasan), f"no libasan beside cc ({libasan!r})"
+    san = "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g -O1"
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD",)}
+    env.update(LD_PRELOAD=libasan, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:exitcode=99",
+               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1", HGADAPT_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", SANITIZED_RUN_FMI3, fmu_dir, str(tmp_path / "loop"), san, third_party,
+                          DUFFING], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0 and "sanitized fmi3 loop ok" in out.stdout, out.stderr[-3000:]
+    assert "runtime error" not in out.stderr and "AddressSanitizer" not in out.stderr, out.stderr[-3000:]
+
+
+def test_ctrl_c_between_chunks_stops_the_fmi3_c_loop_and_frees_the_fmus(fmu_dir):
+    """As for FMI 2.0: SIGINT while the C loop steps FMI 3.0 FMUs stops it at the next chunk boundary,
+    and every FMU is terminated and freed."""
+    import signal
+    fmus, master = _fmi3_master(fmu_dir, "example3", 3, "c", "sigint3", step=1e-4)
+    seen = []
+
+    def progress(k, n):
+        seen.append(k)
+        if k == 4096:
+            signal.raise_signal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):
+        master.run(100.0, parameters={"plant": {"y0": 0.2}}, progress=progress)
+    assert seen == [0, 4096]
+    assert all(f.freed for f in fmus.values())

@@ -894,7 +894,8 @@ class _Loop:
         for n in names:
             inst = fmus[n]
             if getattr(inst, "fmi_version", 2) == 3:       # fmi3DoStep writes its outputs into the FMU's cells
-                cells = [ctypes.addressof(c) for c in inst._step_outputs()]
+                inst._step_outputs()                          # new cells, as prepare_do_step makes them
+                cells = [ctypes.addressof(c) for c in inst.step_outputs]
                 steps.append(_HgStep(inst.function_address("fmi3DoStep"), inst.component_address, *cells, 3, 0))
             else:
                 steps.append(_HgStep(inst.function_address("fmi2DoStep"), inst.component_address, None, None, None,
