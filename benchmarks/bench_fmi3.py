@@ -5,7 +5,7 @@
 Prints, for Example 3 (its default T and y0 = 0), the us per loop step of:
 
 - the FMI 2.0 loop in the master's C stepping loop, and in its Python stepping loop;
-- the FMI 3.0 loop in the master's Python stepping loop (the C loop calls FMI 2.0 functions only);
+- the FMI 3.0 loop in the master's C stepping loop, and in its Python stepping loop;
 - the C closed-loop host (tests/c_host/loop_host.c, no Python), FMI 2.0 and FMI 3.0 (-DHG_HOST_FMI3).
 
 Each figure is the best of 3 runs of N steps (default 75 000, 15 s of Example 3), CPU time of the run.
@@ -40,6 +40,7 @@ def _master(folder, version, loop, steps):
         run, _ = run_loop(spec)
         dt = time.process_time() - t0
         assert not run.failed, run.report["failure"]
+        assert run.loop == loop, (run.loop, loop)            # the figure is the loop it names
         best = dt if best is None else min(best, dt)
     return best / steps * 1e6, paths, T
 
@@ -81,9 +82,10 @@ def main(argv=None):
         rows = []
         us2c, paths2, T = _master(fmus, 2, "c", args.steps)
         us2p, _, _ = _master(fmus, 2, "python", args.steps)
-        us3p, paths3, _ = _master(fmus, 3, "python", args.steps)
+        us3c, paths3, _ = _master(fmus, 3, "c", args.steps)
+        us3p, _, _ = _master(fmus, 3, "python", args.steps)
         rows += [("master, C loop, FMI 2.0", us2c), ("master, Python loop, FMI 2.0", us2p),
-                 ("master, Python loop, FMI 3.0", us3p)]
+                 ("master, C loop, FMI 3.0", us3c), ("master, Python loop, FMI 3.0", us3p)]
         rows += [("C host, FMI 2.0", _host(paths2, 2, args.steps, T, work)),
                  ("C host, FMI 3.0", _host(paths3, 3, args.steps, T, work))]
     print(f"Example 3, T = {T:g} s, {args.steps} steps, best of 3 (us per loop step):")
