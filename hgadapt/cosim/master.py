@@ -48,8 +48,10 @@ FMU; the rows go into the run's one structured result array (the Python loop thr
 chunk of ``chunk_rows`` rows, moved there each time it is full).  The steps then run in C
 (``hgadapt/native/c/hg_loop.c``, compiled once per machine by
 :func:`hgadapt.native.loop_lib.loop_library`), which calls the FMUs' fmi2SetReal,
-fmi2GetReal and fmi2DoStep through the function pointers fmpy resolved, in chunks of
-4096 steps between which Python reports progress and Ctrl-C is honoured; or, where no C
+fmi2GetReal and fmi2DoStep (an FMI 3.0 FMU's fmi3SetFloat64, fmi3GetFloat64 and
+fmi3DoStep: the version is the FMU's, so a loop may mix them) through the function
+pointers fmpy resolved, in chunks of 4096 steps between which Python reports progress
+and Ctrl-C is honoured; or, where no C
 compiler is available (a one-line note says so) or ``loop="python"`` is asked, in
 straight-line Python generated for the same program.  Both make the same FMI calls in
 the same order with the same values, draw the noise from the same stream

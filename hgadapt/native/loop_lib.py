@@ -2,7 +2,7 @@
 
 :func:`loop_library` compiles the C file with the compiler :func:`hgadapt.native.compiler.find_compiler`
 finds (``cc`` or zig; warnings as errors, no floating-point contraction: :data:`~hgadapt.native.compiler.FLAGS`)
-against fmpy's FMI 2.0 headers, for the machine it runs on, and keeps the shared library in
+against fmpy's FMI 2.0 and 3.0 headers, for the machine it runs on, and keeps the shared library in
 ``<cache>/loop/`` (:func:`hgadapt.native.compiler.cache_root`) under a name that hashes the
 source, the headers, the compiler and the flags.  An entry is written whole under a temporary
 name and renamed into place, so processes compiling side by side (the workers of a sweep) never
@@ -46,7 +46,7 @@ def loop_library(compiler=None, extra=(), folder=None):
     Raises
     ------
     HgadaptError
-        No compiler, no FMI 2.0 headers (fmpy), or the compiler's own message when it fails.
+        No compiler, no FMI headers (fmpy), or the compiler's own message when it fails.
     """
     from .build import fmi_headers_dir
     from .compiler import cache_root, compile_once, compiler_identity, content_key
