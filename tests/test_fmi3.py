@@ -105,8 +105,9 @@ def test_the_fmi3_loop_is_bit_identical_to_the_fmi2_loop_over_15_s(fmi3_dir, nam
     runs = {}
     for version in (2, 3):
         run, info = run_loop(LoopSpec(target=TARGETS[name], fmu_dir=folder, runtime="native", fmi_version=version,
-                                      stop=15.0))
+                                      stop=15.0, loop="c"))
         assert not run.failed, run.report["failure"]
+        assert run.loop == "c"                                  # both versions in the master's C loop
         assert all(p.endswith("_native_fmi3.fmu" if version == 3 else "_native.fmu") for p in info["paths"].values())
         runs[version] = run.result
     a, b = runs[2], runs[3]
