@@ -248,8 +248,9 @@ FALLBACK_RUN = r"""
 import sys
 from hgadapt.cosim.closed_loop import run_loop
 from hgadapt.cosim.loop_spec import LoopSpec
-for _ in range(2):
-    run, _ = run_loop(LoopSpec(target="example3", fmu_dir=sys.argv[1], T=1e-3, stop=0.05, runtime="native"))
+for version in (2, 2, 3):
+    run, _ = run_loop(LoopSpec(target="example3", fmu_dir=sys.argv[1], T=1e-3, stop=0.05, runtime="native",
+                               fmi_version=version))
     print(run.loop, run.failed)
 """
 
@@ -257,13 +258,14 @@ for _ in range(2):
 def test_without_a_compiler_the_python_loop_runs_with_a_one_line_note(fmu_dir, tmp_path):
     import subprocess
     import sys
-    run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.01, runtime="native"))      # built
+    for version in (2, 3):                                                                          # built
+        run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.01, runtime="native", fmi_version=version))
     env = dict(os.environ, HGADAPT_CC="no-such-cc", HGADAPT_CACHE_DIR=str(tmp_path / "empty_cache"))
     env.pop("HGADAPT_LOOP", None)
     out = subprocess.run([sys.executable, "-c", FALLBACK_RUN, fmu_dir], capture_output=True, text=True, env=env,
                          timeout=300)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["python", "False", "python", "False"]
+    assert out.stdout.split() == ["python", "False"] * 3                 # FMI 3.0 too
     notes = [ln for ln in out.stderr.splitlines() if "steps in Python" in ln]
     assert notes == ["hgadapt: note: the co-simulation master steps in Python (slower), no C loop: "
                      "HGADAPT_CC = 'no-such-cc' is not a command on PATH"], out.stderr
