@@ -366,7 +366,7 @@ def test_the_c_loop_hands_fmi3_step_outputs_to_the_fmus_cells_as_the_python_loop
 
 def test_the_c_loop_refuses_an_fmi3_program_with_a_missing_cell_or_a_call_of_the_wrong_version(fmu_dir):
     """hg_loop_check: an FMI 3.0 step without its output cells (code 10), a call made with the other
-    version's kind (code 7)."""
+    version's kind or naming another FMU than its component's (code 7)."""
     import ctypes
     from hgadapt.cosim import master as m
     fmus, master = _fmi3_master(fmu_dir, "example2", 2, "c", "check")
@@ -388,6 +388,10 @@ def test_the_c_loop_refuses_an_fmi3_program_with_a_missing_cell_or_a_call_of_the
         calls[0].kind -= 4                                             # fmi3GetBoolean -> fmi2GetBoolean
         assert lib.hg_loop_check(ctypes.byref(L)) == 7
         calls[0].kind += 4
+        assert lib.hg_loop_check(ctypes.byref(L)) == 0
+        fmu, calls[0].fmu = calls[0].fmu, (calls[0].fmu + 1) % L.n_fmus   # another FMU's component
+        assert lib.hg_loop_check(ctypes.byref(L)) == 7
+        calls[0].fmu = fmu
         assert lib.hg_loop_check(ctypes.byref(L)) == 0
     finally:
         for inst in fmus.values():

@@ -26,8 +26,8 @@
  * Python loop does not look either.
  *
  * hg_loop_check validates a program before it runs: every slot, ring, call and buffer index
- * within its array, every call with a function, component and value references and of its FMU's
- * FMI version, every step with a function and component (FMI 3.0: and its four output cells),
+ * within its array, every call with a function, component and value references, of its FMU's
+ * FMI version and on its FMU's component, every step with a function and component (FMI 3.0: and its four output cells),
  * every size positive.  hg_loop_run refuses a loop that was not checked.
  */
 #define _POSIX_C_SOURCE 199309L   /* clock_gettime */
@@ -204,8 +204,9 @@ HG_EXPORT int hg_loop_check(hg_loop *L)
         if (call->kind < HG_GET_REAL || call->kind > HG_GET_BOOLEAN3 || call->offset < 0
             || call->offset > size - call->n || call->fmu < 0 || call->fmu >= L->n_fmus)
             return 7;
-        if ((call->kind >= HG_GET_FLOAT64) != (L->steps[call->fmu].version == 3))
-            return 7;             /* a call of the other FMI version than its FMU's */
+        if ((call->kind >= HG_GET_FLOAT64) != (L->steps[call->fmu].version == 3)
+            || call->component != L->steps[call->fmu].component)
+            return 7;             /* a call of the other FMI version than its FMU's, or of another FMU */
     }
     if (L->n_rings < 0 || (L->n_rings > 0 && (L->rings == NULL || L->R == NULL)))
         return 8;
