@@ -107,13 +107,14 @@ def test_algebraic_loop_is_refused_and_a_delay_breaks_it(fmu_dir):
     assert not run.failed and len(run.result) == 11
 
 
+@pytest.mark.parametrize("fmi_version", [2, 3])
 @pytest.mark.parametrize("loop", ["c", "python"])
-def test_a_ctrl_c_keeps_the_rows_recorded_so_far(fmu_dir, loop):
+def test_a_ctrl_c_keeps_the_rows_recorded_so_far(fmu_dir, loop, fmi_version):
     """A KeyboardInterrupt in the steps (here raised by the progress hook at step 8192, as Ctrl-C is
     honoured between the C loop's chunks) ends the run with the FMUs freed; the interrupt carries the
     rows recorded up to it, the same rows as a run that stopped there by itself."""
     spec = LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-4, stop=100.0, y0=0.3, noise=1e-3, delay=1,
-                    runtime="native", loop=loop)
+                    runtime="native", loop=loop, fmi_version=fmi_version)
 
     def progress(k, n):
         if k == 8192:
