@@ -145,36 +145,47 @@ from hgadapt.cosim.loop_spec import LoopSpec
 lib = ctypes.CDLL(str(loop_library(extra=sys.argv[3].split(), folder=sys.argv[2])))
 lib.hg_loop_check.argtypes = lib.hg_loop_run.argtypes = [ctypes.POINTER(master._HgLoop)]
 master._C_LIBRARY = (lib, None)
-plant = {"path": sys.argv[4], "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
+version = int(sys.argv[5])
+third = {"path": sys.argv[4], "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
          "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "discard_after": 0.5}}
+cases = [dict(target="example3", T=1e-3, stop=0.3, y0=0.2, delay=2, noise=1e-3, record="full"),
+         dict(target="example2", T=1e-2, stop=1.0, plant_fmu=third, delay=1, noise=1e-3)]    # refuses a step
+if version == 3:                    # and an FMI 3.0 plant that refuses one
+    cases.append(dict(target=sys.argv[6], T=1e-2, stop=2.0, y0=0.5, plant={"k3": -50.0}, delay=1, noise=1e-3))
+failed = 0
 for ordering in master.ORDERINGS:
-    for kw in (dict(target="example3", T=1e-3, stop=0.3, y0=0.2, delay=2, noise=1e-3, record="full"),
-               dict(target="example2", T=1e-2, stop=1.0, plant_fmu=plant, delay=1, noise=1e-3)):
-        runs = [run_loop(LoopSpec(fmu_dir=sys.argv[1], runtime="native", ordering=ordering, loop=loop, **kw))[0]
-                for loop in ("python", "c")]
+    for kw in cases:
+        runs = [run_loop(LoopSpec(fmu_dir=sys.argv[1], runtime="native", fmi_version=version, ordering=ordering,
+                                  loop=loop, **kw))[0] for loop in ("python", "c")]
+        assert [r.loop for r in runs] == ["python", "c"]
         for name in runs[0].result.names:
             assert np.array_equal(runs[0].result[name], runs[1].result[name]), name
         assert runs[0].report == runs[1].report
+        failed += runs[1].failed
+assert failed == (len(cases) - 1) * len(master.ORDERINGS), failed
 print("sanitized loop ok")
 """
 
 
-def test_the_c_loop_under_address_and_undefined_behaviour_sanitizers(fmu_dir, third_party, tmp_path):
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_the_c_loop_under_address_and_undefined_behaviour_sanitizers(fmu_dir, third_party, tmp_path, fmi_version):
     """hg_loop.c compiled with -fsanitize=address,undefined (the runtime preloaded) runs every ordering,
-    with delays, noise, Boolean reads and a refused step, with no sanitizer report and the Python loop's
-    results."""
+    with delays, noise, Boolean reads (FMI 3.0: fmi3GetBoolean) and refused steps (a mixed loop whose
+    FMI 2.0 third-party plant refuses one; FMI 3.0: also our plant), with no sanitizer report and the
+    Python loop's results."""
     import subprocess
     import sys
-    run_loop(LoopSpec(target="example3", fmu_dir=fmu_dir, T=1e-3, stop=0.01, runtime="native"))   # built
-    run_loop(LoopSpec(target="example2", fmu_dir=fmu_dir, T=1e-3, stop=0.01, runtime="native"))
+    for target in ("example3", "example2") + ((DUFFING,) if fmi_version == 3 else ()):            # built
+        run_loop(LoopSpec(target=target, fmu_dir=fmu_dir, T=1e-2, stop=0.02, runtime="native",
+                          fmi_version=fmi_version))
     libasan = subprocess.run(["cc", "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
     assert os.path.isfile(libasan), f"no libasan beside cc ({libasan!r})"
     san = "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g -O1"
     env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD",)}
     env.update(LD_PRELOAD=libasan, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:exitcode=99",
                UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1", HGADAPT_CACHE_DIR=str(tmp_path / "cache"))
-    out = subprocess.run([sys.executable, "-c", SANITIZED_RUN, fmu_dir, str(tmp_path / "loop"), san, third_party],
-                         capture_output=True, text=True, env=env, timeout=600)
+    out = subprocess.run([sys.executable, "-c", SANITIZED_RUN, fmu_dir, str(tmp_path / "loop"), san, third_party,
+                          str(fmi_version), DUFFING], capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0 and "sanitized loop ok" in out.stdout, out.stderr[-3000:]
     assert "runtime error" not in out.stderr and "AddressSanitizer" not in out.stderr, out.stderr[-3000:]
 
@@ -396,55 +407,6 @@ def test_the_c_loop_refuses_an_fmi3_program_with_a_missing_cell_or_a_call_of_the
     finally:
         for inst in fmus.values():
             inst.free()
-
-
-SANITIZED_RUN_FMI3 = r"""
-import ctypes, os, sys
-import numpy as np
-import hgadapt.cosim.master as master
-from hgadapt.native.loop_lib import loop_library
-from hgadapt.cosim.closed_loop import run_loop
-from hgadapt.cosim.loop_spec import LoopSpec
-lib = ctypes.CDLL(str(loop_library(extra=sys.argv[3].split(), folder=sys.argv[2])))
-lib.hg_loop_check.argtypes = lib.hg_loop_run.argtypes = [ctypes.POINTER(master._HgLoop)]
-master._C_LIBRARY = (lib, None)
-third = {"path": sys.argv[4], "y": "position", "u": "force", "y_d": ["velocity"], "y_depends_on_u": False,
-         "parameters": {"a": 1.0, "c": 2.0, "x0": 0.5, "discard_after": 0.5}}
-failed = 0
-for ordering in master.ORDERINGS:
-    for kw in (dict(target="example3", T=1e-3, stop=0.3, y0=0.2, delay=2, noise=1e-3, record="full"),
-               dict(target="example2", T=1e-2, stop=1.0, plant_fmu=third, delay=1, noise=1e-3),
-               dict(target=sys.argv[5], T=1e-2, stop=2.0, y0=0.5, plant={"k3": -50.0}, delay=1, noise=1e-3)):
-        runs = [run_loop(LoopSpec(fmu_dir=sys.argv[1], runtime="native", fmi_version=3, ordering=ordering, loop=loop,
-                                  **kw))[0] for loop in ("python", "c")]
-        assert [r.loop for r in runs] == ["python", "c"]
-        for name in runs[0].result.names:
-            assert np.array_equal(runs[0].result[name], runs[1].result[name]), name
-        assert runs[0].report == runs[1].report
-        failed += runs[1].failed
-assert failed == 2 * len(master.ORDERINGS), failed
-print("sanitized fmi3 loop ok")
-"""
-
-
-def test_the_fmi3_c_loop_under_address_and_undefined_behaviour_sanitizers(fmu_dir, third_party, tmp_path):
-    """hg_loop.c compiled with -fsanitize=address,undefined (the runtime preloaded) drives FMI 3.0 FMUs in
-    every ordering, with delays, noise, Boolean reads (fmi3GetBoolean), a mixed loop whose FMI 2.0 plant
-    refuses a step and an FMI 3.0 plant that refuses one: no sanitizer report, the Python loop's results."""
-    import subprocess
-    import sys
-    for target in ("example3", "example2", DUFFING):                                          # built
-        run_loop(LoopSpec(target=target, fmu_dir=fmu_dir, T=1e-2, stop=0.02, runtime="native", fmi_version=3))
-    libasan = subprocess.run(["cc", "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
-    assert os.path.isfile(libasan), f"no libasan beside cc ({libasan!r})"
-    san = "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g -O1"
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD",)}
-    env.update(LD_PRELOAD=libasan, ASAN_OPTIONS="detect_leaks=0:abort_on_error=0:exitcode=99",
-               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1", HGADAPT_CACHE_DIR=str(tmp_path / "cache"))
-    out = subprocess.run([sys.executable, "-c", SANITIZED_RUN_FMI3, fmu_dir, str(tmp_path / "loop"), san, third_party,
-                          DUFFING], capture_output=True, text=True, env=env, timeout=600)
-    assert out.returncode == 0 and "sanitized fmi3 loop ok" in out.stdout, out.stderr[-3000:]
-    assert "runtime error" not in out.stderr and "AddressSanitizer" not in out.stderr, out.stderr[-3000:]
 
 
 def test_ctrl_c_between_chunks_stops_the_fmi3_c_loop_and_frees_the_fmus(fmu_dir):
