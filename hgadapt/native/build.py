@@ -74,7 +74,8 @@ def generic_sources(kind, fmi_version=2):
 
 
 def _headers(kind, fmi_version=2):
-    extra = ["hg_fmi2.c"] if fmi_version == 3 else []      # included by hg_fmi3.c, not compiled on its own
+    # included by hg_fmi3.c, not compiled on its own; the FMI 3.0 standard headers through hg_fmi2.h
+    extra = ["hg_fmi2.c", "hg_fmi3_headers.h"] if fmi_version == 3 else []
     return ["hg_design.h", "hg_fmi2.h", "hg_fmi2_rules.h"] + _HEADERS[kind] + extra
 
 

@@ -56,7 +56,8 @@ def loop_library(compiler=None, extra=(), folder=None):
     if platform not in compiler.platforms():
         raise HgadaptError(f"{compiler.name} does not build for this machine ({platform})")
     key = content_key((platform, compiler_identity(compiler.argv, compiler.zig), " ".join(FLAGS), " ".join(extra)),
-                      [LOOP_SOURCE] + sorted(Path(headers).glob("fmi[23]*.h")))
+                      [LOOP_SOURCE, LOOP_SOURCE.parent / "hg_fmi3_headers.h"]
+                      + sorted(Path(headers).glob("fmi[23]*.h")))
     folder = Path(folder) if folder else Path(cache_root()) / "loop"
     return compile_once(compiler, [LOOP_SOURCE], [headers], folder / f"hg_loop-{key[:20]}{suffix}",
                         platform=platform, extra=extra)

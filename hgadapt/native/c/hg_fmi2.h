@@ -31,16 +31,7 @@
 
 #include "fmi2Functions.h"
 #ifdef HG_FMI3
-/* The standard's fmi3FunctionTypes.h declares the two preemption callbacks without a prototype
- * (`void (*)()`): that header only is read without -Wstrict-prototypes. */
-#if defined(__GNUC__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wstrict-prototypes"
-#endif
-#include "fmi3Functions.h"
-#if defined(__GNUC__)
-#pragma GCC diagnostic pop
-#endif
+#include "hg_fmi3_headers.h"
 #endif
 #include "hg_design.h"
 #include "hg_fmi2_rules.h"   /* hg_phase, the calling sequence, the instantiate checks (shared with hg_pyshim.c) */

@@ -37,16 +37,7 @@
 #include <time.h>
 
 #include "fmi2FunctionTypes.h"
-/* The standard's fmi3FunctionTypes.h declares the two preemption callbacks without a prototype
- * (`void (*)()`): that header only is read without -Wstrict-prototypes (as in hg_fmi2.h). */
-#if defined(__GNUC__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wstrict-prototypes"
-#endif
-#include "fmi3FunctionTypes.h"
-#if defined(__GNUC__)
-#pragma GCC diagnostic pop
-#endif
+#include "hg_fmi3_headers.h"
 
 #if defined(_WIN32)
 #define HG_EXPORT __declspec(dllexport)
