@@ -1,4 +1,4 @@
-"""Random FMI 2.0 call sequences with damaged inputs and damaged states: one generator, any runner.
+"""Random FMI 2.0 and FMI 3.0 call sequences with damaged inputs and damaged states: one generator, any runner.
 
 :func:`generate` turns a seed and an FMU's variables (read from its ``modelDescription.xml`` by
 :func:`variables_of`) into a list of calls.  A call is a plain list ``[op, *args]`` of strings,
@@ -37,6 +37,23 @@ A damage of serialized state bytes is one of ``["flip", pos, mask]``, ``["zero_f
 ``["append", count]``, ``["replace_f64", vr, value, which]`` (the runner replaces the
 8 bytes of the variable's current value: ``"first"``, ``"last"`` or ``"all"``
 occurrences), ``["replace_i64", "steps", value]`` (the accepted step count).
+
+FMI 3.0 (an FMI 3.0 ``modelDescription.xml``: ``info["fmi_version"] == 3``): the same calls, drawn
+alike, then put in FMI 3.0 terms (:func:`_Gen.fmi3`; the FMI 2.0 sequence of a seed is unchanged).
+The types keep the FMI 2.0 names (``"Real"`` is Float64, ``"Integer"`` Int32, ``"Boolean"`` an
+fmi3Boolean, a C bool).  What differs:
+
+- ``["enter", tolerance_defined, tolerance, t0, stop_defined, stop]`` (fmi3EnterInitializationMode
+  takes the experiment: an FMI 2.0 ``setup`` becomes an ``enter`` with its times);
+- ``set``/``get`` damage also ``"nvalues_more"``, ``"nvalues_less"`` (nValues is not nValueReferences);
+- ``["step", t, h, null_output]``: null_output None or the name of one fmi3DoStep output argument
+  passed as NULL (:data:`STEP_OUTPUTS`);
+- ``["bad_instantiate", what]`` with what in :data:`BAD_INSTANTIATE3` (those in
+  :data:`INSTANTIATES3` are allowed, and must give an instance);
+- ``["other_type", T, set, [vr, ...], damage]`` with T in :data:`OTHER_TYPES3` (a type the FMU has no
+  variable of; damage None, ``"null_values"``, ``"null_vrs"``, ``"nvalues_more"``) in place of FMI 2.0's
+  ``status`` calls (FMI 3.0 has none);
+- ``["unsupported", name]`` with name in :data:`UNSUPPORTED3`.
 """
 
 from __future__ import annotations
@@ -45,7 +62,8 @@ import math
 import random
 from xml.etree import ElementTree as ET
 
-__all__ = ["variables_of", "generate", "BAD_INSTANTIATE", "STATUS_KINDS", "REAL_DAMAGE"]
+__all__ = ["variables_of", "generate", "BAD_INSTANTIATE", "STATUS_KINDS", "REAL_DAMAGE", "BAD_INSTANTIATE3",
+           "INSTANTIATES3", "OTHER_TYPES3", "UNSUPPORTED3", "STEP_OUTPUTS"]
 
 NAN, INF = math.nan, math.inf
 # Reals that break code which forgets a case: the issue's epsilon values among them.
@@ -62,28 +80,54 @@ BAD_INSTANTIATE = ["wrong_guid", "null_guid", "empty_name", "null_name", "model_
 STATUS_KINDS = ["boolean_terminated", "real_last_time", "real_other", "status", "integer", "string",
                 "boolean_other"]
 UNSUPPORTED = ["cancel_step", "set_input_derivatives", "get_output_derivatives", "directional_derivative"]
+BAD_INSTANTIATE3 = ["wrong_token", "null_token", "empty_name", "null_name", "event_mode_used", "required_intermediate",
+                    "model_exchange", "scheduled_execution", "null_logger", "early_return_allowed"]
+INSTANTIATES3 = ("null_logger", "early_return_allowed")     # allowed by the standard and by the FMU's description
+OTHER_TYPES3 = ["Float32", "Int8", "UInt8", "Int16", "UInt16", "UInt32", "Int64", "UInt64", "Binary", "Clock"]
+UNSUPPORTED3 = ["EnterEventMode", "EnterStepMode", "EnterConfigurationMode", "ExitConfigurationMode",
+                "EvaluateDiscreteStates", "UpdateDiscreteStates", "GetDirectionalDerivative", "GetAdjointDerivative",
+                "GetOutputDerivatives", "GetIntervalDecimal", "GetIntervalFraction", "GetShiftDecimal",
+                "GetShiftFraction", "SetIntervalDecimal", "SetIntervalFraction", "SetShiftDecimal", "SetShiftFraction",
+                "GetNumberOfVariableDependencies", "GetVariableDependencies", "EnterContinuousTimeMode",
+                "CompletedIntegratorStep", "SetTime", "SetContinuousStates", "GetContinuousStateDerivatives",
+                "GetEventIndicators", "GetContinuousStates", "GetNominalsOfContinuousStates",
+                "GetNumberOfEventIndicators", "GetNumberOfContinuousStates", "ActivateModelPartition"]
+STEP_OUTPUTS = ["eventHandlingNeeded", "terminateSimulation", "earlyReturn", "lastSuccessfulTime"]
+# FMI 3.0's variable elements under the FMI 2.0 type names the calls use
+FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
 
 
 def variables_of(model_description):
-    """The variables of a modelDescription.xml (path or text): dicts with name, vr, type,
-    causality, variability, start (None for outputs), and the DefaultExperiment step."""
+    """The variables of a modelDescription.xml (path or text; FMI 2.0 or 3.0): dicts with name, vr, type
+    (FMI 2.0's name: Float64 is ``"Real"``, Int32 ``"Integer"``), causality, variability, start (None
+    for outputs), and the DefaultExperiment step, the GUID (FMI 3.0: the instantiation token) and
+    ``fmi_version`` (2 or 3)."""
     if "<" in str(model_description):
         root = ET.fromstring(model_description)
     else:
         root = ET.parse(model_description).getroot()
+    fmi3 = root.get("fmiVersion", "2.0").startswith("3")
+    conv = {"Real": float, "Integer": int, "Boolean": lambda s: int(s in ("true", "1")), "String": str}
     out = []
     for sv in root.find("ModelVariables"):
-        typ = sv[0]
-        start = typ.get("start")
+        if fmi3:
+            if sv.tag not in FMI3_TYPES:
+                raise ValueError(f"variable {sv.get('name')!r} is a {sv.tag}: the fuzz knows "
+                                 f"{', '.join(FMI3_TYPES)} only")
+            tag, start = FMI3_TYPES[sv.tag], sv.get("start")
+            if start is None and sv.find("Start") is not None:
+                start = sv.find("Start").get("value")
+        else:
+            tag, start = sv[0].tag, sv[0].get("start")
         if start is not None:
-            start = {"Real": float, "Integer": int, "Boolean": lambda s: int(s in ("true", "1")),
-                     "String": str}[typ.tag](start)
-        out.append({"name": sv.get("name"), "vr": int(sv.get("valueReference")), "type": typ.tag,
+            start = conv[tag](start)
+        out.append({"name": sv.get("name"), "vr": int(sv.get("valueReference")), "type": tag,
                     "causality": sv.get("causality", "local"), "variability": sv.get("variability"),
                     "start": start})
     de = root.find("DefaultExperiment")
     step = float(de.get("stepSize")) if de is not None and de.get("stepSize") else 1e-3
-    return {"variables": out, "default_step": step, "guid": root.get("guid")}
+    return {"variables": out, "default_step": step,
+            "guid": root.get("instantiationToken" if fmi3 else "guid"), "fmi_version": 3 if fmi3 else 2}
 
 
 class _Gen:
@@ -95,9 +139,10 @@ class _Gen:
         self.params = [v for v in self.vars if v["causality"] == "parameter"]
         self.inputs = [v for v in self.vars if v["causality"] == "input"]
         self.outputs = [v for v in self.vars if v["causality"] == "output"]
-        self.vr_max = max(v["vr"] for v in self.vars)
+        self.vr_max = max(v["vr"] for v in self.vars if v["causality"] != "independent")
         self.phase = "instantiated"          # the generator's guess, to bias the calls; never checked
         self.slots = 3
+        self.is_fmi3 = info.get("fmi_version") == 3
         self.new_base_step()
 
     def new_base_step(self):
@@ -271,7 +316,32 @@ class _Gen:
                     if y < 0.8 else self.state_call() if y < 0.95 else self.lifecycle_call())
         else:
             call = r.choice([self.get_call, self.state_call, self.lifecycle_call])()
+        if self.is_fmi3:
+            call = self.fmi3(call)
         self.track(call)
+        return call
+
+    def fmi3(self, call):
+        """An FMI 2.0 call in FMI 3.0 terms (the module docstring); extra draws only here."""
+        r = self.r
+        op = call[0]
+        if op in ("setup", "enter"):
+            t0, stop_defined, stop = call[1:] if op == "setup" else (0.0, False, 0.0)
+            tolerance_defined = r.random() < 0.2
+            tolerance = r.choice([1e-6, 0.0, -1.0, NAN, INF]) if tolerance_defined else 0.0
+            return ["enter", tolerance_defined, tolerance, t0, stop_defined, stop]
+        if op in ("set", "get") and call[3] is None and r.random() < 0.04:
+            return call[:3] + [r.choice(["nvalues_more", "nvalues_less"])]
+        if op == "step":
+            return call + [r.choice(STEP_OUTPUTS) if r.random() < 0.03 else None]
+        if op == "bad_instantiate":
+            return ["bad_instantiate", r.choice(BAD_INSTANTIATE3)]
+        if op == "status":
+            vrs = [self.pick_vr("Real") for _ in range(r.choice([0, 1, 1, 2]))]
+            damage = r.choice([None, None, None, "null_values", "null_vrs", "nvalues_more"])
+            return ["other_type", r.choice(OTHER_TYPES3), r.random() < 0.5, vrs, damage]
+        if op == "unsupported":
+            return ["unsupported", r.choice(UNSUPPORTED3)]
         return call
 
     def track(self, call):
@@ -290,7 +360,8 @@ class _Gen:
 def generate(info, seed, n_calls):
     """``n_calls`` calls for the FMU described by ``info`` (:func:`variables_of`), from ``seed``.
 
-    The same (info, seed, n_calls) gives the same list, in any process.  Every call
+    The same (info, seed, n_calls) gives the same list, in any process; FMI 3.0 calls for an FMI 3.0
+    description (``info["fmi_version"]``).  Every call
     is one FMI call on the instance under test (a runner's bookkeeping, comparisons with
     its twin, and serializing a state to damage it come on top).
     """

@@ -112,31 +112,42 @@ class Library:
 
 
 class Runner:
-    """The instance under test and its twin, and the bookkeeping the symbolic calls need."""
+    """The instance under test and its twin, and the bookkeeping the symbolic calls need (FMI 2.0;
+    :class:`Runner3` is the FMI 3.0 one)."""
+
+    LIBRARY = Library
+    CT = _CT
+    INSTANTIATES = ()           # the bad_instantiate kinds that must give an instance (FMI 2.0: none)
 
     def __init__(self, lib_path, info, resources=None):
-        self.L = Library(lib_path)
+        self.L = self.LIBRARY(lib_path)
         # an unzipped FMU's binaries/<platform>/<id>.so: its resources/ beside (pythonfmu needs them)
         fmu_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(lib_path))))
         if resources is None:
             resources = os.path.join(fmu_root, "resources")
-        self.resources = ("file://" + os.path.abspath(resources)).encode()
+        self.resources = self.resource_location(resources)
         self.info = info
         self.guid = info["guid"].encode()
         self.vars = info["variables"]
         self.by_vr = {v["vr"]: v for v in self.vars}
         self.messages = []
+        self.callbacks()
+        self.bogus = C.create_string_buffer(b"\x00" * 64 + b"not an FMU state" * 4)
+        self.comp = [None, None]            # instance under test, twin
+        self.slots = [[None] * 8, [None] * 8]
+        self.slot_run = [None] * 8          # the bookkeeping (t0, k, h, values) of the state in each slot
+        self.new_run()
+
+    def resource_location(self, resources):
+        return ("file://" + os.path.abspath(resources)).encode()
+
+    def callbacks(self):
         libc = C.CDLL(None)
         libc.calloc.restype, libc.calloc.argtypes = C.c_void_p, [C.c_size_t, C.c_size_t]
         libc.free.argtypes = [C.c_void_p]
         self._keep = [LOGGER(self._log), ALLOC(lambda n, s: libc.calloc(n, s)), FREE(lambda p: libc.free(p))]
         self.cb = Callbacks(self._keep[0], self._keep[1], self._keep[2], None, None)
         self.cb_nolog = Callbacks(LOGGER(), self._keep[1], self._keep[2], None, None)
-        self.bogus = C.create_string_buffer(b"\x00" * 64 + b"not an FMU state" * 4)
-        self.comp = [None, None]            # instance under test, twin
-        self.slots = [[None] * 8, [None] * 8]
-        self.slot_run = [None] * 8          # the bookkeeping (t0, k, h, values) of the state in each slot
-        self.new_run()
 
     def _log(self, env, name, status, category, message):
         self.messages.append((status, (message or b"").decode("utf-8", "replace")))
@@ -187,7 +198,7 @@ class Runner:
 
     # ----------------------------------------------------------------- calls
     def _array(self, typ, values):
-        ct = _CT[typ]
+        ct = self.CT[typ]
         if typ == "String":
             return (ct * len(values))(*[str(v).encode() for v in values])
         if typ == "Real":
@@ -236,6 +247,23 @@ class Runner:
                                        struct.pack("<q", d[2]), "all"))
         return fix_checksum(bytes(b)) if fix else bytes(b)
 
+    def transfer(self, c, way, typ, vrs, n, values, damage=None):
+        """fmi2Get/Set of one type (``way`` "Get" or "Set")."""
+        return getattr(self.L, f"{way}{typ}")(c, vrs, n, values)
+
+    def bad_instantiate(self, what):
+        """A bad (or, FMI 3.0, unusual) instantiation; OK when it gave an instance (freed at once)."""
+        L = self.L
+        guid = b"{not-this-fmus-guid}" if what == "wrong_guid" else None if what == "null_guid" else self.guid
+        name = b"" if what == "empty_name" else None if what == "null_name" else b"bad"
+        typ = 0 if what == "model_exchange" else 1
+        cb = None if what == "null_callbacks" else C.byref(self.cb_nolog if what == "null_logger" else self.cb)
+        got = L.Instantiate(name, typ, guid, self.resources, cb, 0, 0)
+        if got:
+            L.FreeInstance(got)
+            return OK
+        return ERROR
+
     def play(self, which, call):
         """Play one call on instance `which` (0: under test, 1: twin); return its status (None: no FMI call)."""
         L, c = self.L, self.comp[which]
@@ -243,16 +271,7 @@ class Runner:
         if op == "instantiate":
             return None                         # done by the caller on both
         if op == "bad_instantiate":
-            what = call[1]
-            guid = b"{not-this-fmus-guid}" if what == "wrong_guid" else None if what == "null_guid" else self.guid
-            name = b"" if what == "empty_name" else None if what == "null_name" else b"bad"
-            typ = 0 if what == "model_exchange" else 1
-            cb = None if what == "null_callbacks" else C.byref(self.cb_nolog if what == "null_logger" else self.cb)
-            got = L.Instantiate(name, typ, guid, self.resources, cb, 0, 0)
-            if got:
-                L.FreeInstance(got)
-                return OK
-            return ERROR
+            return self.bad_instantiate(call[1])
         if c is None:
             return None
         if op == "setup":
@@ -273,14 +292,14 @@ class Runner:
             typ, pairs, damage = call[1], call[2], call[3]
             vrs = (C.c_uint * len(pairs))(*[p[0] for p in pairs])
             vals = self._array(typ, [p[1] for p in pairs])
-            return getattr(L, f"Set{typ}")(c, None if damage == "null_vrs" else vrs, len(pairs),
-                                          None if damage == "null_values" else vals)
+            return self.transfer(c, "Set", typ, None if damage == "null_vrs" else vrs, len(pairs),
+                                 None if damage == "null_values" else vals, damage)
         if op == "get":
             typ, vrs_, damage = call[1], call[2], call[3]
             vrs = (C.c_uint * len(vrs_))(*vrs_)
-            out = (_CT[typ] * len(vrs_))()
-            return getattr(L, f"Get{typ}")(c, None if damage == "null_vrs" else vrs, len(vrs_),
-                                          None if damage == "null_values" else out)
+            out = (self.CT[typ] * len(vrs_))()
+            return self.transfer(c, "Get", typ, None if damage == "null_vrs" else vrs, len(vrs_),
+                                 None if damage == "null_values" else out, damage)
         if op == "step":
             return L.DoStep(c, self.time_of(call[1]), self.step_of(call[2]), 1)
         if op in ("get_state", "set_state", "free_state", "state_size", "serialize"):
@@ -391,6 +410,10 @@ class Runner:
             self.restore_run(self.slot_run[call[1]])
             self.resync()
 
+    def step_outputs_wrong(self, call, st):
+        """What is wrong with the output arguments of the step just played (FMI 2.0 has none: None)."""
+        return None
+
     def resync(self):
         """After a state was restored: the step count from the FMU's last successful time (a damaged
         state that was accepted may have another; a wrong guess only makes the next steps refused)."""
@@ -408,8 +431,8 @@ class Runner:
             if not vs:
                 continue
             vrs = (C.c_uint * len(vs))(*vs)
-            vals = (_CT[typ] * len(vs))()
-            st = getattr(L, f"Get{typ}")(c, vrs, len(vs), vals)
+            vals = (self.CT[typ] * len(vs))()
+            st = self.transfer(c, "Get", typ, vrs, len(vs), vals)
             if typ == "Real":
                 got = [struct.pack("<d", x) for x in vals]
             elif typ == "String":
@@ -429,6 +452,194 @@ class Runner:
             L.FreeFMUstate(c, C.byref(p))
         out.append(("state", st, blob))
         return out
+
+
+# ------------------------------------------------------------------------------------------ FMI 3.0
+LOGGER3 = C.CFUNCTYPE(None, C.c_void_p, C.c_int, C.c_char_p, C.c_char_p)
+_CT3 = {"Real": C.c_double, "Integer": C.c_int32, "Boolean": C.c_bool, "String": C.c_char_p}
+_FMI3_NAMES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+# the argument kinds of the functions the native FMUs refuse (fmu_fuzz.UNSUPPORTED3): "vr" one value
+# reference, "n" a count of 1, "p" a pointer to zeroed scratch memory, "b" a bool, "d" a double,
+# "u32" a value reference by value
+_UNSUPPORTED3_ARGS = {
+    "EnterEventMode": "", "EnterStepMode": "", "EnterConfigurationMode": "", "ExitConfigurationMode": "",
+    "EvaluateDiscreteStates": "", "EnterContinuousTimeMode": "", "UpdateDiscreteStates": "p p p p p p",
+    "GetDirectionalDerivative": "vr n vr n p n p n", "GetAdjointDerivative": "vr n vr n p n p n",
+    "GetOutputDerivatives": "vr n p p n", "GetIntervalDecimal": "vr n p p", "GetIntervalFraction": "vr n p p p",
+    "GetShiftDecimal": "vr n p", "GetShiftFraction": "vr n p p", "SetIntervalDecimal": "vr n p",
+    "SetIntervalFraction": "vr n p p", "SetShiftDecimal": "vr n p", "SetShiftFraction": "vr n p p",
+    "GetNumberOfVariableDependencies": "u32 p", "GetVariableDependencies": "u32 p p p p n",
+    "CompletedIntegratorStep": "b p p", "SetTime": "d", "SetContinuousStates": "p n",
+    "GetContinuousStateDerivatives": "p n", "GetEventIndicators": "p n", "GetContinuousStates": "p n",
+    "GetNominalsOfContinuousStates": "p n", "GetNumberOfEventIndicators": "p", "GetNumberOfContinuousStates": "p",
+    "ActivateModelPartition": "u32 d"}
+_ARG_TYPES = {"vr": C.POINTER(C.c_uint32), "n": C.c_size_t, "p": C.c_void_p, "b": C.c_bool, "d": C.c_double,
+              "u32": C.c_uint32}
+
+
+class Library3:
+    """The FMI 3.0 functions of one binary, with argument types.  Those whose arguments are FMI 2.0's
+    (the state functions, fmi3Terminate ...) are also bound under the :class:`Library` names, so
+    :class:`Runner`'s code plays them for both versions."""
+
+    def __init__(self, path):
+        self.lib = lib = C.CDLL(path)
+        vp, sz, dbl, i, cp, b = C.c_void_p, C.c_size_t, C.c_double, C.c_int, C.c_char_p, C.c_bool
+        pvr, pb = C.POINTER(C.c_uint32), C.POINTER(C.c_bool)
+        inst = [cp, cp, cp, b, b]
+        sig = {
+            "InstantiateCoSimulation": (vp, inst + [b, b, pvr, sz, vp, LOGGER3, vp]),
+            "InstantiateModelExchange": (vp, inst + [vp, LOGGER3]),
+            "InstantiateScheduledExecution": (vp, inst + [vp, LOGGER3, vp, vp, vp]),
+            "FreeInstance": (None, [vp]), "SetDebugLogging": (i, [vp, b, sz, C.POINTER(cp)]),
+            "EnterInitializationMode": (i, [vp, b, dbl, dbl, b, dbl]), "ExitInitializationMode": (i, [vp]),
+            "Terminate": (i, [vp]), "Reset": (i, [vp]),
+            "DoStep": (i, [vp, dbl, dbl, b, pb, pb, pb, C.POINTER(dbl)]),
+            "GetFMUState": (i, [vp, C.POINTER(vp)]), "SetFMUState": (i, [vp, vp]),
+            "FreeFMUState": (i, [vp, C.POINTER(vp)]),
+            "SerializedFMUStateSize": (i, [vp, vp, C.POINTER(sz)]),
+            "SerializeFMUState": (i, [vp, vp, C.c_char_p, sz]),
+            "DeserializeFMUState": (i, [vp, C.c_char_p, sz, C.POINTER(vp)]),
+            "GetBinary": (i, [vp, pvr, sz, vp, vp, sz]), "SetBinary": (i, [vp, pvr, sz, vp, vp, sz]),
+            "GetClock": (i, [vp, pvr, sz, vp]), "SetClock": (i, [vp, pvr, sz, vp]),
+        }
+        for t, name in _FMI3_NAMES.items():
+            sig[f"Get{name}"] = (i, [vp, pvr, sz, C.POINTER(_CT3[t]), sz])
+            sig[f"Set{name}"] = (i, [vp, pvr, sz, C.POINTER(_CT3[t]), sz])
+        for name in fmu_fuzz.OTHER_TYPES3:
+            if name not in ("Binary", "Clock"):
+                sig[f"Get{name}"] = (i, [vp, pvr, sz, vp, sz])
+                sig[f"Set{name}"] = (i, [vp, pvr, sz, vp, sz])
+        for name, args in _UNSUPPORTED3_ARGS.items():
+            sig[name] = (i, [vp] + [_ARG_TYPES[a] for a in args.split()])
+        for name, (res, args) in sig.items():
+            f = getattr(lib, "fmi3" + name)
+            f.restype, f.argtypes = res, args
+            setattr(self, name, f)
+        for fmi2, fmi3 in (("GetFMUstate", "GetFMUState"), ("SetFMUstate", "SetFMUState"),
+                           ("FreeFMUstate", "FreeFMUState"), ("SerializedFMUstateSize", "SerializedFMUStateSize"),
+                           ("SerializeFMUstate", "SerializeFMUState"), ("DeSerializeFMUstate", "DeserializeFMUState")):
+            setattr(self, fmi2, getattr(self, fmi3))
+
+
+class Runner3(Runner):
+    """:class:`Runner` for an FMI 3.0 binary: the calls of :mod:`fmu_fuzz`'s FMI 3.0 mode."""
+
+    LIBRARY = Library3
+    CT = _CT3
+    INSTANTIATES = fmu_fuzz.INSTANTIATES3
+
+    def resource_location(self, resources):
+        return (os.path.abspath(resources) + os.sep).encode()        # FMI 3.0: a path, not a URI
+
+    def callbacks(self):
+        self.log3 = LOGGER3(lambda env, status, category, message: self._log(env, None, status, category, message))
+        self.scratch = C.create_string_buffer(256)
+        self.step_outputs = None
+
+    def instantiate(self, which):
+        c = self.L.InstantiateCoSimulation(f"fuzz{which}".encode(), self.guid, self.resources, False, False, False,
+                                           False, None, 0, None, self.log3, None)
+        if not c:
+            raise RuntimeError(f"fmi3InstantiateCoSimulation failed: {self.messages[-3:]}")
+        self.comp[which] = c
+
+    def bad_instantiate(self, what):
+        L = self.L
+        token = b"{not-this-fmus-token}" if what == "wrong_token" else None if what == "null_token" else self.guid
+        name = b"" if what == "empty_name" else None if what == "null_name" else b"bad"
+        log = LOGGER3() if what == "null_logger" else self.log3
+        common = (name, token, self.resources, False, False)
+        if what == "model_exchange":
+            got = L.InstantiateModelExchange(*common, None, log)
+        elif what == "scheduled_execution":
+            got = L.InstantiateScheduledExecution(*common, None, log, None, None, None)
+        else:
+            required = (C.c_uint32 * 1)(self.vars[-1]["vr"])
+            n = 1 if what == "required_intermediate" else 0
+            got = L.InstantiateCoSimulation(*common, what == "event_mode_used", what == "early_return_allowed",
+                                            required if n else None, n, None, log, None)
+        if got:
+            L.FreeInstance(got)
+            return OK
+        return ERROR
+
+    def transfer(self, c, way, typ, vrs, n, values, damage=None):
+        nvalues = n + 1 if damage == "nvalues_more" else max(0, n - 1) if damage == "nvalues_less" else n
+        return getattr(self.L, f"{way}{_FMI3_NAMES[typ]}")(c, vrs, n, values, nvalues)
+
+    def fmu_time(self, c):
+        """The FMU's time (the independent variable), or None where it cannot be read."""
+        time_vr = [v["vr"] for v in self.vars if v["causality"] == "independent"]
+        t = C.c_double()
+        if not time_vr or self.L.GetFloat64(c, (C.c_uint32 * 1)(time_vr[0]), 1, C.byref(t), 1) > WARNING:
+            return None
+        return t.value
+
+    def play(self, which, call):
+        L, c = self.L, self.comp[which]
+        op = call[0]
+        if c is None or op not in ("enter", "step", "other_type", "unsupported"):
+            return super().play(which, call)
+        if op == "enter":
+            return L.EnterInitializationMode(c, *call[1:])
+        if op == "step":
+            out = [C.c_bool(True), C.c_bool(True), C.c_bool(True), C.c_double(-123.0)]
+            refs = [None if name == call[3] else C.byref(x) for name, x in zip(fmu_fuzz.STEP_OUTPUTS, out)]
+            st = L.DoStep(c, call[1], call[2], True, *refs)
+            self.step_outputs = [x.value for x in out]
+            return st
+        if op == "other_type":
+            typ, setting, vrs_, damage = call[1:]
+            vrs = None if damage == "null_vrs" else (C.c_uint32 * max(len(vrs_), 1))(*vrs_)
+            vals = None if damage == "null_values" else self.scratch
+            n = len(vrs_)
+            nvalues = n + 1 if damage == "nvalues_more" else n
+            f = getattr(L, ("Set" if setting else "Get") + typ)
+            if typ == "Clock":
+                return f(c, vrs, n, vals)
+            if typ == "Binary":
+                return f(c, vrs, n, self.scratch, vals, nvalues)
+            return f(c, vrs, n, vals, nvalues)
+        vr = (C.c_uint32 * 1)(self.vars[-1]["vr"])
+        arg = {"vr": vr, "n": 1, "p": self.scratch, "b": True, "d": 0.5, "u32": vr[0]}
+        return getattr(L, call[1])(c, *[arg[a] for a in _UNSUPPORTED3_ARGS[call[1]].split()])
+
+    def step_outputs_wrong(self, call, st):
+        """fmi3DoStep's outputs: no event, no early return; an accepted step ends at t + h and does not ask
+        to terminate; a refused one (Discard) says terminateSimulation and the time the FMU stayed at
+        (read then on the instance and on its twin alike: a read may evaluate outputs)."""
+        if call[3] is not None or self.step_outputs is None:      # refused (NULL outputs): nothing written
+            return None
+        event, terminate, early, last = self.step_outputs
+        wrong = []
+        if event or early:
+            wrong.append(f"eventHandlingNeeded {event}, earlyReturn {early}")
+        if st <= WARNING:
+            if terminate:
+                wrong.append("terminateSimulation after an accepted step")
+            if not abs(last - (call[1] + call[2])) <= 1e-9 * max(1.0, abs(call[1] + call[2])):
+                wrong.append(f"lastSuccessfulTime {last!r} after a step to {call[1] + call[2]!r}")
+        elif st == DISCARD:
+            if not terminate:
+                wrong.append("no terminateSimulation after a refused step")
+            kept = list(self.messages)          # the step's own messages, checked next
+            now = [self.fmu_time(c) for c in self.comp if c is not None][0]
+            self.messages[:] = kept
+            if now is not None and last != now:
+                wrong.append(f"lastSuccessfulTime {last!r}, the FMU is at {now!r}")
+        return "; ".join(wrong) or None
+
+    def accepted(self, call):
+        if call[0] == "enter":
+            self.t0 = float(call[3])
+        else:
+            super().accepted(call)
+
+    def resync(self):
+        t = self.fmu_time(self.comp[0])
+        if self.h and t is not None and math.isfinite(t):
+            self.k = max(0, int(round((t - self.t0) / self.h)))
 
 
 def _replace(blob, old, new, which):
@@ -451,14 +662,14 @@ def run(lib_path, model_description, seed, n_calls, twin=True, resources=None):
     """
     info = fmu_fuzz.variables_of(model_description)
     calls = fmu_fuzz.generate(info, seed, n_calls)
-    r = Runner(lib_path, info, resources)
+    r = (Runner3 if info["fmi_version"] == 3 else Runner)(lib_path, info, resources)
     r.instantiate(0)
     if twin:
         r.instantiate(1)
     report = {"calls": len(calls), "statuses": {}, "refused_without_message": [], "fatal": [],
               "twin_mismatches": [], "twin_status_mismatches": [], "slowest_call_s": 0.0, "slowest_call": None,
               "steps_accepted": 0, "longest_run": 0, "states_restored": 0, "damaged_states_refused": 0,
-              "damaged_states_accepted": 0}
+              "damaged_states_accepted": 0, "instantiation_mismatches": [], "step_output_mismatches": []}
 
     def note(key, i, call, extra=None):
         if len(report[key]) < 20:
@@ -473,7 +684,7 @@ def run(lib_path, model_description, seed, n_calls, twin=True, resources=None):
             report["statuses"]["OK"] = report["statuses"].get("OK", 0) + 1
             continue
         if call[0] == "step":                   # the symbolic time and step, once for both instances
-            call = ["step", r.time_of(call[1]), r.step_of(call[2])]
+            call = ["step", r.time_of(call[1]), r.step_of(call[2])] + call[3:]
         del r.messages[:]
         t = time.perf_counter()
         st = r.play(0, call)
@@ -487,6 +698,12 @@ def run(lib_path, model_description, seed, n_calls, twin=True, resources=None):
         if st in (FATAL, PENDING) or not 0 <= st <= 5:
             note("fatal", i, call, name)
             continue
+        if call[0] == "bad_instantiate" and (st == OK) != (call[1] in r.INSTANTIATES):
+            note("instantiation_mismatches", i, call, name)
+        if call[0] == "step":
+            wrong = r.step_outputs_wrong(call, st)
+            if wrong:
+                note("step_output_mismatches", i, call, wrong)
         if st in (DISCARD, ERROR) and call[0] == "exit":
             # refused parameters: initialization still ends (every step is then refused until fmi2Reset,
             # as FMI 2.0 allows after fmi2Error); the twin must refuse them alike
