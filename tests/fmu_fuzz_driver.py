@@ -606,7 +606,8 @@ class Runner3(Runner):
         return getattr(L, call[1])(c, *[arg[a] for a in _UNSUPPORTED3_ARGS[call[1]].split()])
 
     def step_outputs_wrong(self, call, st):
-        """fmi3DoStep's outputs: no event, no early return; an accepted step ends at t + h and does not ask
+        """fmi3DoStep's outputs: no event, no early return; an accepted step ends at t + h (on the FMU's
+        grid) and does not ask
         to terminate; a refused one (Discard) says terminateSimulation and the time the FMU stayed at
         (read then on the instance and on its twin alike: a read may evaluate outputs)."""
         if call[3] is not None or self.step_outputs is None:      # refused (NULL outputs): nothing written
@@ -618,8 +619,11 @@ class Runner3(Runner):
         if st <= WARNING:
             if terminate:
                 wrong.append("terminateSimulation after an accepted step")
-            if not abs(last - (call[1] + call[2])) <= 1e-9 * max(1.0, abs(call[1] + call[2])):
-                wrong.append(f"lastSuccessfulTime {last!r} after a step to {call[1] + call[2]!r}")
+            # the FMU's time on its grid t0 + k h, within what it accepts of the communication point
+            # (1e-6 h, hg_fmi2.c) and of the step size (1e-9 h) from t + h
+            end = call[1] + call[2]
+            if not abs(last - end) <= 2e-6 * call[2] + 1e-12 * abs(end):
+                wrong.append(f"lastSuccessfulTime {last!r} after a step to {end!r}")
         elif st == DISCARD:
             if not terminate:
                 wrong.append("no terminateSimulation after a refused step")
@@ -637,9 +641,18 @@ class Runner3(Runner):
             super().accepted(call)
 
     def resync(self):
-        t = self.fmu_time(self.comp[0])
-        if self.h and t is not None and math.isfinite(t):
-            self.k = max(0, int(round((t - self.t0) / self.h)))
+        """As :meth:`Runner.resync`, from the independent variable; but FMI 3.0 has no side-effect-free
+        status functions (a read of time may evaluate the outputs), so the time is read at the next step
+        (:meth:`time_of`), on the instance and on its twin alike, after the twin restored its state too."""
+        self.pending_resync = True
+
+    def time_of(self, spec):
+        if getattr(self, "pending_resync", False):
+            self.pending_resync = False
+            t = [self.fmu_time(c) for c in self.comp if c is not None][0]
+            if self.h and t is not None and math.isfinite(t):
+                self.k = max(0, int(round((t - self.t0) / self.h)))
+        return super().time_of(spec)
 
 
 def _replace(blob, old, new, which):

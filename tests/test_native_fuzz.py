@@ -26,96 +26,29 @@ import sys
 
 import pytest
 
-from hgadapt.native import compiler as native_compiler
-from hgadapt.native.build import stage_sources
+from fuzz_sanitized import add_up, check_depth, compile_sanitized, fuzz_checked
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DRIVER = os.path.join(HERE, "fmu_fuzz_driver.py")
 KINDS = ("controller", "plant", "reference")
 EXAMPLES = ("example1", "example2", "example3")
 CALLS = int(os.environ.get("HGADAPT_FUZZ_CALLS", "1700"))
 SEEDS = {"controller": 18001, "plant": 18002, "reference": 18003}
 COMPARE = os.path.join(HERE, "fmu_fuzz_compare.py")
 PY_CALLS = int(os.environ.get("HGADAPT_PY_FUZZ_CALLS", "340"))
-SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g", "-O1"]
-
-
-def _libasan():
-    out = subprocess.run(["cc", "-print-file-name=libasan.so"], capture_output=True, text=True).stdout.strip()
-    assert os.path.isfile(out), f"no libasan beside cc ({out!r})"
-    return out
 
 
 @pytest.fixture(scope="module")
 def sanitized(prepared, tmp_path_factory):
     """(kind, example) -> (library, modelDescription.xml): staged sources compiled with the sanitizers."""
-    from xml.etree import ElementTree as ET
-    root = tmp_path_factory.mktemp("fuzz")
-    jobs, out = [], {}
-    for ex in EXAMPLES:
-        for kind in KINDS:
-            folder = root / f"{kind}_{ex}"
-            stage_sources(prepared[ex], kind, folder)
-            md = folder / "modelDescription.xml"
-            cs = ET.parse(md).getroot().find("CoSimulation")
-            src = folder / "sources"
-            files = [str(src / f.get("name")) for f in cs.find("SourceFiles")]
-            lib = folder / f"{cs.get('modelIdentifier')}.so"
-            cmd = ["cc"] + native_compiler.FLAGS + SANITIZE + ["-shared", "-fPIC", f"-I{src}"] + files + \
-                  ["-o", str(lib), "-lm"]
-            jobs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-            out[kind, ex] = (str(lib), str(md))
-    for job in jobs:
-        _, err = job.communicate(timeout=600)
-        assert job.returncode == 0, err
-    return out
-
-
-def _fuzz(lib, md, seed, calls):
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
-    # Leak checking stays on: Python's own allocations show up as leaks, so a report fails the test only
-    # where one of its frames is in the FMU's sources (below).
-    env.update(LD_PRELOAD=_libasan(), ASAN_OPTIONS="detect_leaks=1:abort_on_error=0:exitcode=99",
-               UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1")
-    return subprocess.run([sys.executable, DRIVER, lib, md, str(seed), str(calls)], capture_output=True, text=True,
-                          env=env, timeout=600)
-
-
-def _fmu_leaks(stderr):
-    blocks = stderr.split("\n\n")
-    return [b for b in blocks if ("leak of" in b) and ("/sources/hg_" in b or " in fmi2" in b or " in hg_" in b)]
+    return compile_sanitized(prepared, EXAMPLES, KINDS, tmp_path_factory.mktemp("fuzz"))
 
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_random_call_sequences_with_damaged_inputs_and_states_under_sanitizers(sanitized, kind):
-    totals = {"calls": 0, "steps_accepted": 0, "states_restored": 0, "damaged_states_refused": 0,
-              "damaged_states_accepted": 0, "refused": 0, "statuses": {}, "slowest_call_s": 0.0}
+    totals = {}
     for i, ex in enumerate(EXAMPLES):
-        lib, md = sanitized[kind, ex]
-        run = _fuzz(lib, md, SEEDS[kind] + i, CALLS)
-        err = run.stderr
-        assert "ERROR: AddressSanitizer" not in err and "runtime error" not in err, err[-4000:]
-        assert _fmu_leaks(err) == [], _fmu_leaks(err)[:3]
-        # 0, or 99 from LeakSanitizer's report of the Python interpreter's own allocations only
-        assert run.returncode == 0 or (run.returncode == 99 and "ERROR: LeakSanitizer" in err), err[-4000:]
-        report = json.loads(run.stdout.strip().splitlines()[-1])
-        assert report["fatal"] == [], report["fatal"]
-        assert report["refused_without_message"] == [], report["refused_without_message"]
-        assert report["twin_mismatches"] == [], report["twin_mismatches"]
-        assert report["twin_status_mismatches"] == [], report["twin_status_mismatches"]
-        st = report["statuses"]
-        totals["calls"] += report["calls"]
-        totals["refused"] += st.get("Error", 0) + st.get("Discard", 0)
-        for key in ("steps_accepted", "states_restored", "damaged_states_refused", "damaged_states_accepted"):
-            totals[key] += report[key]
-        for name, count in st.items():
-            totals["statuses"][name] = totals["statuses"].get(name, 0) + count
-        totals["slowest_call_s"] = max(totals["slowest_call_s"], report["slowest_call_s"])
-    # the sequences reach deep: many accepted steps and restored states, many refusals, damaged states
-    assert totals["calls"] >= 3 * CALLS
-    n = totals["calls"]
-    assert totals["steps_accepted"] > n // 10 and totals["refused"] > n // 10, totals
-    assert totals["states_restored"] > n // 200 and totals["damaged_states_refused"] > n // 200, totals
+        add_up(totals, fuzz_checked(*sanitized[kind, ex], SEEDS[kind] + i, CALLS))
+    check_depth(totals, 3 * CALLS)
     print(kind, json.dumps(totals))
 
 
