@@ -5,8 +5,9 @@ on them in a process of its own: what tests/test_native_fuzz.py (FMI 2.0) and te
 :func:`compile_sanitized` stages and compiles; :func:`fuzz_checked` plays one seeded sequence and
 asserts what both fuzz tests check of a run (no sanitizer report, no leak in the FMU's code, no
 crash, no fmi*Fatal, every refusal with a message, the instance as its twin after every refusal,
-the twin's statuses, the instantiation outcomes, fmi3DoStep's outputs); :func:`add_up` sums the
-runs of a kind and :func:`check_depth` asserts the sequences reached deep.
+the twin's statuses, the instantiation outcomes, fmi3DoStep's outputs); :func:`fuzz_kind` plays one
+kind's sequences over the examples, sums them (:func:`add_up`) and asserts they reached deep
+(:func:`check_depth`).
 """
 
 import json
@@ -107,3 +108,13 @@ def check_depth(totals, calls):
     n = totals["calls"]
     assert totals["steps_accepted"] > n // 10 and totals["refused"] > n // 10, totals
     assert totals["states_restored"] > n // 200 and totals["damaged_states_refused"] > n // 200, totals
+
+
+def fuzz_kind(sanitized, kind, examples, seed, calls):
+    """``calls`` checked calls on each example's FMU of ``kind`` (seeds ``seed``, ``seed + 1`` ...), the
+    totals checked for depth; returns the totals."""
+    totals = {}
+    for i, ex in enumerate(examples):
+        add_up(totals, fuzz_checked(*sanitized[kind, ex], seed + i, calls))
+    check_depth(totals, len(examples) * calls)
+    return totals

@@ -26,7 +26,7 @@ import sys
 
 import pytest
 
-from fuzz_sanitized import add_up, check_depth, compile_sanitized, fuzz_checked
+from fuzz_sanitized import compile_sanitized, fuzz_kind
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 KINDS = ("controller", "plant", "reference")
@@ -45,10 +45,7 @@ def sanitized(prepared, tmp_path_factory):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_random_call_sequences_with_damaged_inputs_and_states_under_sanitizers(sanitized, kind):
-    totals = {}
-    for i, ex in enumerate(EXAMPLES):
-        add_up(totals, fuzz_checked(*sanitized[kind, ex], SEEDS[kind] + i, CALLS))
-    check_depth(totals, 3 * CALLS)
+    totals = fuzz_kind(sanitized, kind, EXAMPLES, SEEDS[kind], CALLS)
     print(kind, json.dumps(totals))
 
 

@@ -23,7 +23,7 @@ import os
 import pytest
 
 import fmu_fuzz
-from fuzz_sanitized import add_up, check_depth, compile_sanitized, fuzz_checked
+from fuzz_sanitized import compile_sanitized, fuzz_kind
 from hgadapt.native.build import stage_sources
 
 KINDS = ("controller", "plant", "reference")
@@ -40,10 +40,7 @@ def sanitized3(prepared, tmp_path_factory):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_random_fmi3_call_sequences_with_damaged_inputs_and_states_under_sanitizers(sanitized3, kind):
-    totals = {}
-    for i, ex in enumerate(EXAMPLES):
-        add_up(totals, fuzz_checked(*sanitized3[kind, ex], SEEDS[kind] + i, CALLS))
-    check_depth(totals, 3 * CALLS)
+    totals = fuzz_kind(sanitized3, kind, EXAMPLES, SEEDS[kind], CALLS)
     # the FMI 3.0 calls are there, and answered
     st = totals["statuses"]
     assert st.get("OK", 0) > totals["calls"] // 5 and st.get("Error", 0) > totals["calls"] // 20, totals
