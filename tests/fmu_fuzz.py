@@ -53,7 +53,10 @@ fmi3Boolean, a C bool).  What differs:
 - ``["other_type", T, set, [vr, ...], damage]`` with T in :data:`OTHER_TYPES3` (a type the FMU has no
   variable of; damage None, ``"null_values"``, ``"null_vrs"``, ``"nvalues_more"``) in place of FMI 2.0's
   ``status`` calls (FMI 3.0 has none);
-- ``["unsupported", name]`` with name in :data:`UNSUPPORTED3`.
+- ``["unsupported", name]`` with name in :data:`UNSUPPORTED3`;
+- ``["null_args", name]`` with name in :data:`NULL_ARGS3`: a state function (or fmi3GetBinary, or a
+  get with no value references) given a NULL pointer, in place of half of FMI 2.0's
+  ``foreign_state`` calls.
 """
 
 from __future__ import annotations
@@ -63,7 +66,7 @@ import random
 from xml.etree import ElementTree as ET
 
 __all__ = ["variables_of", "generate", "BAD_INSTANTIATE", "STATUS_KINDS", "REAL_DAMAGE", "BAD_INSTANTIATE3",
-           "INSTANTIATES3", "OTHER_TYPES3", "UNSUPPORTED3", "STEP_OUTPUTS"]
+           "INSTANTIATES3", "OTHER_TYPES3", "UNSUPPORTED3", "STEP_OUTPUTS", "NULL_ARGS3"]
 
 NAN, INF = math.nan, math.inf
 # Reals that break code which forgets a case: the issue's epsilon values among them.
@@ -92,6 +95,12 @@ UNSUPPORTED3 = ["EnterEventMode", "EnterStepMode", "EnterConfigurationMode", "Ex
                 "CompletedIntegratorStep", "SetTime", "SetContinuousStates", "GetContinuousStateDerivatives",
                 "GetEventIndicators", "GetContinuousStates", "GetNominalsOfContinuousStates",
                 "GetNumberOfEventIndicators", "GetNumberOfContinuousStates", "ActivateModelPartition"]
+# the NULL pointer of each: the FMUState pointer (GetFMUState, FreeFMUState: NULL is allowed there, and so is
+# a pointer to NULL), the state, the byte array, the size pointer, the value sizes; "no_values": nothing
+# to get, with NULL arrays
+NULL_ARGS3 = ["GetFMUState", "SetFMUState", "FreeFMUState", "FreeFMUState_of_null", "SerializedFMUStateSize_state",
+              "SerializedFMUStateSize_size", "SerializeFMUState_state", "SerializeFMUState_bytes",
+              "DeserializeFMUState_bytes", "DeserializeFMUState_state", "GetBinary_sizes", "no_values"]
 STEP_OUTPUTS = ["eventHandlingNeeded", "terminateSimulation", "earlyReturn", "lastSuccessfulTime"]
 # FMI 3.0's variable elements under the FMI 2.0 type names the calls use
 FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
@@ -342,6 +351,8 @@ class _Gen:
             return ["other_type", r.choice(OTHER_TYPES3), r.random() < 0.5, vrs, damage]
         if op == "unsupported":
             return ["unsupported", r.choice(UNSUPPORTED3)]
+        if op == "foreign_state" and r.random() < 0.5:
+            return ["null_args", r.choice(NULL_ARGS3)]
         return call
 
     def track(self, call):

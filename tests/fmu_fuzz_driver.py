@@ -1,4 +1,4 @@
-"""Replay :mod:`fmu_fuzz` call sequences against an FMU's shared library, with an untouched twin.
+"""Replay :mod:`fmu_fuzz` call sequences (FMI 2.0 or 3.0) against an FMU's shared library, with an untouched twin.
 
 ``python fmu_fuzz_driver.py LIB MODEL_DESCRIPTION SEED N_CALLS [RESOURCES]`` (or :func:`run`) loads the
 binary with ctypes, instantiates the FMU twice (the instance under test and its twin), and
@@ -15,8 +15,16 @@ fmi2Reset): the twin gets that call too and must refuse it alike.  What is count
 (steps since the last reset), ``states_restored``, ``damaged_states_refused`` and
 ``damaged_states_accepted`` (fmi2DeSerializeFMUstate of damaged bytes), ``refused_without_message``,
 ``fatal``, ``twin_mismatches``, ``twin_status_mismatches`` (the twin answered an accepted
-call otherwise), ``slowest_call_s`` and ``slowest_call``; each list keeps its first 20
-entries with the call's index and the call.
+call otherwise), ``instantiation_mismatches`` (a bad instantiation gave an instance, or an
+allowed one none), ``step_output_mismatches`` (FMI 3.0: fmi3DoStep's output arguments,
+:meth:`Runner3.step_outputs_wrong`), ``slowest_call_s`` and ``slowest_call``; each list keeps its
+first 20 entries with the call's index and the call.
+
+An FMI 3.0 ``MODEL_DESCRIPTION`` selects :class:`Runner3` (the FMI 3.0 functions,
+:class:`Library3`), which plays :mod:`fmu_fuzz`'s FMI 3.0 calls with the same bookkeeping, twin
+and checks.  FMI 3.0 has no status functions: the runner reads the FMU's time from the
+independent variable, and only on both instances alike (a read may evaluate the outputs, take a
+sample and log a warning once, which would set the instance apart from its twin).
 
 Run it in a process of its own when the library is built with sanitizers (the
 runtime preloaded: ``LD_PRELOAD=$(cc -print-file-name=libasan.so)``); a sanitizer
@@ -579,8 +587,10 @@ class Runner3(Runner):
     def play(self, which, call):
         L, c = self.L, self.comp[which]
         op = call[0]
-        if c is None or op not in ("enter", "step", "other_type", "unsupported"):
+        if c is None or op not in ("enter", "step", "other_type", "unsupported", "null_args"):
             return super().play(which, call)
+        if op == "null_args":
+            return self.null_args(c, which, call[1])
         if op == "enter":
             return L.EnterInitializationMode(c, *call[1:])
         if op == "step":
@@ -604,6 +614,39 @@ class Runner3(Runner):
         vr = (C.c_uint32 * 1)(self.vars[-1]["vr"])
         arg = {"vr": vr, "n": 1, "p": self.scratch, "b": True, "d": 0.5, "u32": vr[0]}
         return getattr(L, call[1])(c, *[arg[a] for a in _UNSUPPORTED3_ARGS[call[1]].split()])
+
+    def null_args(self, c, which, what):
+        """A call with one NULL pointer (fmu_fuzz.NULL_ARGS3); None when it needs a state and there is none."""
+        L = self.L
+        state = next((s for s in self.slots[which] if s is not None), None)
+        size, p, n = C.c_size_t(0), C.c_void_p(None), len(self.bogus)
+        if what == "GetFMUState":
+            return L.GetFMUState(c, None)
+        if what == "FreeFMUState":
+            return L.FreeFMUState(c, None)
+        if what == "FreeFMUState_of_null":
+            return L.FreeFMUState(c, C.byref(p))
+        if what == "SetFMUState":
+            return L.SetFMUState(c, None)
+        if what == "SerializedFMUStateSize_state":
+            return L.SerializedFMUStateSize(c, None, C.byref(size))
+        if what == "SerializeFMUState_state":
+            return L.SerializeFMUState(c, None, self.scratch, len(self.scratch))
+        if what == "DeserializeFMUState_bytes":
+            return L.DeserializeFMUState(c, None, n, C.byref(p))
+        if what == "DeserializeFMUState_state":
+            blob = self.serialized(which, self.slots[which].index(state)) if state is not None else None
+            return L.DeserializeFMUState(c, blob or self.bogus.raw, len(blob or self.bogus.raw), None)
+        if what == "GetBinary_sizes":
+            vr = (C.c_uint32 * 1)(self.vars[-1]["vr"])
+            return L.GetBinary(c, vr, 1, None, self.scratch, 1)
+        if what == "no_values":
+            return L.GetFloat64(c, None, 0, None, 0)
+        if state is None:
+            return None
+        if what == "SerializedFMUStateSize_size":
+            return L.SerializedFMUStateSize(c, state, None)
+        return L.SerializeFMUState(c, state, None, 1 << 20)          # SerializeFMUState_bytes
 
     def step_outputs_wrong(self, call, st):
         """fmi3DoStep's outputs: no event, no early return; an accepted step ends at t + h (on the FMU's

@@ -4,8 +4,8 @@ controller, plant and reference FMUs (hg_fmi3.c on the hg_fmi2.c engine) compile
 
 The sequences are :mod:`fmu_fuzz`'s in its FMI 3.0 mode (the FMI 2.0 calls, drawn alike, in FMI 3.0
 terms: the experiment given to fmi3EnterInitializationMode, nValues right and wrong, fmi3Boolean,
-fmi3DoStep's output arguments and NULL ones, the instantiation variants, the types the FMU has no
-variable of, the functions it refuses); :class:`fmu_fuzz_driver.Runner3` plays them in a process of
+fmi3DoStep's output arguments and NULL ones, NULL pointers to the state functions, the instantiation
+variants, the types the FMU has no variable of, the functions it refuses); :class:`fmu_fuzz_driver.Runner3` plays them in a process of
 its own with the sanitizer runtime preloaded, on the instance and on an untouched twin.  Checked, as
 for FMI 2.0 (:mod:`fuzz_sanitized`): no sanitizer report, no crash, no hang, no fmi3Fatal, every
 refusal (fmi3Error or fmi3Discard) with a logged message, after every refusal the instance reads and
@@ -49,16 +49,18 @@ def test_random_fmi3_call_sequences_with_damaged_inputs_and_states_under_sanitiz
 
 def test_the_fmi3_sequences_make_every_fmi3_call(sanitized3):
     """The FMI 3.0 mode draws each of its own calls (every refused function, every other type, every
-    instantiation variant, each NULL output of fmi3DoStep, wrong nValues): all are in the sequences
+    instantiation variant, each NULL output of fmi3DoStep, each NULL pointer of the state functions,
+    wrong nValues): all are in the sequences
     the fuzz test above plays."""
     calls = []
     for kind in KINDS:
         for i, ex in enumerate(EXAMPLES):
             calls += fmu_fuzz.generate(fmu_fuzz.variables_of(sanitized3[kind, ex][1]), SEEDS[kind] + i, CALLS)
-    seen = {(c[0], c[1]) for c in calls if c[0] in ("unsupported", "other_type", "bad_instantiate")}
+    seen = {(c[0], c[1]) for c in calls if c[0] in ("unsupported", "other_type", "bad_instantiate", "null_args")}
     assert {("unsupported", n) for n in fmu_fuzz.UNSUPPORTED3} <= seen
     assert {("other_type", n) for n in fmu_fuzz.OTHER_TYPES3} <= seen
     assert {("bad_instantiate", n) for n in fmu_fuzz.BAD_INSTANTIATE3} <= seen
+    assert {("null_args", n) for n in fmu_fuzz.NULL_ARGS3} <= seen
     assert {c[3] for c in calls if c[0] == "step"} == set(fmu_fuzz.STEP_OUTPUTS) | {None}
     assert {c[3] for c in calls if c[0] in ("set", "get")} >= {"nvalues_more", "nvalues_less", "null_values",
                                                                 "null_vrs"}
