@@ -16,7 +16,9 @@ fmi2Reset): the twin gets that call too and must refuse it alike.  What is count
 ``damaged_states_accepted`` (fmi2DeSerializeFMUstate of damaged bytes), ``refused_without_message``,
 ``fatal``, ``twin_mismatches``, ``twin_status_mismatches`` (the twin answered an accepted
 call otherwise), ``instantiation_mismatches`` (a bad instantiation gave an instance, or an
-allowed one none), ``step_output_mismatches`` (FMI 3.0: fmi3DoStep's output arguments,
+allowed one none), ``unsupported_not_refused`` (a function the FMU does not provide, or a get or
+set of a type it has no variable of, answered otherwise than with Error),
+``step_output_mismatches`` (FMI 3.0: fmi3DoStep's output arguments,
 :meth:`Runner3.step_outputs_wrong`), ``slowest_call_s`` and ``slowest_call``; each list keeps its
 first 20 entries with the call's index and the call.
 
@@ -725,7 +727,8 @@ def run(lib_path, model_description, seed, n_calls, twin=True, resources=None):
     report = {"calls": len(calls), "statuses": {}, "refused_without_message": [], "fatal": [],
               "twin_mismatches": [], "twin_status_mismatches": [], "slowest_call_s": 0.0, "slowest_call": None,
               "steps_accepted": 0, "longest_run": 0, "states_restored": 0, "damaged_states_refused": 0,
-              "damaged_states_accepted": 0, "instantiation_mismatches": [], "step_output_mismatches": []}
+              "damaged_states_accepted": 0, "instantiation_mismatches": [], "step_output_mismatches": [],
+              "unsupported_not_refused": []}
 
     def note(key, i, call, extra=None):
         if len(report[key]) < 20:
@@ -754,6 +757,8 @@ def run(lib_path, model_description, seed, n_calls, twin=True, resources=None):
         if st in (FATAL, PENDING) or not 0 <= st <= 5:
             note("fatal", i, call, name)
             continue
+        if (call[0] == "unsupported" or (call[0] == "other_type" and call[3])) and st != ERROR:
+            note("unsupported_not_refused", i, call, name)
         if call[0] == "bad_instantiate" and (st == OK) != (call[1] in r.INSTANTIATES):
             note("instantiation_mismatches", i, call, name)
         if call[0] == "step":

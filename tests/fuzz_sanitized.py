@@ -5,7 +5,8 @@ on them in a process of its own: what tests/test_native_fuzz.py (FMI 2.0) and te
 :func:`compile_sanitized` stages and compiles; :func:`fuzz_checked` plays one seeded sequence and
 asserts what both fuzz tests check of a run (no sanitizer report, no leak in the FMU's code, no
 crash, no fmi*Fatal, every refusal with a message, the instance as its twin after every refusal,
-the twin's statuses, the instantiation outcomes, fmi3DoStep's outputs); :func:`fuzz_kind` plays one
+the twin's statuses, the instantiation outcomes, the functions the FMU does not provide refused
+with Error, fmi3DoStep's outputs); :func:`fuzz_kind` plays one
 kind's sequences over the examples, sums them (:func:`add_up`) and asserts they reached deep
 (:func:`check_depth`).
 """
@@ -24,7 +25,7 @@ DRIVER = os.path.join(HERE, "fmu_fuzz_driver.py")
 SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g", "-O1"]
 # the lists of a driver report that must be empty
 MUST_BE_EMPTY = ("fatal", "refused_without_message", "twin_mismatches", "twin_status_mismatches",
-                 "instantiation_mismatches", "step_output_mismatches")
+                 "instantiation_mismatches", "step_output_mismatches", "unsupported_not_refused")
 COUNTS = ("steps_accepted", "states_restored", "damaged_states_refused", "damaged_states_accepted")
 
 
