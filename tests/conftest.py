@@ -14,9 +14,9 @@ INTEGRATION = {"test_fmu_built.py", "test_fmu_slaves.py", "test_master_prepared.
                "test_sweep.py", "test_cli.py", "test_limits.py", "test_native_fmu.py", "test_native_loop.py",
                "test_native_controller.py", "test_docs.py", "test_cli_contract.py", "test_fmu_contract.py",
                "test_dask_contract.py", "test_sweep_third_party.py", "test_user_reference.py",
-               "test_doc_numbers.py", "test_python_fmu_status.py", "test_native_fuzz.py", "test_native_fuzz3.py", "test_native_robust.py",
-               "test_check.py", "test_fmi3.py", "test_master_loops.py", "test_real_flags.py", "test_ssp.py",
-               "test_sweep_reuse.py", "test_dask_shipping.py"}
+               "test_doc_numbers.py", "test_python_fmu_status.py", "test_native_fuzz.py", "test_native_fuzz3.py",
+               "test_native_robust.py", "test_check.py", "test_fmi3.py", "test_master_loops.py", "test_real_flags.py",
+               "test_ssp.py", "test_sweep_reuse.py", "test_dask_shipping.py"}
 
 
 def pytest_ignore_collect(collection_path, config):
