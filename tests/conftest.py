@@ -129,6 +129,18 @@ def fmu_dir(built):
 
 
 @pytest.fixture(scope="session")
+def reproduction(tmp_path_factory):
+    """``hgadapt reproduce --out DIR`` run once per session: (DIR, its metrics.json)."""
+    import json
+
+    from hgadapt.cli import main
+    out = tmp_path_factory.mktemp("reproduce")
+    assert main(["reproduce", "--out", str(out)]) == 0
+    with open(out / "metrics.json") as fh:
+        return out, json.load(fh)
+
+
+@pytest.fixture(scope="session")
 def third_party(tmp_path_factory):
     """A co-simulation plant FMU that is not hgadapt's (tests/third_party/thirdpartyplant.py), built once."""
     from pythonfmu.builder import FmuBuilder

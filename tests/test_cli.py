@@ -22,11 +22,8 @@ KEYS = {
 
 
 @pytest.fixture(scope="module")
-def reproduced(tmp_path_factory):
-    out = tmp_path_factory.mktemp("reproduce")
-    assert main(["reproduce", "--out", str(out)]) == 0
-    with open(out / "metrics.json") as fh:
-        return out, json.load(fh)
+def reproduced(reproduction):
+    return reproduction
 
 
 def test_reproduce_writes_figures_and_metrics(reproduced):

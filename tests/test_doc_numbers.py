@@ -52,10 +52,9 @@ def test_claim_helpers():
 # --- reproduction.md and design.md: `hgadapt reproduce` and the Example 2 runs behind its text ---
 
 @pytest.fixture(scope="module")
-def reproduced(tmp_path_factory):
-    from hgadapt.reproduce import reproduce
-    out = tmp_path_factory.mktemp("reproduce")
-    m, _ = reproduce(str(out))
+def reproduced(reproduction):
+    """The metrics of the session's ``hgadapt reproduce`` (its metrics.json) and its folder."""
+    out, m = reproduction
     return m, out
 
 
