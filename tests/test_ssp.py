@@ -175,6 +175,23 @@ def test_sweep_ssp_out_writes_one_parameter_set_per_point(ssp_build, tmp_path):
     assert {os.path.basename(n)[:-4] for n in points} == ids
 
 
+@pytest.mark.parametrize("name", ["loop_example2.ssp", "loop_example2_fmi3.ssp"])
+def test_sweep_of_the_built_ssp_equals_the_sweep_of_the_target(ssp_build, tmp_path, name):
+    """The SSP files hgadapt writes carry the parameters the master sets in every run
+    (allow_unstable_observer): a sweep takes them as its loop, and its rows are the target's."""
+    out, _ = ssp_build
+    axes = ["--epsilon", "0.02,0.05", "--T", "0.002", "--stop", "0.4", "--transient", "0.1", "--workers", "1"]
+    a = _hg("sweep", str(out / name), *axes, "--out", str(tmp_path / "ssp"))
+    assert a.returncode == 0, a.stderr
+    b = _hg("sweep", "example2", "--fmus", str(out), "--runtime", "native", *axes, "--out", str(tmp_path / "t"))
+    assert b.returncode == 0, b.stderr
+    import csv
+    ra, rb = (list(csv.DictReader(open(tmp_path / d / "runs.csv"))) for d in ("ssp", "t"))
+    keys = [k for k in ("epsilon", "T", "method", "status", "rms_e", "peak_u") if k in ra[0]]
+    assert len(keys) >= 5, ra[0].keys()
+    assert len(ra) == len(rb) == 2 and [[r[k] for k in keys] for r in ra] == [[r[k] for k in keys] for r in rb]
+
+
 def test_an_ssp_of_a_run_with_a_delay_is_refused(ssp_build, tmp_path):
     from hgadapt.errors import HgadaptError
     out, _ = ssp_build

@@ -574,6 +574,8 @@ def read_loop_ssp(ssp):
     if stop is not None:
         kw["stop"] = stop
     cp.pop("state_feedback", None)              # the connections say it (y_d1 .. connected: state feedback)
+    if cp.get("allow_unstable_observer") is True:
+        cp.pop("allow_unstable_observer")       # what the master sets in every run (hgadapt writes it so)
     kw["controller"] = cp
     kw["plant_fmu"] = {"path": fmus[plant], "y": y_name, "u": u_name, "parameters": params[plant]}
     if plant_independent is not None:
