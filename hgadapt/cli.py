@@ -382,18 +382,25 @@ def cmd_cosim(args):
     # A failed or interrupted run never replaces a good one: its files carry the suffix _failed / _interrupted.
     tag = "_interrupted" if interrupted else "_failed" if run.failed else ""
     csv_name, summary_name = f"cosim{tag}.csv", f"summary{tag}.json"
-    res.to_csv(os.path.join(out, csv_name))
-    metrics = spec_metrics(spec, res, info, min(5.0, info["stop"] / 3))
-    summary = {"status": status, "spec": spec.to_dict(), "T": info["T"], "stop": info["stop"], "note": info["note"],
-               "wall_s": wall, "us_per_step": wall / max(run.report["steps"], 1) * 1e6, "metrics": metrics,
-               "report": run.report, "fmus": info["paths"]}
-    write_json(os.path.join(out, summary_name), summary)
+    # What was computed is written whole: an interrupt now lets the CSV and the summary be finished (a
+    # second one stops at once, and leaves them out), and the PNGs are then left out.
+    with _Finishing(f"{csv_name} and {summary_name}") as late:
+        res.to_csv(os.path.join(out, csv_name))
+        metrics = spec_metrics(spec, res, info, min(5.0, info["stop"] / 3))
+        summary = {"status": status, "spec": spec.to_dict(), "T": info["T"], "stop": info["stop"],
+                   "note": info["note"], "wall_s": wall, "us_per_step": wall / max(run.report["steps"], 1) * 1e6,
+                   "metrics": metrics, "report": run.report, "fmus": info["paths"]}
+        write_json(os.path.join(out, summary_name), summary)
     pngs = "PNGs"
     try:
-        if interrupted:
+        if interrupted or late.signalled:
             pngs = "no PNGs (interrupted)"
         elif len(res):
-            _cosim_plots(res, info, out, tag)
+            try:
+                _cosim_plots(res, info, out, tag)
+            except KeyboardInterrupt:
+                late.signalled.append("plots")
+                pngs = "no PNGs (interrupted)"
         else:
             pngs = "no PNGs (no rows)"
     except ImportError:
@@ -410,7 +417,10 @@ def cmd_cosim(args):
         for line in f["log"]:
             print(f"  {f['fmu']} said: {line}", file=sys.stderr)
     print(f"wrote {csv_name}, {summary_name} and {pngs} to {os.path.abspath(out)}")
-    if interrupted:
+    if late.signalled and not interrupted:
+        print(f"interrupted after the run had finished: its {csv_name} and {summary_name} are written, "
+              "no PNGs", file=sys.stderr)
+    if interrupted or late.signalled:
         return 130
     if args.ssp_out:
         from .cosim.ssp import ssp_from_run
@@ -893,6 +903,39 @@ class _Interrupts:
             # interrupted: the command ends with 130 now, and a late repeat of the signal must not turn that
             # into a KeyboardInterrupt at the top level (or death by the signal while Python shuts down)
             signal.signal(sig, signal.SIG_IGN if _SIGNALLED else handler)
+        return False
+
+
+class _Finishing:
+    """While the block runs, a first SIGINT or SIGTERM is noted (:attr:`signalled`; the command ends with
+    130 after the block) and says what is being finished; a second one interrupts at once."""
+
+    def __init__(self, what):
+        self.what = what
+        self.signalled = []
+        self.old = {}
+
+    def _on(self, signum, frame):
+        if self.signalled:
+            _on_signal(signum, frame)          # raises KeyboardInterrupt
+        self.signalled.append(signum)
+        _SIGNALLED.append(signum)
+        print(f"hgadapt: interrupt: finishing {self.what} first (interrupt again to stop at once)",
+              file=sys.stderr, flush=True)
+
+    def __enter__(self):
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self.old[sig] = signal.signal(sig, self._on)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+        for sig, handler in self.old.items():
+            signal.signal(sig, handler)
         return False
 
 

@@ -587,6 +587,40 @@ def test_sigint_in_the_middle_of_a_cosim_exits_130(fmu_dir, tmp_path, runtime):
     assert abs(time_col[-1] - float(last.group(2))) < 1e-5
 
 
+@pytest.mark.parametrize("signals", [1, 2])
+def test_an_interrupt_while_a_finished_cosim_writes_its_results(fmu_dir, tmp_path, signals):
+    """The run has finished and its CSV is being written: one interrupt lets the CSV and the summary be
+    finished (whole) and leaves out the PNGs; a second one stops at once and leaves nothing half written.
+    Both exit 130."""
+    out = tmp_path / "c"
+    argv = ["cosim", "example3", "--T", "1e-4", "--stop", "30", "--runtime", "native", "--fmus", fmu_dir,
+            "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _wait_for("the CSV was not being written",
+                  lambda: out.is_dir() and any(n.endswith(".tmp.csv") for n in os.listdir(out)), proc, 180)
+        for _ in range(signals):
+            os.killpg(proc.pid, signal.SIGINT)
+            time.sleep(0.3)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert "finishing cosim.csv and summary.json first" in err, err
+    if signals == 1:
+        assert sorted(os.listdir(out)) == ["cosim.csv", "summary.json"], os.listdir(out)
+        assert json.loads((out / "summary.json").read_text())["report"]["steps"] == 300000
+        with open(out / "cosim.csv") as fh:
+            assert sum(1 for _ in fh) == 300002                   # the header and every row
+        assert err.strip().splitlines()[-1].startswith("interrupted after the run had finished"), err
+    else:
+        assert os.listdir(out) == [], os.listdir(out)            # no half-written file left behind
+        assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
+
+
 def test_sigint_in_the_middle_of_limits_exits_130_and_leaves_no_worker(fmu_dir, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli", "limits", "example3", "--fmus", fmu_dir, "--out",
                              str(tmp_path / "l")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
