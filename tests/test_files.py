@@ -42,15 +42,24 @@ def test_a_failed_write_keeps_the_earlier_file_and_leaves_no_temporary(tmp_path)
     assert os.listdir(tmp_path) == ["r.txt"]
 
 
+class _Rows:
+    """A result's rows whose second block of rows fails to come, as a write interrupted halfway would."""
+
+    def __init__(self):
+        self.block = np.zeros(65536, dtype=[("time", "f8"), ("y", "f8")])
+
+    def __len__(self):
+        return 2 * len(self.block)
+
+    def __getitem__(self, rows):
+        if rows.start:
+            raise OSError("interrupted")
+        return self.block
+
+
 class _Breaks:
-    """Rows that fail after the first one, as a write interrupted halfway would."""
-
     names = ["time", "y"]
-
-    @property
-    def data(self):
-        yield (0.0, 1.0)
-        raise OSError("interrupted")
+    data = _Rows()
 
 
 def test_a_result_csv_that_fails_halfway_keeps_the_earlier_csv(tmp_path):
@@ -70,3 +79,27 @@ def test_design_json_and_result_metadata_are_written_whole(tmp_path, d2):
     r = Result.from_columns({"time": np.array([0.0])}, {"note": math.nan, "T": 1e-3})
     r.to_json_meta(tmp_path / "m.json")
     assert _strict_load(tmp_path / "m.json") == {"note": None, "T": 1e-3}
+
+
+def test_a_result_csv_is_what_csv_writer_writes_row_by_row(tmp_path):
+    """Result.to_csv writes column by column, in blocks of rows: the same bytes as the csv module writing
+    each row (a float as its repr, a boolean as 0/1), for every kind of value and across blocks."""
+    import csv
+
+    import numpy as np
+    from hgadapt.result import Result
+    n = 70000                                          # more than one block of 65536 rows
+    data = np.zeros(n, dtype=[("time", "f8"), ("y", "f8"), ("k", "i4"), ("flag", "?")])
+    rng = np.random.default_rng(17)
+    data["time"] = np.arange(n) * 1e-4
+    data["y"] = rng.standard_normal(n) * 10.0 ** rng.integers(-320, 308, n)
+    data["y"][::7], data["y"][1::11], data["y"][2::13], data["y"][3::17] = np.nan, np.inf, -np.inf, -0.0
+    data["k"] = rng.integers(-5, 5, n)
+    data["flag"] = rng.random(n) < 0.5
+    Result(data, {}).to_csv(tmp_path / "r.csv")
+    with open(tmp_path / "expected.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(data.dtype.names)
+        for row in data:
+            w.writerow([int(v) if isinstance(v, (bool, np.bool_)) else repr(float(v)) for v in row])
+    assert (tmp_path / "r.csv").read_bytes() == (tmp_path / "expected.csv").read_bytes()
