@@ -104,7 +104,10 @@ def root(built, tmp_path_factory):
     folder = tmp_path_factory.mktemp("docs_root")
     for name in ("examples", "tests", "benchmarks"):
         os.symlink(os.path.join(REPO, name), folder / name)
-    os.symlink(os.path.dirname(built["example3"]["controller"]["path"]), folder / "build")
+    fmus = os.path.dirname(built["example3"]["controller"]["path"])
+    from hgadapt.build import build
+    build(["example3"], fmus, runtime="native", validate=False)    # `hgadapt build example3 --out build`
+    os.symlink(fmus, folder / "build")
     os.symlink(os.path.dirname(os.path.dirname(sys.executable)), folder / ".venv")
     return folder
 
