@@ -544,7 +544,7 @@ def cmd_sweep(args):
                   "figures") if c.get("not_measured") else ""
     print(f"{c['runs']} runs in {os.path.abspath(args.out)}: {c['failed']} failed (stopped early{unmeasured}), "
           f"{c['diverged']} diverged (ran to the end; |e| too large or v saturated more than half the time), "
-          f"{c['passed']} met the criterion")
+          f"{c['missed']} missed the tolerance or the saturation bound, {c['passed']} met the criterion")
     print(f"criterion: not diverged, {summary['metric']} <= {summary['tolerance']:g} and saturated_fraction <= "
           f"{summary['max_saturated']:g}; forward-Euler limit T/epsilon < {summary['forward_euler_alpha_star']:.4g}")
     by_alpha = spec.alpha is not None

@@ -49,7 +49,13 @@ def test_a_failed_run_is_left_out_of_the_limit_and_counted_apart():
     (old,) = predicted_vs_measured(_rows(failed_marked_diverged=True), s)["measured_limit"]
     assert math.isclose(old["smallest_diverged_ratio"], 0.25) and old["limit_consistent"] is False
     summary = summarize(_rows(), s)
-    assert summary["counts"] == {"runs": 4, "failed": 1, "not_measured": 1, "diverged": 1, "passed": 2}
+    assert summary["counts"] == {"runs": 4, "failed": 1, "not_measured": 1, "diverged": 1, "missed": 0, "passed": 2}
+    # a run to the end that did not diverge but is over the tolerance (or the saturation bound): missed
+    rows = _rows() + [_row(0.2, rms_e=0.05), _row(0.3, sat=0.5)]
+    counts = summarize(rows, SweepSpec("example3", epsilon=EPS + [0.2, 0.3], T=[T], metric="rms_e",
+                                       tolerance=0.01))["counts"]
+    assert counts["missed"] == 2 and counts["passed"] == 2
+    assert counts["failed"] + counts["diverged"] + counts["missed"] + counts["passed"] == counts["runs"] == 6
     (group,) = summary["groups"]
     assert group["eps_window_by_T"]["0.01"]["eps_ok"] == [0.05, 0.1]
     assert group["not_measured"] == 1
@@ -66,3 +72,17 @@ def test_the_figures_draw_a_failed_run_as_failed_never_as_diverged():
     assert "1 failed run left out" in ax.get_title()
     xs = np.asarray(ax.lines[0].get_xdata(), dtype=float)
     assert 0.04 not in xs                                   # the failed run's epsilon is no point of the curve
+
+
+def test_a_run_at_the_limit_itself_agrees_with_it():
+    """Example 2's r* (alpha = 1, 1) is 1 mathematically and 1.0000000000000002 as computed: a run diverged
+    at T/epsilon = 1 exactly sits on the limit, and the measured limit brackets r* all the same; one
+    diverged clearly below r* does not."""
+    def row(eps, div):
+        return dict(_row(eps, div=div, rms_e=1.0 if div else 1e-3), T=0.01, alpha=0.01 / eps)
+    spec = SweepSpec("example2", epsilon=[0.02, 0.01], T=[0.01], metric="rms_e", tolerance=0.01)
+    (lim,) = predicted_vs_measured([row(0.02, False), row(0.01, True)], spec)["measured_limit"]
+    assert lim["smallest_diverged_ratio"] == 1.0 and lim["limit_consistent"] is True
+    spec = SweepSpec("example2", epsilon=[0.02, 0.0102], T=[0.01], metric="rms_e", tolerance=0.01)
+    (lim,) = predicted_vs_measured([row(0.02, False), row(0.0102, True)], spec)["measured_limit"]
+    assert lim["limit_consistent"] is False                 # diverged at T/epsilon = 0.98 < r*

@@ -26,7 +26,9 @@ Outputs in the sweep folder:
     ``axes``, ``metric``, ``tolerance``, ``max_saturated``, ``forward_euler_alpha_star``,
     ``counts`` (``runs``, ``failed``: stopped early, ``not_measured``: of those, the runs
     that failed before they measured anything, ``diverged``: ran to the end but
-    diverged, ``passed``: met the criterion) and, per group of the other axes, the same
+    diverged, ``missed``: ran to the end without diverging but missed the tolerance or the
+    saturation bound, ``passed``: met the criterion; failed + diverged + missed + passed =
+    runs) and, per group of the other axes, the same
     counts, ``eps_window_by_T`` (for each T the epsilons that meet the criterion, their
     min and max), ``largest_T_by_eps`` (with ``--alpha`` also ``eps_window_by_alpha``
     and ``largest_alpha_by_eps``) and, across noise levels, ``smallest_eps_by_noise``
@@ -735,12 +737,14 @@ def _parse(row):
 
 def _counts(rows, metric, tol, max_saturated):
     """runs, failed (stopped early), not_measured (of those, the runs that failed before they measured
-    anything: left out of every verdict), diverged (ran to the end but diverged), passed (met the criterion)."""
+    anything: left out of every verdict), diverged (ran to the end but diverged), missed (ran to the end,
+    did not diverge, but missed the metric's tolerance or the saturation bound), passed (met the
+    criterion): failed + diverged + missed + passed = runs."""
     failed = sum(1 for r in rows if r.get("status") != "ok")
     n_diverged = sum(1 for r in rows if r.get("status") == "ok" and diverged(r))
     passed = sum(1 for r in rows if passes(r, metric, tol, max_saturated))
     return {"runs": len(rows), "failed": failed, "not_measured": sum(1 for r in rows if not was_measured(r)),
-            "diverged": n_diverged, "passed": passed}
+            "diverged": n_diverged, "missed": len(rows) - failed - n_diverged - passed, "passed": passed}
 
 
 def summarize(rows, spec):
@@ -822,10 +826,14 @@ def predicted_vs_measured(rows, spec):
         hi = min(ratios_bad) if ratios_bad else None
         if r_pred is None:
             consistent = not ratios_bad if ratios_ok or ratios_bad else None
-        elif lo is None or hi is None:
-            consistent = None if (lo is None or lo <= r_pred) and (hi is None or hi >= r_pred) else False
         else:
-            consistent = lo <= r_pred <= hi
+            # r* comes from the observer's eigenvalues, a few ulps off (2.0000000000000004 for alpha = 2, 1):
+            # a run at T/epsilon = r* itself is marginal, and either verdict there agrees with it
+            below, above = r_pred * (1 + 1e-9), r_pred * (1 - 1e-9)
+            if lo is None or hi is None:
+                consistent = None if (lo is None or lo <= below) and (hi is None or hi >= above) else False
+            else:
+                consistent = lo <= below and hi >= above
         return quiet, lo, hi, consistent
 
     by_group = {}
