@@ -678,6 +678,14 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
+    def parse_args(self, args=None, namespace=None):
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra:                      # named by the command they were given to, whose help lists its options
+            commands = getattr(self, "commands", None)
+            where = commands.choices.get(getattr(ns, "command", None), self) if commands else self
+            where.error(f"unrecognized arguments: {' '.join(extra)}")
+        return ns
+
 
 def build_parser():
     from .cosim.master import ORDERINGS
@@ -688,6 +696,7 @@ def build_parser():
     p.add_argument("--version", action="version", version=f"hgadapt {__version__}")
     p.add_argument("--debug", action="store_true", help="show the traceback of an error (accepted anywhere)")
     sub = p.add_subparsers(dest="command", required=True)
+    p.commands = sub
     d = sub.add_parser("design", help="print and write (JSON) a design report")
     d.add_argument("target", help="example1 | example2 | example3 | path/to/plant.py")
     d.add_argument("--out", help="JSON file to write (default design_<name>.json)")

@@ -621,6 +621,15 @@ def test_an_interrupt_while_a_finished_cosim_writes_its_results(fmu_dir, tmp_pat
         assert err.strip().splitlines()[-1] == "hgadapt: interrupted", err
 
 
+@pytest.mark.parametrize("argv", [["limits", "example3", "--no-progres"], ["sweep", "example3", "stray"],
+                                  ["design", "example3", "--epsilon", "0.01", "--bogus", "1"]])
+def test_an_unknown_argument_names_the_command_whose_help_lists_the_options(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"hgadapt {argv[0]}: error: unrecognized arguments: ")
+    assert err[0].endswith(f"(see hgadapt {argv[0]} --help)"), err
+
+
 def test_sigint_in_the_middle_of_limits_exits_130_and_leaves_no_worker(fmu_dir, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli", "limits", "example3", "--fmus", fmu_dir, "--out",
                              str(tmp_path / "l")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
