@@ -49,7 +49,7 @@ import xml.etree.ElementTree as ET
 
 from .errors import HgadaptError
 
-__all__ = ["spec_run", "run_for", "write_reference_files", "reference_files", "fmu_interface", "REF_STEPS", "REL_TOL",
+__all__ = ["spec_run", "run_for", "write_reference_files", "reference_files", "fmu_interface", "FMI3_REAL", "REF_STEPS", "REL_TOL",
            "MAX_BYTES", "SpecRun"]
 
 REF_STEPS = 1000
@@ -74,20 +74,54 @@ def reference_files(fmu_path):
     return {"in": f"{stem}_in.csv", "ref": f"{stem}_ref.csv", "opt": f"{stem}_ref.opt"}
 
 
+FMI3_REAL = ("Float64", "Float32")
+"""The FMI 3.0 variable elements that are the FMI 2.0 ``Real`` outputs' kin (the reference's output columns)."""
+
+
 def fmu_interface(fmu_path):
-    """``(inputs, real_outputs)`` of an FMU: variable names in modelDescription order (read without fmpy)."""
+    """``(inputs, real_outputs)`` of an FMU: variable names in modelDescription order (read without fmpy).
+
+    FMI 2.0: the ``ScalarVariable`` elements; an output is real when its type element is ``Real``.
+    FMI 3.0: the elements of ``ModelVariables`` (``Float64``, ``Boolean``, ``Int32`` ...); an output
+    is real when it is a ``Float64`` or ``Float32``; the ``independent`` variable (``time``) is
+    neither.  Every input counts, whatever its type.
+
+    Raises
+    ------
+    HgadaptError
+        When the file is not an FMU with a readable modelDescription.xml, its ``fmiVersion`` is
+        neither 2.x nor 3.x, or an FMI 3.0 input or output is an array (a CSV column holds a scalar).
+    """
     try:
         with zipfile.ZipFile(fmu_path) as zf:
             root = ET.fromstring(zf.read("modelDescription.xml"))
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as exc:
         raise HgadaptError(f"{fmu_path}: not an FMU with a readable modelDescription.xml ({exc})") from None
+    version = root.get("fmiVersion") or ""
     inputs, outputs = [], []
-    for sv in root.iter("ScalarVariable"):
-        causality = sv.get("causality")
-        if causality == "input":
-            inputs.append(sv.get("name"))
-        elif causality == "output" and sv.find("Real") is not None:
-            outputs.append(sv.get("name"))
+    if version.startswith("2"):
+        for sv in root.iter("ScalarVariable"):
+            causality = sv.get("causality")
+            if causality == "input":
+                inputs.append(sv.get("name"))
+            elif causality == "output" and sv.find("Real") is not None:
+                outputs.append(sv.get("name"))
+    elif version.startswith("3"):
+        variables = root.find("ModelVariables")
+        for var in (variables if variables is not None else []):
+            causality = var.get("causality")
+            if causality not in ("input", "output"):
+                continue
+            if var.find("Dimension") is not None:
+                raise HgadaptError(f"{fmu_path}: the {causality} {var.get('name')!r} is an array, which a "
+                                   "Cross-Check CSV column cannot hold (reference results cover scalar variables only)")
+            if causality == "input":
+                inputs.append(var.get("name"))
+            elif var.tag in FMI3_REAL:
+                outputs.append(var.get("name"))
+    else:
+        raise HgadaptError(f"{fmu_path}: fmiVersion {version!r} in its modelDescription.xml: hgadapt reads "
+                           "FMI 2.0 and FMI 3.0 FMUs only")
     return inputs, outputs
 
 
