@@ -78,8 +78,10 @@ FMI3_REAL = ("Float64", "Float32")
 """The FMI 3.0 variable elements that are the FMI 2.0 ``Real`` outputs' kin (the reference's output columns)."""
 
 
-def fmu_interface(fmu_path):
+def fmu_interface(fmu_path, real_only=True):
     """``(inputs, real_outputs)`` of an FMU: variable names in modelDescription order (read without fmpy).
+
+    ``real_only=False``: every output, whatever its type, in place of the real ones.
 
     FMI 2.0: the ``ScalarVariable`` elements; an output is real when its type element is ``Real``.
     FMI 3.0: the elements of ``ModelVariables`` (``Float64``, ``Boolean``, ``Int32`` ...); an output
@@ -104,7 +106,7 @@ def fmu_interface(fmu_path):
             causality = sv.get("causality")
             if causality == "input":
                 inputs.append(sv.get("name"))
-            elif causality == "output" and sv.find("Real") is not None:
+            elif causality == "output" and (not real_only or sv.find("Real") is not None):
                 outputs.append(sv.get("name"))
     elif version.startswith("3"):
         variables = root.find("ModelVariables")
@@ -117,7 +119,7 @@ def fmu_interface(fmu_path):
                                    "Cross-Check CSV column cannot hold (reference results cover scalar variables only)")
             if causality == "input":
                 inputs.append(var.get("name"))
-            elif var.tag in FMI3_REAL:
+            elif not real_only or var.tag in FMI3_REAL:
                 outputs.append(var.get("name"))
     else:
         raise HgadaptError(f"{fmu_path}: fmiVersion {version!r} in its modelDescription.xml: hgadapt reads "

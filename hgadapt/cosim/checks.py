@@ -365,7 +365,7 @@ def _run_regression(check, res, folder):
         res.status, res.reason = "failed", rep["message"]
         return
     if not rep["passed"]:
-        if "time_mismatch" in rep:
+        if "time_mismatch" in rep or not rep["signals"]:
             res.status, res.reason = "failed", rep["message"]
             return
         res.failures = [Failure(name, s["max_deviation"], s["tube"],

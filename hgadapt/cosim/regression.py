@@ -56,6 +56,18 @@ def read_reference(fmu_path, files=None):
         raise HgadaptError(f"{names['ref']} / {names['in']}: not a Cross-Check CSV file ({exc})") from None
     if ref.dtype.names[0] != "time":
         raise HgadaptError(f"{names['ref']}: the first column must be time, not {ref.dtype.names[0]!r}")
+    columns = list(ref.dtype.names[1:])
+    if not columns:
+        raise HgadaptError(f"{names['ref']} holds no output column (only time), so the check would compare "
+                           "nothing, which cannot pass: rebuild the FMU with hgadapt build to rewrite its reference "
+                           "results (every Real output), or name the files of a build that holds its outputs")
+    outputs = fmu_interface(fmu_path, real_only=False)[1]
+    foreign = [nm for nm in columns if nm not in outputs]
+    if foreign:
+        what = "no column names an" if len(foreign) == len(columns) else f"the column(s) {', '.join(foreign)} name no"
+        raise HgadaptError(f"{names['ref']}: {what} output of {os.path.basename(str(fmu_path))} (whose "
+                           f"outputs are {', '.join(outputs) or 'none'}): these are another FMU's reference "
+                           "results; name the files written with this FMU (hgadapt build writes them beside it)")
     if inp is not None:
         missing = [nm for nm in inputs_needed if nm not in inp.dtype.names]
         if missing:
@@ -69,7 +81,8 @@ def compare(result, reference, rel_tol, abs_tol=0.0):
     Returns a dict: ``passed``, ``identical`` (every value equal, bit for bit), ``signals``
     (name -> ``max_deviation``, ``tube``, ``worst_time``, ``scale`` = max |ref|), ``worst``
     (the signal whose deviation is the largest fraction of its tube, or None), ``rows``.
-    A result that does not reach every reference time fails (``missing_rows``).
+    A result that does not reach every reference time fails (``missing_rows``), and so does a
+    comparison of no signal (a reference with no column but time): nothing compared is no pass.
     """
     import numpy as np
     t_ref = np.asarray(reference["time"], dtype=float)
@@ -102,7 +115,8 @@ def compare(result, reference, rel_tol, abs_tol=0.0):
         if ratio > worst_ratio:
             worst_ratio, out["worst"] = ratio, name
     out["identical"] = identical
-    out["passed"] = out["missing_rows"] == 0 and all(s["max_deviation"] <= s["tube"] for s in out["signals"].values())
+    # A comparison of no signal shows nothing: it does not pass.
+    out["passed"] = bool(out["signals"]) and out["missing_rows"] == 0 and all(s["max_deviation"] <= s["tube"] for s in out["signals"].values())
     return out
 
 
@@ -187,7 +201,8 @@ def _message(rep):
         return f"the replay's time grid differs from the reference's at t = {rep['time_mismatch']:.9g} s"
     w = rep.get("worst")
     if w is None:
-        return "no output to compare"
+        return ("no output compared: the reference holds no column but time (a check that compares nothing "
+                "does not pass; rebuild the FMU's reference results with hgadapt build)")
     s = rep["signals"][w]
     if rep["identical"]:
         return f"bit-identical to the reference ({len(rep['signals'])} outputs, {rep['rows']} rows)"
