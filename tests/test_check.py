@@ -17,6 +17,7 @@
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -28,6 +29,7 @@ import pytest
 from hgadapt.cli import main
 from hgadapt.cross_check import MAX_BYTES, fmu_interface, reference_files
 from hgadapt.cosim.regression import regression
+from hgadapt.errors import HgadaptError
 
 from conftest import REPO
 
@@ -243,6 +245,38 @@ def test_a_controller_rebuilt_with_another_epsilon_fails_its_regression_check(bu
     assert lines and all(re.search(r"deviates by \S+ at t = \S+ s > tube \S+ \(RelTol 1e-06", ln) for ln in lines)
     msg = _junit(tmp_path / "j.xml")[0]["epsilon_changed"].find("failure").get("message")
     assert "deviates by" in msg and "> tube" in msg
+
+
+def test_a_reference_that_compares_no_output_is_refused_not_passed(built, tmp_path, capsys):
+    """A check that compares no signal shows nothing: a reference of time alone (what FMI 3.0 builds wrote
+    before fmu_interface read FMI 3.0), or of another FMU's outputs, is bad input naming the fix (exit 2)."""
+    from hgadapt.cosim.regression import compare
+    from fmpy.util import read_csv
+    src = built["example3"]["reference"]["path"]
+    fmu = str(tmp_path / "r.fmu")
+    shutil.copyfile(src, fmu)
+    mine, theirs = reference_files(fmu), reference_files(src)
+    shutil.copyfile(theirs["opt"], mine["opt"])
+    rows = open(theirs["ref"]).read().splitlines()
+    with open(mine["ref"], "w") as fh:                      # the time column alone
+        fh.write("\n".join(['"time"'] + [r.split(",")[0] for r in rows[1:]]) + "\n")
+    assert main(["check", "--fmu", fmu, "--out", str(tmp_path / "c1")]) == 2
+    err = capsys.readouterr().err
+    assert "holds no output column (only time)" in err and "cannot pass" in err and "rebuild" in err, err
+    with pytest.raises(HgadaptError, match="holds no output column"):
+        regression(fmu)
+    assert compare(read_csv(mine["ref"]), read_csv(mine["ref"]), 1e-6)["passed"] is False
+    # the plant's files beside the reference FMU: no column is one of its outputs
+    plant = reference_files(built["example3"]["plant"]["path"])
+    shutil.copyfile(plant["ref"], mine["ref"])
+    assert main(["check", "--fmu", fmu, "--out", str(tmp_path / "c2")]) == 2
+    err = capsys.readouterr().err
+    assert "no column names an output of r.fmu (whose outputs are yr," in err and "another FMU's" in err, err
+    # one foreign column among the FMU's own: named
+    with open(mine["ref"], "w") as fh:
+        fh.write("\n".join([rows[0].replace('"yr_d1"', '"zz"')] + rows[1:]) + "\n")
+    with pytest.raises(HgadaptError, match="the column.s. zz name no output of r.fmu"):
+        regression(fmu)
 
 
 # ------------------------------------------------------------------------- sweep and limits checks

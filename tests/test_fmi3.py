@@ -1,5 +1,7 @@
 """Native FMI 3.0 FMUs: built from the same C as the FMI 2.0 ones, they validate, run in hgadapt's master
-(fmpy's FMU3Slave) and in a plain C host, and give the FMI 2.0 loop's numbers bit for bit."""
+(fmpy's FMU3Slave) and in a plain C host, and give the FMI 2.0 loop's numbers bit for bit.  Their FMI
+Cross-Check reference results hold every input and every Float64 output, and ``hgadapt check`` replays
+them (inputs from ``_in.csv``) bit for bit; a controller of another epsilon fails against them."""
 
 import ctypes
 import math
@@ -29,13 +31,12 @@ SAN = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-f
 
 @pytest.fixture(scope="module")
 def fmi3_dir(tmp_path_factory):
-    """One folder with the FMI 3.0 FMUs of the three examples and the worked user design (built once here;
-    the loops build the FMI 2.0 native ones beside them on first use)."""
+    """One folder with the FMI 3.0 FMUs of the three examples and the worked user design, each with its
+    reference results (built once here; the loops build the FMI 2.0 native ones beside them on first use)."""
     out = tmp_path_factory.mktemp("fmi3")
     records = {}
     for key, target in TARGETS.items():
-        records[key] = {r["kind"]: r for r in build_target(target, str(out), runtime="native", fmi_version=3,
-                                                           reference_results=False)}
+        records[key] = {r["kind"]: r for r in build_target(target, str(out), runtime="native", fmi_version=3)}
     return str(out), records
 
 
@@ -391,3 +392,80 @@ def test_an_fmi3_fmus_messages_reach_the_master_as_it_runs(fmi3_dir):
     assert message_count() > before
     said = [m for m in run.report["messages"] if "forward-Euler observer unstable" in str(m)]
     assert said, run.report["messages"]
+
+
+# ------------------------------------------------------------------------- reference results (FMI Cross-Check)
+@pytest.mark.parametrize("name", ["example3", "pendulum"])
+@pytest.mark.parametrize("kind", ["controller", "plant", "reference"])
+def test_fmi3_fmus_get_reference_files_with_every_input_and_float64_output(fmi3_dir, built, name, kind):
+    """The FMI 3.0 FMU's files hold its inputs and Float64 outputs (time, the independent variable, is
+    neither), the files its FMI 2.0 twin gets (``built``: the pythonfmu FMUs), and it replays them bit for bit."""
+    from fmpy import read_model_description
+    from fmpy.util import read_csv
+    from hgadapt.cosim.regression import regression
+    from hgadapt.cross_check import reference_files
+    record = fmi3_dir[1][name][kind]
+    fmu = record["path"]
+    files = reference_files(fmu)
+    md = read_model_description(fmu)
+    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+    outputs = [v.name for v in md.modelVariables if v.causality == "output" and v.type == "Float64"]
+    assert outputs and (inputs or kind == "reference")
+    assert "time" not in inputs + outputs
+    assert record["reference_files"] == [f for f in (files["in"], files["ref"], files["opt"])
+                                         if inputs or f != files["in"]]
+    ref = read_csv(files["ref"], variable_names=outputs)
+    assert list(ref.dtype.names) == ["time"] + outputs and len(ref) > 100
+    if inputs:
+        inp = read_csv(files["in"], variable_names=inputs)
+        assert list(inp.dtype.names) == ["time"] + inputs and np.array_equal(inp["time"], ref["time"])
+    else:
+        assert not os.path.exists(files["in"])
+    # the FMI 2.0 FMU's files (its inputs and Real outputs), the same text
+    twin = reference_files(built[name][kind]["path"])
+    for key in ("in", "ref", "opt"):
+        assert os.path.exists(files[key]) == os.path.exists(twin[key]), key
+        if os.path.exists(twin[key]):
+            assert open(files[key]).read() == open(twin[key]).read(), key
+    rep = regression(fmu, rel_tol=0.0)           # a tube of width zero: bit for bit
+    assert rep["passed"] and rep["identical"] and not rep["failed_run"], rep["message"]
+    assert set(rep["signals"]) == set(outputs) and rep["rows"] == len(ref)
+
+
+def test_hgadapt_check_of_fmi3_fmus_compares_their_signals_and_an_fmi3_controller_of_another_epsilon_fails(
+        fmi3_dir, tmp_path, capsys):
+    """Each FMI 3.0 FMU against its own files passes with its signals compared (as the brief of the bug
+    said: a pass with worst = None compared nothing); the controller built with epsilon 0.05, put beside the
+    default design's files, fails on the observer's outputs."""
+    import json
+
+    from hgadapt.cli import main
+    from hgadapt.cross_check import reference_files
+    records = fmi3_dir[1]
+    fmus = [records[name][kind]["path"] for name in ("example3", "pendulum")
+            for kind in ("controller", "plant", "reference")]
+    args = ["check", "--out", str(tmp_path / "own")]
+    for f in fmus:
+        args += ["--fmu", f]
+    assert main(args) == 0
+    report = json.loads((tmp_path / "own" / "report.json").read_text())
+    assert len(report["checks"]) == len(fmus)
+    for c in report["checks"]:
+        m = c["measured"]
+        assert c["status"] == "passed" and m["identical"] is True, c
+        assert m["worst"] and m["max_deviation"] == 0.0 and m["tube"] > 0, c
+    capsys.readouterr()
+    # the swap: a controller of another design beside the default design's files
+    swap = tmp_path / "swap"
+    swap.mkdir()
+    (r,) = build_target("example3", str(swap), kinds=["controller"], design_overrides={"epsilon": 0.05},
+                        runtime="native", fmi_version=3, validate=False, reference_results=False)
+    first = reference_files(records["example3"]["controller"]["path"])
+    for key, path in reference_files(r["path"]).items():
+        shutil.copyfile(first[key], path)
+    assert main(["check", "--fmu", r["path"], "--out", str(tmp_path / "swapped")]) == 1
+    printed = capsys.readouterr().out
+    bad = {ln.split(": ")[1].split()[0] for ln in printed.splitlines() if ln.startswith("FAIL ")}
+    assert {"v", "e_hat_2", "e_hat_3"} <= bad, printed
+    (c,) = json.loads((tmp_path / "swapped" / "report.json").read_text())["checks"]
+    assert c["status"] == "failed" and c["measured"]["max_deviation"] > c["measured"]["tube"]
