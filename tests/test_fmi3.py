@@ -432,15 +432,12 @@ def test_fmi3_fmus_get_reference_files_with_every_input_and_float64_output(fmi3_
     assert set(rep["signals"]) == set(outputs) and rep["rows"] == len(ref)
 
 
-def test_hgadapt_check_of_fmi3_fmus_compares_their_signals_and_an_fmi3_controller_of_another_epsilon_fails(
-        fmi3_dir, tmp_path, capsys):
-    """Each FMI 3.0 FMU against its own files passes with its signals compared (as the brief of the bug
-    said: a pass with worst = None compared nothing); the controller built with epsilon 0.05, put beside the
-    default design's files, fails on the observer's outputs."""
+def test_hgadapt_check_of_fmi3_fmus_against_their_own_files_passes_with_their_signals_compared(fmi3_dir, tmp_path):
+    """Each FMI 3.0 FMU against its own files passes, bit for bit, with its signals compared (the bug: a
+    pass with worst = None, max_deviation = None had compared nothing)."""
     import json
 
     from hgadapt.cli import main
-    from hgadapt.cross_check import reference_files
     records = fmi3_dir[1]
     fmus = [records[name][kind]["path"] for name in ("example3", "pendulum")
             for kind in ("controller", "plant", "reference")]
@@ -454,15 +451,24 @@ def test_hgadapt_check_of_fmi3_fmus_compares_their_signals_and_an_fmi3_controlle
         m = c["measured"]
         assert c["status"] == "passed" and m["identical"] is True, c
         assert m["worst"] and m["max_deviation"] == 0.0 and m["tube"] > 0, c
-    capsys.readouterr()
-    # the swap: a controller of another design beside the default design's files
+
+
+def test_an_fmi3_controller_of_another_epsilon_beside_the_default_designs_files_fails(fmi3_dir, tmp_path, capsys):
+    """The controller built with epsilon 0.05, put beside the default design's files, fails on the
+    observer's outputs (as the FMI 2.0 one does)."""
+    import json
+
+    from hgadapt.cli import main
+    from hgadapt.cross_check import reference_files
+    records = fmi3_dir[1]
     swap = tmp_path / "swap"
     swap.mkdir()
     (r,) = build_target("example3", str(swap), kinds=["controller"], design_overrides={"epsilon": 0.05},
                         runtime="native", fmi_version=3, validate=False, reference_results=False)
     first = reference_files(records["example3"]["controller"]["path"])
     for key, path in reference_files(r["path"]).items():
-        shutil.copyfile(first[key], path)
+        if os.path.exists(first[key]):                      # the three files (test above)
+            shutil.copyfile(first[key], path)
     assert main(["check", "--fmu", r["path"], "--out", str(tmp_path / "swapped")]) == 1
     printed = capsys.readouterr().out
     bad = {ln.split(": ")[1].split()[0] for ln in printed.splitlines() if ln.startswith("FAIL ")}
