@@ -8,7 +8,9 @@ run there, computes what it was built to compute:
     The FMU's inputs (every input of its modelDescription.xml; none for the
     reference FMU, which has no inputs: no file), one row per communication point.
 ``<name>_ref.csv``
-    Its Real outputs at the same points (first column ``time``).
+    Its Real outputs at the same points (first column ``time``).  An FMI 3.0 FMU's are its
+    ``Float64`` outputs, its inputs every variable of causality ``input`` (:func:`fmu_interface`):
+    the same files, the same text, as its FMI 2.0 twin's.
 ``<name>_ref.opt``
     ``StartTime``, ``StopTime``, ``StepSize`` (the communication step: the FMU's
     default step) and ``RelTol`` (the tolerance of the comparison, see

@@ -5,8 +5,10 @@
 specification.  :func:`regression` reads them back with fmpy's Cross-Check readers
 (``fmpy.util.read_csv``, ``read_ref_opt_file``), runs the FMU with ``fmpy.simulate_fmu`` over
 the options' StartTime .. StopTime at StepSize with the inputs (the order every host that
-records after each step uses: inputs of t_k set, step, outputs read at t_(k+1)), and compares
-every output the reference holds, at every row (:func:`compare`).
+records after each step uses: inputs of t_k set, step, outputs read at t_(k+1)), FMI 2.0 and 3.0
+alike, and compares every output the reference holds, at every row (:func:`compare`).  A reference
+that holds no output of the FMU (no column but ``time``, or another FMU's columns) is refused by
+:func:`read_reference`: a check that compares nothing does not pass.
 
 The tube: an output passes when |y(t_k) - y_ref(t_k)| <= RelTol * max_j |y_ref(t_j)| + AbsTol
 at every row k (RelTol from the options file or given; AbsTol the options file's optional
@@ -32,7 +34,8 @@ def read_reference(fmu_path, files=None):
     """``(inputs or None, reference, options)`` of an FMU, read with fmpy's Cross-Check readers.
 
     ``files`` is the stem of the files (``<stem>_in.csv`` ...; default the FMU's path without
-    ``.fmu``).  Raises HgadaptError naming the missing or unreadable file.
+    ``.fmu``).  Raises HgadaptError naming the missing or unreadable file, and for a reference
+    that would compare nothing: no column but ``time``, or a column that is not an output of the FMU.
     """
     from fmpy.util import read_csv, read_ref_opt_file
 
