@@ -92,7 +92,8 @@ def _fake_fmu(path, inputs=("u",)):
     variables = "".join(f'<ScalarVariable name="{nm}" valueReference="{i}" causality="input"><Real start="0"/>'
                         "</ScalarVariable>" for i, nm in enumerate(inputs))
     with zipfile.ZipFile(path, "w") as zf:
-        zf.writestr("modelDescription.xml", f"<fmiModelDescription><ModelVariables>{variables}</ModelVariables>"
+        zf.writestr("modelDescription.xml", f"<fmiModelDescription fmiVersion=\"2.0\"><ModelVariables>{variables}"
+                                            "</ModelVariables>"
                                             "</fmiModelDescription>")
     return path
 
@@ -108,6 +109,18 @@ def test_an_fmu_without_reference_files_is_bad_input_naming_the_missing_file(tmp
     code = main(["check", "--fmu", str(fmu), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "plant_mine_in.csv is missing" in err and "inputs (u)" in err
+
+
+def test_an_fmu_of_neither_fmi_version_is_bad_input_naming_the_versions_read(tmp_path, capsys):
+    fmu = _fake_fmu(tmp_path / "plant_mine.fmu")
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.writestr("modelDescription.xml", '<fmiModelDescription fmiVersion="1.0"><ModelVariables/>'
+                                            "</fmiModelDescription>")
+    (tmp_path / "plant_mine_ref.csv").write_text('"time","y"\n0.0,1.0\n1.0,2.0\n')
+    (tmp_path / "plant_mine_ref.opt").write_text("StartTime, 0.0\nStopTime, 1.0\nStepSize, 0.5\nRelTol, 1e-6\n")
+    assert main(["check", "--fmu", str(fmu), "--out", str(tmp_path / "out")]) == 2
+    assert "fmiVersion '1.0' in its modelDescription.xml: hgadapt reads FMI 2.0 and FMI 3.0 FMUs only" in \
+        capsys.readouterr().err
 
 
 def test_check_needs_a_file_or_an_fmu(tmp_path, capsys):
