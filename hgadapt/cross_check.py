@@ -51,8 +51,8 @@ import xml.etree.ElementTree as ET
 
 from .errors import HgadaptError
 
-__all__ = ["spec_run", "run_for", "write_reference_files", "reference_files", "fmu_interface", "FMI3_REAL", "REF_STEPS", "REL_TOL",
-           "MAX_BYTES", "SpecRun"]
+__all__ = ["spec_run", "run_for", "write_reference_files", "reference_files", "fmu_interface", "FMI3_REAL",
+           "REF_STEPS", "REL_TOL", "MAX_BYTES", "SpecRun"]
 
 REF_STEPS = 1000
 """Communication steps of the reference run (fewer when the FMU's stop time comes first)."""

@@ -117,9 +117,11 @@ def compare(result, reference, rel_tol, abs_tol=0.0):
         ratio = math.inf if mx > tube and tube == 0 else (mx / tube if tube > 0 else 0.0)
         if ratio > worst_ratio:
             worst_ratio, out["worst"] = ratio, name
-    out["identical"] = identical
-    # A comparison of no signal shows nothing: it does not pass.
-    out["passed"] = bool(out["signals"]) and out["missing_rows"] == 0 and all(s["max_deviation"] <= s["tube"] for s in out["signals"].values())
+    # A comparison of no signal shows nothing: it is neither identical nor a pass.
+    compared = bool(out["signals"])
+    out["identical"] = compared and identical
+    out["passed"] = compared and out["missing_rows"] == 0 and all(
+        s["max_deviation"] <= s["tube"] for s in out["signals"].values())
     return out
 
 
