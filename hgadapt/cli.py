@@ -333,7 +333,7 @@ def cmd_cosim(args):
     else:
         kw = {"target": args.target}
     for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start",
-                "ordering"):
+                "ordering", "fmi_version"):
         value = getattr(args, key)
         if value is not None:
             kw[key] = value
@@ -341,7 +341,13 @@ def cmd_cosim(args):
     if args.fmus:
         kw["fmu_dir"] = args.fmus
         origin["fmu_dir"] = "--fmus"
-    kw["runtime"] = _runtime(args.runtime if args.runtime else kw.get("runtime"))
+    runtime = args.runtime if args.runtime else kw.get("runtime")
+    if kw.get("fmi_version") == 3 and runtime is None:
+        runtime = "native"                      # the FMI 3.0 FMUs are native only
+    if kw.get("fmi_version") == 3 and runtime != "native":
+        raise HgadaptError(f"{origin.get('fmi_version', 'fmi_version')} 3: the FMI 3.0 FMUs are native (C) only; "
+                           "use the native runtime")
+    kw["runtime"] = _runtime(runtime)
     _check_cosim(kw, origin)
     spec = LoopSpec(**kw)
     out = args.out or f"cosim_{os.path.splitext(os.path.basename(spec.target))[0]}"
@@ -749,6 +755,8 @@ def build_parser():
     c.add_argument("--fmus", help="FMU folder (default build/; built there when missing)")
     c.add_argument("--runtime", choices=("native", "python"),
                    help="native (C) or python (pythonfmu) FMUs (default native when a C compiler is available)")
+    c.add_argument("--fmi-version", dest="fmi_version", type=int, choices=(2, 3),
+                   help="the FMUs' FMI version: 2 (default) or 3 (native FMUs: *_native_fmi3.fmu)")
     c.add_argument("--out", help="output folder (default cosim_<target>/)")
     c.add_argument("--ssp-out", dest="ssp_out", help="also write the loop as an SSP file (FMUs, connections, the "
                    "parameter set, the default experiment) to SSP_OUT (loop_<name>.ssp)")

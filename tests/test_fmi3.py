@@ -4,6 +4,7 @@ Cross-Check reference results hold every input and every Float64 output, and ``h
 them (inputs from ``_in.csv``) bit for bit; a controller of another epsilon fails against them."""
 
 import ctypes
+import json
 import math
 import os
 import shutil
@@ -475,3 +476,25 @@ def test_an_fmi3_controller_of_another_epsilon_beside_the_default_designs_files_
     assert {"v", "e_hat_2", "e_hat_3"} <= bad, printed
     (c,) = json.loads((tmp_path / "swapped" / "report.json").read_text())["checks"]
     assert c["status"] == "failed" and c["measured"]["max_deviation"] > c["measured"]["tube"]
+
+
+def test_cosim_runs_the_fmi3_fmus_from_the_command_line_and_a_config(fmi3_dir, tmp_path):
+    """``hgadapt cosim --fmi-version 3`` (and ``fmi_version = 3`` in a TOML file) runs the FMI 3.0 FMUs:
+    the same CSV text as the FMI 2.0 run; a version there is none of, or FMI 3.0 with the Python runtime,
+    is refused naming the option."""
+    fmi3_dir = fmi3_dir[0]                       # (folder, what the build wrote)
+    from hgadapt.cli import main
+    common = ["example3", "--stop", "0.5", "--fmus", str(fmi3_dir), "--no-progress"]
+    assert main(["cosim", *common, "--out", str(tmp_path / "v2")]) == 0
+    assert main(["cosim", *common, "--fmi-version", "3", "--out", str(tmp_path / "v3")]) == 0
+    config = tmp_path / "loop.toml"
+    config.write_text(f'target = "example3"\nstop = 0.5\nfmu_dir = "{fmi3_dir}"\nfmi_version = 3\n')
+    assert main(["cosim", str(config), "--no-progress", "--out", str(tmp_path / "toml")]) == 0
+    summary = json.loads((tmp_path / "v3" / "summary.json").read_text())
+    assert all(p.endswith("_native_fmi3.fmu") for p in summary["fmus"].values()), summary["fmus"]
+    text = (tmp_path / "v2" / "cosim.csv").read_text()
+    assert len(text.splitlines()) == 2502                  # the header and 2500 steps of T = 2e-4 from 0
+    assert (tmp_path / "v3" / "cosim.csv").read_text() == text == (tmp_path / "toml" / "cosim.csv").read_text()
+    assert main(["cosim", *common, "--fmi-version", "3", "--runtime", "python", "--out", str(tmp_path / "x")]) == 2
+    config.write_text('target = "example3"\nfmi_version = 4\n')
+    assert main(["cosim", str(config), "--out", str(tmp_path / "y")]) == 2

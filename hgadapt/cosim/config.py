@@ -28,7 +28,7 @@ COSIM_SCHEMA = {"target": "string", "design_file": "string", "fmu_dir": "string"
                 "seed": "integer", "y0": "number", "mode": "string", "record": "string",
                 "observer_start": "string", "controller": "parameters", "plant": "parameters",
                 "reference": "parameters", "plant_fmu": "table", "reference_fmu": "table", "runtime": "string",
-                "ordering": "string"}
+                "ordering": "string", "fmi_version": "integer"}
 PLANT_FMU_SCHEMA = {"path": "string", "y": "string", "u": "string", "y_d": "list of strings",
                     "y_depends_on_u": "boolean", "parameters": "parameters"}
 REFERENCE_FMU_SCHEMA = {"path": "string", "yr": "list of strings", "parameters": "parameters"}
@@ -118,6 +118,8 @@ def load_config(path, schema=None, need_target=True):
         from .master import ORDERINGS
         if data["ordering"] not in ORDERINGS:
             raise HgadaptError(f"config {path}: ordering = {data['ordering']!r}: choose one of {', '.join(ORDERINGS)}")
+    if "fmi_version" in data and data["fmi_version"] not in (2, 3):
+        raise HgadaptError(f"config {path}: fmi_version = {data['fmi_version']!r}: choose 2 or 3")
     if "target" in data and "design_file" in data:
         raise HgadaptError(f"config {path}: give target (a catalogue example) or design_file, not both")
     if need_target and "target" not in data and "design_file" not in data:
