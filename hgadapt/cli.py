@@ -320,7 +320,7 @@ def cmd_cosim(args):
 
     from .cosim.closed_loop import run_loop
     from .cosim.loop_spec import LoopSpec
-    from .cosim.metrics import spec_metrics
+    from .cosim.metrics import initial_error_check, spec_metrics
     origin = {}
     if args.target.endswith(".toml"):
         kw = load_config(args.target)
@@ -383,6 +383,12 @@ def cmd_cosim(args):
     if info["note"]:
         print(f"note: {info['note']}", file=sys.stderr)
     res = run.result
+    start = initial_error_check(spec)
+    if start is not None and not start["inside"]:
+        e0 = ", ".join(f"{v:.4g}" for v in start["e0"])
+        print(f"note: the loop starts outside the design's E0: e(0) = [{e0}] has e'Pe = {start['V0']:.4g} > "
+              f"c1 = {start['c1']:.4g}; the saturation levels and the paper's guarantees are made for a start in E0 "
+              "(a y0 nearer the reference, or a design with a larger E0)", file=sys.stderr)
     status = run.report["status"]
     interrupted = status == "interrupted"
     # A failed or interrupted run never replaces a good one: its files carry the suffix _failed / _interrupted.
@@ -395,7 +401,7 @@ def cmd_cosim(args):
         metrics = spec_metrics(spec, res, info, min(5.0, info["stop"] / 3))
         summary = {"status": status, "spec": spec.to_dict(), "T": info["T"], "stop": info["stop"],
                    "note": info["note"], "wall_s": wall, "us_per_step": wall / max(run.report["steps"], 1) * 1e6,
-                   "metrics": metrics, "report": run.report, "fmus": info["paths"]}
+                   "metrics": metrics, "initial_error": start, "report": run.report, "fmus": info["paths"]}
         write_json(os.path.join(out, summary_name), summary)
     pngs = "PNGs"
     try:

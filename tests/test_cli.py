@@ -126,3 +126,19 @@ def test_build_command_names_a_bad_target(tmp_path, capsys):
     assert "unknown example 'example9'" in capsys.readouterr().err
     assert main(["build", "no/such/plant.py", "--out", str(tmp_path)]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_cosim_says_when_the_loop_starts_outside_the_designs_E0(fmu_dir, tmp_path, capsys):
+    """Example 3's E0 gives c1 = 2: y0 = 0.45 starts inside (e'Pe = 0.62), y0 = 3 outside (e(0) = [3, 8.9, 54]),
+    which the note and summary.json say; the loop then runs as asked."""
+    common = ["cosim", "example3", "--stop", "0.2", "--fmus", fmu_dir, "--runtime", "native", "--no-progress"]
+    assert main(common + ["--y0", "0.45", "--out", str(tmp_path / "in")]) == 0
+    assert "outside the design's E0" not in capsys.readouterr().err
+    start = json.loads((tmp_path / "in" / "summary.json").read_text())["initial_error"]
+    assert start["inside"] and start["c1"] == 2.0 and abs(start["V0"] - 0.6195757078125) < 1e-12
+    main(common + ["--y0", "3", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert "note: the loop starts outside the design's E0: e(0) = [3, 8.9, 54] has e'Pe = 1774 > c1 = 2" in err, err
+    summary = next((tmp_path / "out").glob("summary*.json"))
+    start = json.loads(summary.read_text())["initial_error"]
+    assert not start["inside"] and start["e0"] == [3.0, 8.9, 54.0]

@@ -12,7 +12,7 @@ import math
 
 from ..targets import example_of, is_design_file
 
-__all__ = ["loop_metrics", "METRIC_KEYS", "SATURATED_DIVERGED", "state_feedback_solution", "true_theta",
+__all__ = ["loop_metrics", "initial_error_check", "METRIC_KEYS", "SATURATED_DIVERGED", "state_feedback_solution", "true_theta",
            "spec_metrics", "SF_TIME_LIMIT"]
 
 
@@ -241,6 +241,25 @@ def true_theta(target, params):
         except TypeError:
             pass
     return list(ex.theta)
+
+
+def initial_error_check(spec):
+    """Where the loop starts against the design's E0: ``e0`` (the true tracking error e(0) of hgadapt's plant
+    at y0, against the reference), ``V0`` = e0' P e0, ``c1`` (max of e' P e over E0) and ``inside``
+    (V0 <= c1: the start the saturation levels and the paper's guarantees are made for).  None for a
+    third-party plant or reference, or a reference with parameters of its own (e(0) is not known here).
+    The design is the one the state-feedback benchmark computes (once per process)."""
+    if spec.plant_fmu or spec.reference_fmu or spec.reference:
+        return None
+    from .._linalg import quadratic_form
+    from ..simulate import initial_error
+    ex = example_of(spec.target)
+    d = _design_of(spec.target)
+    n = len(d.P)
+    e0 = initial_error(n, ex.plant.m, ex.physical, ex.reference, ex.physical.initial_state(float(spec.y0)),
+                       params=spec.plant)
+    v0 = quadratic_form([float(v) for v in e0], [[float(a) for a in row] for row in d.P])
+    return {"e0": [float(v) for v in e0], "V0": float(v0), "c1": float(d.c1), "inside": bool(v0 <= d.c1)}
 
 
 def spec_metrics(spec, result, info, transient):
