@@ -81,4 +81,8 @@ def test_sweep_command_takes_a_config_with_a_third_party_plant(fmu_dir, third_pa
         assert said in err and "Traceback" not in err
     bad = _config(tmp_path, 'target = "example2"\nepsilon = 0.01\n' + plant)
     assert main(["sweep", bad, "--out", str(tmp_path / "bad2")]) == 2
-    assert "unknown keys epsilon" in capsys.readouterr().err
+    assert "give epsilon (--epsilon) as the sweep's options" in capsys.readouterr().err
+    bad = _config(tmp_path, 'target = "example2"\nstop = 5\nmode = "state"\n[controller]\ngamma = 2\n' + plant)
+    assert main(["sweep", bad, "--out", str(tmp_path / "bad3")]) == 2
+    err = capsys.readouterr().err
+    assert "give stop (--stop) as the sweep's options; a sweep does not set mode, controller" in err, err

@@ -85,6 +85,29 @@ def _fmu_file(given, base, where):
     return full
 
 
+# A co-simulation key in a sweep's config: the sweep's option that says it, or why there is none.
+_SWEEP_OPTION = {"epsilon": "--epsilon", "T": "--T", "stop": "--stop", "method": "--method", "noise": "--noise",
+                 "delay": "--delay", "seed": "--seed", "y0": "--y0", "plant": "--param NAME=VALUES",
+                 "observer_start": "--observer-start"}
+
+
+def _sweep_keys(data, path):
+    """Refuse a co-simulation key in a sweep's config, naming the sweep option that gives it."""
+    found = [k for k in data if k in COSIM_SCHEMA and k not in SWEEP_SCHEMA]
+    if not found:
+        return
+    said = [f"{k} ({_SWEEP_OPTION[k]})" for k in found if k in _SWEEP_OPTION]
+    none = [k for k in found if k not in _SWEEP_OPTION]
+    parts = []
+    if said:
+        parts.append("give " + ", ".join(said) + " as the sweep's options")
+    if none:
+        parts.append(f"a sweep does not set {', '.join(none)} (it runs output feedback with the design's controller "
+                     "parameters, sweeping epsilon, T and the method; hgadapt cosim takes them)")
+    raise HgadaptError(f"config {path}: a sweep's config names the loop only ({', '.join(SWEEP_SCHEMA)}): "
+                       + "; ".join(parts))
+
+
 NO_TARGET = ('no target: name the loop with target = "example3" (a catalogue example: example1, example2, '
              'example3) or design_file = "my_plant.py" (a design file, relative to the config)')
 """The end of the refusal of a config that names no loop (a config never runs example3 unasked)."""
@@ -109,6 +132,8 @@ def load_config(path, schema=None, need_target=True):
         raise HgadaptError(f"cannot read config {path}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise HgadaptError(f"config {path} is not valid TOML: {exc}") from None
+    if schema is SWEEP_SCHEMA:
+        _sweep_keys(data, path)
     _check_table(data, schema or COSIM_SCHEMA, f"config {path}")
     base = os.path.dirname(os.path.abspath(path))
     from ..targets import RUNTIMES
