@@ -418,8 +418,10 @@ def cmd_cosim(args):
     except ImportError:
         pngs = "no PNGs"
         print("matplotlib is not installed: no PNGs (pip install 'hgadapt[plots]')", file=sys.stderr)
+    saturated = (f", v saturated for {metrics['saturated_time']:.4g} s" if metrics.get("saturated_time") else "")
     print(f"co-simulation of {spec.target}: {status}, {run.report['steps']} steps of T = {info['T']:g} s "
-          f"in {wall:.2f} s; rms e after the transient {metrics['rms_e']:.4g}, peak |u| {metrics['peak_u']:.4g}")
+          f"in {wall:.2f} s; rms e after the transient {metrics['rms_e']:.4g}, peak |u| {metrics['peak_u']:.4g}"
+          f"{saturated}")
     if interrupted:
         print(f"interrupted: {run.report['steps']} steps recorded, up to t = {res.data['time'][-1]:.6g}"
               if len(res) else "interrupted before the first step", file=sys.stderr)

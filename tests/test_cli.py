@@ -142,3 +142,16 @@ def test_cosim_says_when_the_loop_starts_outside_the_designs_E0(fmu_dir, tmp_pat
     summary = next((tmp_path / "out").glob("summary*.json"))
     start = json.loads(summary.read_text())["initial_error"]
     assert not start["inside"] and start["e0"] == [3.0, 8.9, 54.0]
+
+
+def test_cosim_says_how_long_v_was_saturated(fmu_dir, tmp_path, capsys):
+    """Peaking at a small epsilon saturates v (|psi| > S) for a while: the summary line says for how long, as
+    summary.json's saturated_time; a run that never saturates says nothing of it."""
+    common = ["cosim", "example3", "--stop", "0.2", "--y0", "0.45", "--fmus", fmu_dir, "--runtime", "native",
+              "--no-progress"]
+    assert main(common + ["--epsilon", "0.001", "--T", "1e-4", "--out", str(tmp_path / "s")]) == 0
+    out = capsys.readouterr().out
+    t_sat = json.loads((tmp_path / "s" / "summary.json").read_text())["metrics"]["saturated_time"]
+    assert t_sat > 0 and f", v saturated for {t_sat:.4g} s" in out, out
+    assert main(common + ["--out", str(tmp_path / "n")]) == 0
+    assert "saturated" not in capsys.readouterr().out
