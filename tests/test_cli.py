@@ -153,5 +153,7 @@ def test_cosim_says_how_long_v_was_saturated(fmu_dir, tmp_path, capsys):
     out = capsys.readouterr().out
     t_sat = json.loads((tmp_path / "s" / "summary.json").read_text())["metrics"]["saturated_time"]
     assert t_sat > 0 and f", v saturated for {t_sat:.4g} s" in out, out
-    assert main(common + ["--out", str(tmp_path / "n")]) == 0
+    assert main(common[:4] + ["--y0", "0", "--observer-start", "consistent"] + common[6:]
+                + ["--out", str(tmp_path / "n")]) == 0                  # no peaking: never saturated
     assert "saturated" not in capsys.readouterr().out
+    assert json.loads((tmp_path / "n" / "summary.json").read_text())["metrics"]["saturated_time"] == 0
