@@ -327,9 +327,17 @@ def cmd_cosim(args):
         origin = {k: f"config {args.target}: {k} =" for k in kw}
         origin["controller.epsilon"] = f"config {args.target}: [controller] epsilon ="
     elif args.target.endswith(".ssp"):
+        import zipfile
+
         from .cosim.ssp import read_loop_ssp
         kw = dict(read_loop_ssp(args.target))
         origin = {k: f"{args.target}: {k} =" for k in kw}
+        with zipfile.ZipFile(args.target) as zf:
+            points = [n for n in zf.namelist() if n.startswith("resources/points/") and n.endswith(".ssv")]
+        if points:
+            print(f"note: {args.target} holds {len(points)} parameter sets of a sweep's points in resources/points/; "
+                  "cosim runs the loop with the system's own parameter set (the sweep's first point) and the "
+                  "options given", file=sys.stderr)
     else:
         kw = {"target": args.target}
     for key in ("epsilon", "T", "stop", "method", "delay", "noise", "seed", "y0", "mode", "observer_start",

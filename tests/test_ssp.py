@@ -173,6 +173,10 @@ def test_sweep_ssp_out_writes_one_parameter_set_per_point(ssp_build, tmp_path):
     import csv
     ids = {r["run_id"] for r in csv.DictReader(open(tmp_path / "s" / "runs.csv"))}
     assert {os.path.basename(n)[:-4] for n in points} == ids
+    # cosim of that file runs one loop and says which of its parameter sets
+    res = _hg("cosim", str(ssp), "--stop", "0.01", "--no-progress", "--out", str(tmp_path / "c"))
+    assert res.returncode == 0, res.stderr
+    assert "holds 4 parameter sets of a sweep's points in resources/points/" in res.stderr, res.stderr
 
 
 @pytest.mark.parametrize("name", ["loop_example2.ssp", "loop_example2_fmi3.ssp"])
