@@ -336,8 +336,10 @@ def test_a_run_that_failed_before_it_measured_anything_is_not_diverged(fmu_dir, 
     assert bad["status"] == "failed" and bad["diverged"] == "" and "internal_step = -1.0 is refused" in bad["error"]
     assert good["status"] == "ok" and good["diverged"] == "False"
     summary = json.load(open(out / "summary.json"))
-    assert summary["counts"] == {"runs": 2, "failed": 1, "not_measured": 1, "diverged": 0,
-                                 "passed": summary["counts"]["passed"]}
+    c = summary["counts"]
+    assert {k: c[k] for k in ("runs", "failed", "not_measured", "diverged")} == {"runs": 2, "failed": 1,
+                                                                              "not_measured": 1, "diverged": 0}
+    assert c["missed"] + c["passed"] == 1                       # the good run: met the criterion or missed it
     lim = {m["group"]["param_internal_step"]: m for m in summary["measured_limit"]}
     assert lim[-1.0]["smallest_diverged_ratio"] is None and lim[-1.0]["not_measured"] == 1
     assert lim[-1.0]["limit_consistent"] is None                # cannot tell, never "does not bracket r*"
@@ -393,8 +395,10 @@ def test_summary_counts_failed_and_diverged_runs_separately():
     rows = [_row(0.01, 1e-3, "failed", True, None, None), _row(0.02, 1e-3, diverged=True, rms=3.2),
             _row(0.03, 1e-3, diverged=True, rms=2.0), _row(0.04, 1e-3, diverged=True), _row(0.05, 1e-3)]
     s = summarize(rows, _spec(epsilon=[0.01, 0.02, 0.03, 0.04, 0.05]))
-    assert s["counts"] == {"runs": 5, "failed": 1, "not_measured": 0, "diverged": 3, "passed": 1}   # it blew up midway
-    assert {k: s["groups"][0][k] for k in ("runs", "failed", "not_measured", "diverged", "passed")} == s["counts"]
+    assert s["counts"] == {"runs": 5, "failed": 1, "not_measured": 0, "diverged": 3, "missed": 0,
+                           "passed": 1}                                                     # it blew up midway
+    assert {k: s["groups"][0][k] for k in ("runs", "failed", "not_measured", "diverged", "missed", "passed")} == \
+        s["counts"]
 
 
 def test_saturated_limit_cycle_is_diverged_and_saturation_fails_the_criterion():
