@@ -201,39 +201,61 @@ class LinearLoop:
 
 
 def upper_edge(loop, *, ratio=None, T=None, eps_min, eps_max, points=80, rtol=1e-4, delay=0):
-    """The largest epsilon in [eps_min, eps_max] below which the linearised loop is stable.
+    """The top of the linearised loop's stable set in [eps_min, eps_max]: the predicted upper edge of epsilon.
 
     Exactly one of ``ratio`` (T = ratio * epsilon: the limits' runs) or ``T`` (a fixed sampling
-    period: a sweep's row) is given; ``delay`` as in :meth:`LinearLoop.matrix`.  Do not start far
-    below the design's epsilon at a fixed ratio: where T is tiny the slow modes' eigenvalues lie
-    within rounding of 1.  A log grid of ``points`` values is walked up from eps_min to
-    the first unstable epsilon after a stable one; bisection then pins the crossing to ``rtol``.
+    period: a sweep's row) is given; ``delay`` as in :meth:`LinearLoop.matrix`.  A log grid of
+    ``points`` values is split into runs of stable epsilons; the edge is the top of the highest
+    run, and bisection between it and the unstable grid point above pins the crossing to ``rtol``.
+    Every grid epsilon above the edge is unstable, which is what makes the edge a necessary bound
+    (above it the loop cannot be in the high-gain regime).
+
+    The stable set need not be one interval.  At a fixed T the forward-Euler observer needs
+    eps > T / r*; the zero-order-hold observer stays bounded for any T/eps, and where T/eps is
+    large (several) its loop has narrow, barely stable windows (spectral radius within 1e-4 of 1)
+    between unstable bands: Example 3 at T = 0.00398 is stable at eps = 0.00076 alone below the band
+    0.014 .. 0.3.  Such windows lie below the band, so they do not set the edge; they are reported
+    in ``windows_below``.  Do not start far below the design's epsilon at a fixed ratio: where T is
+    tiny the slow modes' eigenvalues lie within rounding of 1.
 
     Returns
     -------
     dict
-        ``edge`` (the largest stable epsilon found; None when the loop is stable over the whole
-        range or unstable at every point), ``stable_from`` (the smallest stable grid epsilon, None
-        if none), ``stable_to_end`` (True when stable up to eps_max), ``spectral_radius``
-        (at the edge), ``ratio``, ``T``.
+        ``edge`` (the largest stable epsilon found; None when the loop is stable at eps_max or
+        unstable at every grid point), ``stable_from`` (the smallest grid epsilon of the stable run
+        the edge tops, or of the run reaching eps_max; None if none), ``stable_to_end`` (True when
+        stable at eps_max), ``windows_below`` (the other stable runs, ``[first, last]`` grid
+        epsilons, lowest first), ``spectral_radius`` (at the edge), ``ratio``, ``T``.
     """
     if (ratio is None) == (T is None):
         raise ValueError("give exactly one of ratio and T")
     period = (lambda e: ratio * e) if ratio is not None else (lambda e: T)
-    grid = np.geomspace(eps_min, eps_max, points)
-    first_stable, prev = None, None
-    for e in grid:
-        if loop.stable(e, period(e), delay):
-            if first_stable is None:
-                first_stable = float(e)
-            prev = float(e)
-            continue
-        if prev is not None:
-            lo, hi = prev, float(e)
-            while hi - lo > rtol * lo:
-                mid = math.sqrt(lo * hi)
-                lo, hi = (mid, hi) if loop.stable(mid, period(mid), delay) else (lo, mid)
-            return {"edge": lo, "stable_from": first_stable, "stable_to_end": False,
-                    "spectral_radius": loop.spectral_radius(lo, period(lo), delay), "ratio": ratio, "T": T}
-    return {"edge": None, "stable_from": first_stable, "stable_to_end": first_stable is not None,
-            "spectral_radius": None, "ratio": ratio, "T": T}
+    grid = [float(e) for e in np.geomspace(eps_min, eps_max, points)]
+    stable = [loop.stable(e, period(e), delay) for e in grid]
+    runs, i = [], 0                              # (first, last) grid indices of the stable runs
+    while i < len(grid):
+        if stable[i]:
+            j = i
+            while j + 1 < len(grid) and stable[j + 1]:
+                j += 1
+            runs.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    out = {"edge": None, "stable_from": None, "stable_to_end": False, "windows_below": [],
+           "spectral_radius": None, "ratio": ratio, "T": T}
+    if not runs:
+        return out
+    top_first, top_last = runs[-1]
+    out["stable_from"] = grid[top_first]
+    out["windows_below"] = [[grid[a], grid[b]] for a, b in runs[:-1]]
+    if top_last == len(grid) - 1:
+        out["stable_to_end"] = True
+        return out
+    lo, hi = grid[top_last], grid[top_last + 1]
+    while hi - lo > rtol * lo:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if loop.stable(mid, period(mid), delay) else (lo, mid)
+    out["edge"] = lo
+    out["spectral_radius"] = loop.spectral_radius(lo, period(lo), delay)
+    return out
