@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from hgadapt import limits as L
-from hgadapt.errors import DesignError
+from hgadapt.errors import DesignError, SimulationError
 from hgadapt.linear_loop import LinearLoop, equilibrium, upper_edge
 from hgadapt.observer import ObserverDiscretization
 from hgadapt.reference import Sinusoid
@@ -99,6 +99,59 @@ def test_the_edge_at_a_fixed_T_lies_above_the_forward_euler_floor_and_grows_with
     assert e_slow["edge"] is None or e_fast["edge"] < e_slow["edge"]
     assert slow.stable(2 * e_fast["edge"], T)
     assert fast.stable(0.5 * e_fast["edge"], T) and not fast.stable(1.1 * e_fast["edge"], T)
+
+
+def _decays(ex, d, eps, T, method, steps):
+    """Whether the sampled loop, started at y0 = 1e-6 with a zero reference, shrinks 30-fold over ``steps`` periods."""
+    try:
+        first, last = _amplitude(ex, d, eps, T, steps * T, method)
+    except SimulationError:                                   # it blew up: it did not decay
+        return False
+    return math.isfinite(last) and last < first / 30
+
+
+def _nothing_stable_above(loop, edge, T, eps_max):
+    """The epsilons of a fine grid (not the search's) above ``edge`` at which the linear loop is stable."""
+    return [float(e) for e in np.geomspace(edge, eps_max, 397)[1:] if loop.stable(e, T)]
+
+
+@pytest.mark.parametrize("T", [0.00398107, 0.01])
+def test_at_a_fixed_T_the_zoh_edge_lies_above_every_epsilon_at_which_the_sampled_loop_decays(T):
+    """Example 3 with the zero-order-hold observer, the sweep of ``--epsilon 0.005:0.2:6`` (searched a decade beyond
+    it each way, as the sweep does): where T/eps is several the linear loop has barely stable windows (0.00076 at
+    T = 0.00398, spectral radius 0.99993) between unstable bands, below its stable band up to about 0.3.  The edge is
+    the top of that band: the sampled loop decays at every epsilon of the grid up to it (the sweep met its criterion
+    up to 0.2 too), every epsilon above it is unstable, and just above it the sampled loop grows."""
+    ex = example_of("example3")
+    d = _design(ex)
+    loop = LinearLoop(d, ex.physical, ex.theta, method="zoh")
+    grid = [float(e) for e in np.geomspace(0.005, 0.2, 6)]
+    res = upper_edge(loop, T=T, eps_min=grid[0] / 10, eps_max=grid[-1] * 10)
+    edge = res["edge"]
+    assert edge is not None and res["windows_below"]                       # the windows are there, and reported
+    assert all(hi < res["stable_from"] for _, hi in res["windows_below"])
+    decaying = [e for e in grid if _decays(ex, d, e, T, "zoh", 3000)]
+    assert grid[-1] in decaying and decaying == grid[-len(decaying):]         # 0.2 decays; the small ones do not
+    assert max(decaying) <= edge, (edge, decaying)
+    assert _nothing_stable_above(loop, edge, T, grid[-1] * 10) == []
+    assert not _decays(ex, d, 1.25 * edge, T, "zoh", 3000)
+
+
+def test_barely_stable_windows_below_the_band_do_not_set_the_edge_on_a_plant_of_our_own():
+    """The third-order plant with a zero, slowed (poles -1) and given Example 3's observer polynomial
+    s^3 + 2 s^2 + 4 s + 3 (its complex roots make the zoh loop's radius swing about 1 where T/eps is several):
+    at T = 0.01 it is stable at a few isolated epsilons near 0.0005 - 0.0008, then from 0.027 to its edge.  The edge
+    is the band's top: the sampled loop decays at 0.8 x it and grows at 1.25 x it, and nothing above it is stable."""
+    ex = example_of(_target("third_order_zero"))
+    d = ex.design(poles=[-1.0] * 3, alpha=[2.0, 4.0, 3.0], S=1e6, S_i=[1e6], search=False)
+    loop = LinearLoop(d, ex.physical, ex.theta, method="zoh")
+    T = 0.01
+    res = upper_edge(loop, T=T, eps_min=T / 50, eps_max=10.0)
+    edge = res["edge"]
+    assert edge is not None and res["windows_below"] and res["stable_from"] > 10 * res["windows_below"][-1][1]
+    assert _nothing_stable_above(loop, edge, T, 10.0) == []
+    assert _decays(ex, d, 0.8 * edge, T, "zoh", 4000) and not _decays(ex, d, 1.25 * edge, T, "zoh", 4000)
+    assert all(loop.stable(e, T) for e in np.geomspace(res["stable_from"], edge, 20))   # one band up to the edge
 
 
 def test_a_delayed_control_lowers_the_edge():
