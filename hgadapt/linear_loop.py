@@ -201,31 +201,32 @@ class LinearLoop:
 
 
 def upper_edge(loop, *, ratio=None, T=None, eps_min, eps_max, points=80, rtol=1e-4, delay=0):
-    """The top of the linearised loop's stable set in [eps_min, eps_max]: the predicted upper edge of epsilon.
+    """The top of the linearised loop's stable band in [eps_min, eps_max]: the predicted upper edge of epsilon.
 
     Exactly one of ``ratio`` (T = ratio * epsilon: the limits' runs) or ``T`` (a fixed sampling
     period: a sweep's row) is given; ``delay`` as in :meth:`LinearLoop.matrix`.  A log grid of
-    ``points`` values is split into runs of stable epsilons; the edge is the top of the highest
-    run, and bisection between it and the unstable grid point above pins the crossing to ``rtol``.
-    Every grid epsilon above the edge is unstable, which is what makes the edge a necessary bound
-    (above it the loop cannot be in the high-gain regime).
+    ``points`` values is split into runs of stable epsilons.  The band is the longest run (of two
+    as long, the higher): the high-gain regime, where the loop's eigenvalues are the
+    state-feedback loop's and the observer's, spans decades of epsilon.  Its edge is the top of
+    that run, pinned to ``rtol`` by bisection between it and the unstable grid point above.
 
-    The stable set need not be one interval.  At a fixed T the forward-Euler observer needs
-    eps > T / r*; the zero-order-hold observer stays bounded for any T/eps, and where T/eps is
-    large (several) its loop has narrow, barely stable windows (spectral radius within 1e-4 of 1)
-    between unstable bands: Example 3 at T = 0.00398 is stable at eps = 0.00076 alone below the band
-    0.014 .. 0.3.  Such windows lie below the band, so they do not set the edge; they are reported
-    in ``windows_below``.  Do not start far below the design's epsilon at a fixed ratio: where T is
-    tiny the slow modes' eigenvalues lie within rounding of 1.
+    The stable set need not be one interval.  Where T/eps is several (a fixed T and a small
+    epsilon for the zero-order-hold observer, which stays bounded for any T/eps; or a ratio at
+    the forward-Euler limit and a large epsilon) the loop's radius swings about 1 and it has
+    narrow, barely stable windows (radius within 1e-4 of 1) between unstable bands: Example 3 at
+    T = 0.00398 with zoh is stable at eps = 0.00076 alone below its band 0.014 .. 0.315.  Such
+    windows are not the high-gain regime and do not set the edge; they are reported in
+    ``windows``.  Do not start far below the design's epsilon at a fixed ratio: where T is tiny
+    the slow modes' eigenvalues lie within rounding of 1.
 
     Returns
     -------
     dict
-        ``edge`` (the largest stable epsilon found; None when the loop is stable at eps_max or
-        unstable at every grid point), ``stable_from`` (the smallest grid epsilon of the stable run
-        the edge tops, or of the run reaching eps_max; None if none), ``stable_to_end`` (True when
-        stable at eps_max), ``windows_below`` (the other stable runs, ``[first, last]`` grid
-        epsilons, lowest first), ``spectral_radius`` (at the edge), ``ratio``, ``T``.
+        ``edge`` (the top of the band; None when the band reaches eps_max or no grid point is
+        stable), ``stable_from`` (the band's smallest grid epsilon; None if none is stable),
+        ``stable_to_end`` (True when the band reaches eps_max), ``windows`` (the other stable
+        runs, ``[first, last]`` grid epsilons, lowest first), ``spectral_radius`` (at the edge),
+        ``ratio``, ``T``.
     """
     if (ratio is None) == (T is None):
         raise ValueError("give exactly one of ratio and T")
@@ -242,13 +243,14 @@ def upper_edge(loop, *, ratio=None, T=None, eps_min, eps_max, points=80, rtol=1e
             i = j + 1
         else:
             i += 1
-    out = {"edge": None, "stable_from": None, "stable_to_end": False, "windows_below": [],
+    out = {"edge": None, "stable_from": None, "stable_to_end": False, "windows": [],
            "spectral_radius": None, "ratio": ratio, "T": T}
     if not runs:
         return out
-    top_first, top_last = runs[-1]
+    band = max(range(len(runs)), key=lambda k: (runs[k][1] - runs[k][0], k))
+    top_first, top_last = runs[band]
     out["stable_from"] = grid[top_first]
-    out["windows_below"] = [[grid[a], grid[b]] for a, b in runs[:-1]]
+    out["windows"] = [[grid[a], grid[b]] for k, (a, b) in enumerate(runs) if k != band]
     if top_last == len(grid) - 1:
         out["stable_to_end"] = True
         return out

@@ -128,8 +128,8 @@ def test_at_a_fixed_T_the_zoh_edge_lies_above_every_epsilon_at_which_the_sampled
     grid = [float(e) for e in np.geomspace(0.005, 0.2, 6)]
     res = upper_edge(loop, T=T, eps_min=grid[0] / 10, eps_max=grid[-1] * 10)
     edge = res["edge"]
-    assert edge is not None and res["windows_below"]                       # the windows are there, and reported
-    assert all(hi < res["stable_from"] for _, hi in res["windows_below"])
+    assert edge is not None and res["windows"]                       # the windows are there, and reported
+    assert all(hi < res["stable_from"] for _, hi in res["windows"])
     decaying = [e for e in grid if _decays(ex, d, e, T, "zoh", 3000)]
     assert grid[-1] in decaying and decaying == grid[-len(decaying):]         # 0.2 decays; the small ones do not
     assert max(decaying) <= edge, (edge, decaying)
@@ -148,10 +148,30 @@ def test_barely_stable_windows_below_the_band_do_not_set_the_edge_on_a_plant_of_
     T = 0.01
     res = upper_edge(loop, T=T, eps_min=T / 50, eps_max=10.0)
     edge = res["edge"]
-    assert edge is not None and res["windows_below"] and res["stable_from"] > 10 * res["windows_below"][-1][1]
+    assert edge is not None and res["windows"] and res["stable_from"] > 10 * res["windows"][-1][1]
     assert _nothing_stable_above(loop, edge, T, 10.0) == []
     assert _decays(ex, d, 0.8 * edge, T, "zoh", 4000) and not _decays(ex, d, 1.25 * edge, T, "zoh", 4000)
     assert all(loop.stable(e, T) for e in np.geomspace(res["stable_from"], edge, 20))   # one band up to the edge
+
+
+def test_a_barely_stable_window_above_the_band_does_not_set_the_edge_either():
+    """Example 1 at T/eps = 1 (its forward-Euler limit r*): the loop is stable from the bottom of the span up to
+    0.0107 and, alone above, at eps = T = 1 (radius 0.99995).  The edge is the band's top, not 'stable up to the end
+    of the span': the sampled loop decays at 0.8 x it and grows at 1.25 x it."""
+    ex = example_of("example1")
+    d = _design(ex)
+    loop = LinearLoop(d, ex.physical, ex.theta)
+    res = upper_edge(loop, ratio=1.0, eps_min=1e-5, eps_max=1.0)
+    edge = res["edge"]
+    assert edge is not None and not res["stable_to_end"] and res["windows"] == [[1.0, 1.0]]
+    assert 1 - 1e-4 < loop.spectral_radius(1.0, 1.0) < 1
+    for factor, grows in ((0.8, False), (1.25, True)):
+        eps = factor * edge
+        rho = loop.spectral_radius(eps, eps)
+        assert (rho > 1) == grows
+        steps = int(math.ceil(math.log(1e3) / abs(math.log(rho))))
+        first, last = _amplitude(ex, d, eps, eps, steps * eps)
+        assert (last > 30 * first) if grows else (last < first / 30), (factor, first, last)
 
 
 def test_a_delayed_control_lowers_the_edge():
