@@ -855,11 +855,12 @@ def predicted_vs_measured(rows, spec):
 
 
 def _upper_edges(panels, spec, col):
-    """{(group, sampling): {"edge", "note"}}: the origin-linearised loop's largest stable epsilon per panel.
+    """{(group, sampling): {"edge", "note", ...}}: the top of the origin-linearised loop's stable band per panel.
 
     :mod:`hgadapt.linear_loop` at the panel's T (or T = alpha epsilon), method, delay and plant
-    parameters, searched over a decade beyond the grid each way.  A necessary bound: the loop cannot
-    be in the high-gain regime above it.  None, with the reason, for another tool's plant (no model
+    parameters, searched over a decade beyond the grid each way (``searched``): ``edge``, the band's
+    ``stable_from`` and the barely stable ``windows`` outside it (:func:`~hgadapt.linear_loop.upper_edge`).
+    A necessary bound: the loop cannot be in the high-gain regime above it.  None, with the reason, for another tool's plant (no model
     to linearise) or a plant without a rest point at y = 0.
     """
     from ..errors import DesignError
@@ -888,7 +889,8 @@ def _upper_edges(panels, spec, col):
                            **kw)
             note = ("stable over the whole span searched" if e["stable_to_end"] else
                     "unstable over the whole span searched" if e["edge"] is None else "necessary bound")
-            out[(key, s)] = {"edge": e["edge"], "note": note, "searched": [min(eps) / 10, max(eps) * 10]}
+            out[(key, s)] = {"edge": e["edge"], "note": note, "searched": [min(eps) / 10, max(eps) * 10],
+                             "stable_from": e["stable_from"], "windows": e["windows"]}
         except DesignError as exc:
             out[(key, s)] = {"edge": None, "note": str(exc)}
     return out
