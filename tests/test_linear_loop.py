@@ -115,8 +115,8 @@ def _nothing_stable_above(loop, edge, T, eps_max):
     return [float(e) for e in np.geomspace(edge, eps_max, 397)[1:] if loop.stable(e, T)]
 
 
-@pytest.mark.parametrize("T", [0.00398107, 0.01])
-def test_at_a_fixed_T_the_zoh_edge_lies_above_every_epsilon_at_which_the_sampled_loop_decays(T):
+@pytest.mark.parametrize("T, smallest_decaying", [(0.00398107, 0.02187), (0.01, 0.04573)])
+def test_at_a_fixed_T_the_zoh_edge_lies_above_every_epsilon_at_which_the_sampled_loop_decays(T, smallest_decaying):
     """Example 3 with the zero-order-hold observer, the sweep of ``--epsilon 0.005:0.2:6`` (searched a decade beyond
     it each way, as the sweep does): where T/eps is several the linear loop has barely stable windows (0.00076 at
     T = 0.00398, spectral radius 0.99993) between unstable bands, below its stable band up to about 0.3.  The edge is
@@ -132,6 +132,10 @@ def test_at_a_fixed_T_the_zoh_edge_lies_above_every_epsilon_at_which_the_sampled
     assert all(hi < res["stable_from"] for _, hi in res["windows"])
     decaying = [e for e in grid if _decays(ex, d, e, T, "zoh", 3000)]
     assert grid[-1] in decaying and decaying == grid[-len(decaying):]         # 0.2 decays; the small ones do not
+    assert decaying[0] == pytest.approx(smallest_decaying, rel=1e-3)          # the sweep's criterion: from here too
+    if T < 0.005:                                                             # the figures docs/sweeps.md gives
+        assert [[round(a, 5), round(b, 5)] for a, b in res["windows"]] == [[0.00076, 0.00076]]
+        assert round(res["stable_from"], 3) == 0.014 and round(edge, 3) == 0.315
     assert max(decaying) <= edge, (edge, decaying)
     assert _nothing_stable_above(loop, edge, T, grid[-1] * 10) == []
     assert not _decays(ex, d, 1.25 * edge, T, "zoh", 3000)

@@ -55,9 +55,10 @@ Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_
     ``peaking_exponents``, ``eps_star_exponent`` (1/n, for the error of the
     highest estimate at a fixed T/eps) and ``eps_star_exponent_fixed_T``
     (2/(2n+1): white noise drawn once per sample is averaged over eps/T samples
-    at a fixed T); ``upper_edge`` (per group and T or alpha: ``edge``, the largest
-    epsilon for which the origin-linearised sampled loop is stable, a necessary bound
-    (:mod:`hgadapt.linear_loop`), None with a ``note`` when there is none to give).
+    at a fixed T); ``upper_edge`` (per group and T or alpha: ``edge``, the top of the
+    band of epsilon over which the origin-linearised sampled loop is stable, a necessary
+    bound (:func:`hgadapt.linear_loop.upper_edge`), None with a ``note`` when there is none
+    to give; ``stable_from``, the band's bottom; ``windows``, the barely stable runs outside it).
 ``measured``
     One entry per group of the axes other than noise (``group``) and per T or
     alpha (``sampling``: ``T`` or ``alpha`` and its value); from the runs of the
