@@ -178,6 +178,29 @@ def test_a_barely_stable_window_above_the_band_does_not_set_the_edge_either():
         assert (last > 30 * first) if grows else (last < first / 30), (factor, first, last)
 
 
+def test_example3s_scan_meets_the_criterion_above_the_edge_only_because_its_runs_are_short():
+    """The limits table gives Example 3 'sweep criterion up to 0.33' above its predicted edge 0.287 (T/eps = 0.1667,
+    forward Euler).  The scan's runs last 4 s (rms after 1.6 s, the observer started at the true error); at
+    eps = 0.33 the loop is unstable (radius 1.022 a step, growth 0.40/s) but has not yet left the reference by then;
+    over 10 - 20 s its rms error is 3."""
+    from hgadapt.simulate import consistent_q0
+    ex = example_of("example3")
+    d = ex.design()
+    loop = LinearLoop(d, ex.physical, ex.theta)
+    r, eps = 0.1667, 0.33
+    assert round(upper_edge(loop, ratio=r, eps_min=1e-4, eps_max=10.0)["edge"], 3) == 0.287
+    rho = loop.spectral_radius(eps, r * eps)
+    assert round(rho, 3) == 1.022 and round(math.log(rho) / (r * eps), 2) == 0.40
+    q0 = consistent_q0(d, ex.physical, ex.reference, ex.physical.initial_state(0.0), epsilon=eps)
+    res = simulate_sampled(d, ex.physical, ex.theta, ex.reference, T=r * eps, t_end=20.0, epsilon=eps, q0=q0)
+    e = np.asarray(res["e"])
+    t = np.arange(len(e)) * r * eps
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(e[(t >= a) & (t < b)] ** 2)))
+    assert rms(1.6, 4.0) < 0.05 and rms(10.0, 20.0) > 1.0, (rms(1.6, 4.0), rms(10.0, 20.0))
+
+
 def test_a_delayed_control_lowers_the_edge():
     ex = example_of(_target("duffing"))
     loop = LinearLoop(_design(ex), ex.physical, ex.theta)
