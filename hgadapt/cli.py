@@ -598,8 +598,11 @@ def _print_predictions(summary):
         group = ", ".join(f"{k}={v}" for k, v in e["group"].items())
         edge = "none" if e.get("edge") is None else f"{e['edge']:.3g}"
         best = m.get("largest_passing_eps")
+        windows = ", ".join(f"{a:.2g}" if a == b else f"{a:.2g}..{b:.2g}" for a, b in e.get("windows") or [])
+        aside = "" if e.get("edge") is not None else ": " + e.get("note", "")
+        aside += f"; barely stable windows outside its band left out: {windows}" if windows else ""
         print(f"upper edge of epsilon ({group}, {col} = {s:g}): predicted {edge} (linearised loop, a necessary "
-              f"bound{'' if e.get('edge') is not None else ': ' + e.get('note', '')}); largest epsilon that meets "
+              f"bound{aside}); largest epsilon that meets "
               f"the criterion {'none' if best is None else f'{best:.3g}'}")
 
 

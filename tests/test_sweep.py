@@ -74,16 +74,19 @@ def test_sweep_writes_rows_resumes_and_summarizes(fmu_dir, tmp_path):
     assert len(again) == 4
 
 
-def test_the_predicted_upper_edge_lies_above_the_largest_passing_epsilon_with_the_zoh_observer(fmu_dir, tmp_path):
+def test_the_predicted_upper_edge_lies_above_the_largest_passing_epsilon_with_the_zoh_observer(fmu_dir, tmp_path,
+                                                                                               capsys):
     """The newcomer's sweep, shortened (``hgadapt sweep example3 --epsilon 0.005:0.2:6 --T 1e-4:1e-2:6 --method zoh``
     reported 0.000761 and 0.000534 at its two largest T's, below every epsilon that met the criterion): at those T's
     the largest epsilon of the grid meets the criterion, and the predicted edge, a necessary bound, lies above it
     (the linear loop's barely stable windows near eps = 0.0005 - 0.0008 are listed apart)."""
-    eps = [0.005, 0.2]                      # the grid's ends: the edge is searched over 0.0005 .. 2, as there
-    spec = SweepSpec("example3", epsilon=eps, T=[0.00398107, 0.01], method=["zoh"], stop=6.0, transient=3.0,
-                     fmu_dir=fmu_dir, runtime="python")
-    sweep(spec, str(tmp_path / "sw"), workers=2, progress=False)
-    summary = json.load(open(tmp_path / "sw" / "summary.json"))
+    out = str(tmp_path / "sw")              # the grid's ends: the edge is searched over 0.0005 .. 2, as there
+    code = main(["sweep", "example3", "--epsilon", "0.005,0.2", "--T", "0.00398107,0.01", "--method", "zoh",
+                 "--stop", "6", "--transient", "3", "--fmus", fmu_dir, "--runtime", "python", "--out", out,
+                 "--no-progress", "--workers", "2"])
+    assert code == 0
+    text = capsys.readouterr().out
+    summary = json.load(open(os.path.join(out, "summary.json")))
     measured = summary["measured"]
     assert len(measured) == 2
     for m in measured:
@@ -91,6 +94,8 @@ def test_the_predicted_upper_edge_lies_above_the_largest_passing_epsilon_with_th
         assert m["upper_edge_predicted"] >= m["largest_passing_eps"], m
     for ue in summary["predicted"]["upper_edge"]:
         assert ue["note"] == "necessary bound" and ue["windows"], ue        # the barely stable windows, listed
+    assert ("T = 0.00398107): predicted 0.315 (linearised loop, a necessary bound; barely stable windows outside its "
+            "band left out: 0.00076); largest epsilon that meets the criterion 0.2") in text
 
 
 def test_noise_sets_a_lower_limit_on_epsilon(fmu_dir, tmp_path):
