@@ -3,9 +3,10 @@
 Khalil's results hold "for epsilon small enough".  As epsilon grows the observer is no longer much
 faster than the loop it serves: the fast loop from the estimation error through the law back into
 y^(n) loses its margin, the error stops shrinking like epsilon and the loop finally oscillates.
-This module gives that edge a number: the largest epsilon for which the closed loop, linearised
-about its equilibrium at the origin (y = y_r = 0, theta_hat = theta) and sampled exactly as the
-controller FMU samples it, is stable.
+This module gives that edge a number: the top of the band of epsilon over which the closed loop,
+linearised about its equilibrium at the origin (y = y_r = 0, theta_hat = theta) and sampled exactly
+as the controller FMU samples it, is stable (:func:`upper_edge`; barely stable windows outside the
+band, where T/eps is several, do not count).
 
 The sampled loop, one sampling period T (``hgadapt.sampled``: y sampled at t_k, u held over
 [t_k, t_k+1), no computation delay):
