@@ -3,9 +3,10 @@
 Khalil's results hold "for epsilon small enough".  As epsilon grows the observer is no longer much
 faster than the loop it serves: the fast loop from the estimation error through the law back into
 y^(n) loses its margin, the error stops shrinking like epsilon and the loop finally oscillates.
-This module gives that edge a number: the largest epsilon for which the closed loop, linearised
-about its equilibrium at the origin (y = y_r = 0, theta_hat = theta) and sampled exactly as the
-controller FMU samples it, is stable.
+This module gives that edge a number: the top of the band of epsilon over which the closed loop,
+linearised about its equilibrium at the origin (y = y_r = 0, theta_hat = theta) and sampled exactly
+as the controller FMU samples it, is stable (:func:`upper_edge`; barely stable windows outside the
+band, where T/eps is several, do not count).
 
 The sampled loop, one sampling period T (``hgadapt.sampled``: y sampled at t_k, u held over
 [t_k, t_k+1), no computation delay):
@@ -201,39 +202,63 @@ class LinearLoop:
 
 
 def upper_edge(loop, *, ratio=None, T=None, eps_min, eps_max, points=80, rtol=1e-4, delay=0):
-    """The largest epsilon in [eps_min, eps_max] below which the linearised loop is stable.
+    """The top of the linearised loop's stable band in [eps_min, eps_max]: the predicted upper edge of epsilon.
 
     Exactly one of ``ratio`` (T = ratio * epsilon: the limits' runs) or ``T`` (a fixed sampling
-    period: a sweep's row) is given; ``delay`` as in :meth:`LinearLoop.matrix`.  Do not start far
-    below the design's epsilon at a fixed ratio: where T is tiny the slow modes' eigenvalues lie
-    within rounding of 1.  A log grid of ``points`` values is walked up from eps_min to
-    the first unstable epsilon after a stable one; bisection then pins the crossing to ``rtol``.
+    period: a sweep's row) is given; ``delay`` as in :meth:`LinearLoop.matrix`.  A log grid of
+    ``points`` values is split into runs of stable epsilons.  The band is the longest run (of two
+    as long, the higher): the high-gain regime, where the loop's eigenvalues are the
+    state-feedback loop's and the observer's, spans decades of epsilon.  Its edge is the top of
+    that run, pinned to ``rtol`` by bisection between it and the unstable grid point above.
+
+    The stable set need not be one interval.  Where T/eps is several (a fixed T and a small
+    epsilon for the zero-order-hold observer, which stays bounded for any T/eps; or a ratio at
+    the forward-Euler limit and a large epsilon) the loop's radius swings about 1 and it has
+    narrow, barely stable windows (radius within 1e-4 of 1) between unstable bands: Example 3 at
+    T = 0.00398 with zoh is stable at eps = 0.00076 alone below its band 0.014 .. 0.315.  Such
+    windows are not the high-gain regime and do not set the edge; they are reported in
+    ``windows``.  Do not start far below the design's epsilon at a fixed ratio: where T is tiny
+    the slow modes' eigenvalues lie within rounding of 1.
 
     Returns
     -------
     dict
-        ``edge`` (the largest stable epsilon found; None when the loop is stable over the whole
-        range or unstable at every point), ``stable_from`` (the smallest stable grid epsilon, None
-        if none), ``stable_to_end`` (True when stable up to eps_max), ``spectral_radius``
-        (at the edge), ``ratio``, ``T``.
+        ``edge`` (the top of the band; None when the band reaches eps_max or no grid point is
+        stable), ``stable_from`` (the band's smallest grid epsilon; None if none is stable),
+        ``stable_to_end`` (True when the band reaches eps_max), ``windows`` (the other stable
+        runs, ``[first, last]`` grid epsilons, lowest first), ``spectral_radius`` (at the edge),
+        ``ratio``, ``T``.
     """
     if (ratio is None) == (T is None):
         raise ValueError("give exactly one of ratio and T")
     period = (lambda e: ratio * e) if ratio is not None else (lambda e: T)
-    grid = np.geomspace(eps_min, eps_max, points)
-    first_stable, prev = None, None
-    for e in grid:
-        if loop.stable(e, period(e), delay):
-            if first_stable is None:
-                first_stable = float(e)
-            prev = float(e)
-            continue
-        if prev is not None:
-            lo, hi = prev, float(e)
-            while hi - lo > rtol * lo:
-                mid = math.sqrt(lo * hi)
-                lo, hi = (mid, hi) if loop.stable(mid, period(mid), delay) else (lo, mid)
-            return {"edge": lo, "stable_from": first_stable, "stable_to_end": False,
-                    "spectral_radius": loop.spectral_radius(lo, period(lo), delay), "ratio": ratio, "T": T}
-    return {"edge": None, "stable_from": first_stable, "stable_to_end": first_stable is not None,
-            "spectral_radius": None, "ratio": ratio, "T": T}
+    grid = [float(e) for e in np.geomspace(eps_min, eps_max, points)]
+    stable = [loop.stable(e, period(e), delay) for e in grid]
+    runs, i = [], 0                              # (first, last) grid indices of the stable runs
+    while i < len(grid):
+        if stable[i]:
+            j = i
+            while j + 1 < len(grid) and stable[j + 1]:
+                j += 1
+            runs.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    out = {"edge": None, "stable_from": None, "stable_to_end": False, "windows": [],
+           "spectral_radius": None, "ratio": ratio, "T": T}
+    if not runs:
+        return out
+    band = max(range(len(runs)), key=lambda k: (runs[k][1] - runs[k][0], k))
+    top_first, top_last = runs[band]
+    out["stable_from"] = grid[top_first]
+    out["windows"] = [[grid[a], grid[b]] for k, (a, b) in enumerate(runs) if k != band]
+    if top_last == len(grid) - 1:
+        out["stable_to_end"] = True
+        return out
+    lo, hi = grid[top_last], grid[top_last + 1]
+    while hi - lo > rtol * lo:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if loop.stable(mid, period(mid), delay) else (lo, mid)
+    out["edge"] = lo
+    out["spectral_radius"] = loop.spectral_radius(lo, period(lo), delay)
+    return out

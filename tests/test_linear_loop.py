@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from hgadapt import limits as L
-from hgadapt.errors import DesignError
+from hgadapt.errors import DesignError, SimulationError
 from hgadapt.linear_loop import LinearLoop, equilibrium, upper_edge
 from hgadapt.observer import ObserverDiscretization
 from hgadapt.reference import Sinusoid
@@ -99,6 +99,106 @@ def test_the_edge_at_a_fixed_T_lies_above_the_forward_euler_floor_and_grows_with
     assert e_slow["edge"] is None or e_fast["edge"] < e_slow["edge"]
     assert slow.stable(2 * e_fast["edge"], T)
     assert fast.stable(0.5 * e_fast["edge"], T) and not fast.stable(1.1 * e_fast["edge"], T)
+
+
+def _decays(ex, d, eps, T, method, steps):
+    """Whether the sampled loop, started at y0 = 1e-6 with a zero reference, shrinks 30-fold over ``steps`` periods."""
+    try:
+        first, last = _amplitude(ex, d, eps, T, steps * T, method)
+    except SimulationError:                                   # it blew up: it did not decay
+        return False
+    return math.isfinite(last) and last < first / 30
+
+
+def _nothing_stable_above(loop, edge, T, eps_max):
+    """The epsilons of a fine grid (not the search's) above ``edge`` at which the linear loop is stable."""
+    return [float(e) for e in np.geomspace(edge, eps_max, 397)[1:] if loop.stable(e, T)]
+
+
+@pytest.mark.parametrize("T, smallest_decaying", [(0.00398107, 0.02187), (0.01, 0.04573)])
+def test_at_a_fixed_T_the_zoh_edge_lies_above_every_epsilon_at_which_the_sampled_loop_decays(T, smallest_decaying):
+    """Example 3 with the zero-order-hold observer, the sweep of ``--epsilon 0.005:0.2:6`` (searched a decade beyond
+    it each way, as the sweep does): where T/eps is several the linear loop has barely stable windows (0.00076 at
+    T = 0.00398, spectral radius 0.99993) between unstable bands, below its stable band up to about 0.3.  The edge is
+    the top of that band: the sampled loop decays at every epsilon of the grid up to it (the sweep met its criterion
+    up to 0.2 too), every epsilon above it is unstable, and just above it the sampled loop grows."""
+    ex = example_of("example3")
+    d = _design(ex)
+    loop = LinearLoop(d, ex.physical, ex.theta, method="zoh")
+    grid = [float(e) for e in np.geomspace(0.005, 0.2, 6)]
+    res = upper_edge(loop, T=T, eps_min=grid[0] / 10, eps_max=grid[-1] * 10)
+    edge = res["edge"]
+    assert edge is not None and res["windows"]                       # the windows are there, and reported
+    assert all(hi < res["stable_from"] for _, hi in res["windows"])
+    decaying = [e for e in grid if _decays(ex, d, e, T, "zoh", 3000)]
+    assert grid[-1] in decaying and decaying == grid[-len(decaying):]         # 0.2 decays; the small ones do not
+    assert decaying[0] == pytest.approx(smallest_decaying, rel=1e-3)          # the sweep's criterion: from here too
+    if T < 0.005:                                                             # the figures docs/sweeps.md gives
+        assert [[round(a, 5), round(b, 5)] for a, b in res["windows"]] == [[0.00076, 0.00076]]
+        assert round(res["stable_from"], 3) == 0.014 and round(edge, 3) == 0.315
+    assert max(decaying) <= edge, (edge, decaying)
+    assert _nothing_stable_above(loop, edge, T, grid[-1] * 10) == []
+    assert not _decays(ex, d, 1.25 * edge, T, "zoh", 3000)
+
+
+def test_barely_stable_windows_below_the_band_do_not_set_the_edge_on_a_plant_of_our_own():
+    """The third-order plant with a zero, slowed (poles -1) and given Example 3's observer polynomial
+    s^3 + 2 s^2 + 4 s + 3 (its complex roots make the zoh loop's radius swing about 1 where T/eps is several):
+    at T = 0.01 it is stable at a few isolated epsilons near 0.0005 - 0.0008, then from 0.027 to its edge.  The edge
+    is the band's top: the sampled loop decays at 0.8 x it and grows at 1.25 x it, and nothing above it is stable."""
+    ex = example_of(_target("third_order_zero"))
+    d = ex.design(poles=[-1.0] * 3, alpha=[2.0, 4.0, 3.0], S=1e6, S_i=[1e6], search=False)
+    loop = LinearLoop(d, ex.physical, ex.theta, method="zoh")
+    T = 0.01
+    res = upper_edge(loop, T=T, eps_min=T / 50, eps_max=10.0)
+    edge = res["edge"]
+    assert edge is not None and res["windows"] and res["stable_from"] > 10 * res["windows"][-1][1]
+    assert _nothing_stable_above(loop, edge, T, 10.0) == []
+    assert _decays(ex, d, 0.8 * edge, T, "zoh", 4000) and not _decays(ex, d, 1.25 * edge, T, "zoh", 4000)
+    assert all(loop.stable(e, T) for e in np.geomspace(res["stable_from"], edge, 20))   # one band up to the edge
+
+
+def test_a_barely_stable_window_above_the_band_does_not_set_the_edge_either():
+    """Example 1 at T/eps = 1 (its forward-Euler limit r*): the loop is stable from the bottom of the span up to
+    0.0107 and, alone above, at eps = T = 1 (radius 0.99995).  The edge is the band's top, not 'stable up to the end
+    of the span': the sampled loop decays at 0.8 x it and grows at 1.25 x it."""
+    ex = example_of("example1")
+    d = _design(ex)
+    loop = LinearLoop(d, ex.physical, ex.theta)
+    res = upper_edge(loop, ratio=1.0, eps_min=1e-5, eps_max=1.0)
+    edge = res["edge"]
+    assert edge is not None and not res["stable_to_end"] and res["windows"] == [[1.0, 1.0]]
+    assert 1 - 1e-4 < loop.spectral_radius(1.0, 1.0) < 1
+    for factor, grows in ((0.8, False), (1.25, True)):
+        eps = factor * edge
+        rho = loop.spectral_radius(eps, eps)
+        assert (rho > 1) == grows
+        steps = int(math.ceil(math.log(1e3) / abs(math.log(rho))))
+        first, last = _amplitude(ex, d, eps, eps, steps * eps)
+        assert (last > 30 * first) if grows else (last < first / 30), (factor, first, last)
+
+
+def test_example3s_scan_meets_the_criterion_above_the_edge_only_because_its_runs_are_short():
+    """The limits table gives Example 3 'sweep criterion up to 0.33' above its predicted edge 0.287 (T/eps = 0.1667,
+    forward Euler).  The scan's runs last 4 s (rms after 1.6 s, the observer started at the true error); at
+    eps = 0.33 the loop is unstable (radius 1.022 a step, growth 0.40/s) but has not yet left the reference by then;
+    over 10 - 20 s its rms error is 3."""
+    from hgadapt.simulate import consistent_q0
+    ex = example_of("example3")
+    d = ex.design()
+    loop = LinearLoop(d, ex.physical, ex.theta)
+    r, eps = 0.1667, 0.33
+    assert round(upper_edge(loop, ratio=r, eps_min=1e-4, eps_max=10.0)["edge"], 3) == 0.287
+    rho = loop.spectral_radius(eps, r * eps)
+    assert round(rho, 3) == 1.022 and round(math.log(rho) / (r * eps), 2) == 0.40
+    q0 = consistent_q0(d, ex.physical, ex.reference, ex.physical.initial_state(0.0), epsilon=eps)
+    res = simulate_sampled(d, ex.physical, ex.theta, ex.reference, T=r * eps, t_end=20.0, epsilon=eps, q0=q0)
+    e = np.asarray(res["e"])
+    t = np.arange(len(e)) * r * eps
+
+    def rms(a, b):
+        return float(np.sqrt(np.mean(e[(t >= a) & (t < b)] ** 2)))
+    assert rms(1.6, 4.0) < 0.05 and rms(10.0, 20.0) > 1.0, (rms(1.6, 4.0), rms(10.0, 20.0))
 
 
 def test_a_delayed_control_lowers_the_edge():

@@ -57,9 +57,10 @@ Predictions beside measurements (``summary.json``, added by :func:`predicted_vs_
     ``peaking_exponents``, ``eps_star_exponent`` (1/n, for the error of the
     highest estimate at a fixed T/eps) and ``eps_star_exponent_fixed_T``
     (2/(2n+1): white noise drawn once per sample is averaged over eps/T samples
-    at a fixed T); ``upper_edge`` (per group and T or alpha: ``edge``, the largest
-    epsilon for which the origin-linearised sampled loop is stable, a necessary bound
-    (:mod:`hgadapt.linear_loop`), None with a ``note`` when there is none to give).
+    at a fixed T); ``upper_edge`` (per group and T or alpha: ``edge``, the top of the
+    band of epsilon over which the origin-linearised sampled loop is stable, a necessary
+    bound (:func:`hgadapt.linear_loop.upper_edge`), None with a ``note`` when there is none
+    to give; ``stable_from``, the band's bottom; ``windows``, the barely stable runs outside it).
 ``measured``
     One entry per group of the axes other than noise (``group``) and per T or
     alpha (``sampling``: ``T`` or ``alpha`` and its value); from the runs of the
@@ -863,11 +864,12 @@ def predicted_vs_measured(rows, spec):
 
 
 def _upper_edges(panels, spec, col):
-    """{(group, sampling): {"edge", "note"}}: the origin-linearised loop's largest stable epsilon per panel.
+    """{(group, sampling): {"edge", "note", ...}}: the top of the origin-linearised loop's stable band per panel.
 
     :mod:`hgadapt.linear_loop` at the panel's T (or T = alpha epsilon), method, delay and plant
-    parameters, searched over a decade beyond the grid each way.  A necessary bound: the loop cannot
-    be in the high-gain regime above it.  None, with the reason, for another tool's plant (no model
+    parameters, searched over a decade beyond the grid each way (``searched``): ``edge``, the band's
+    ``stable_from`` and the barely stable ``windows`` outside it (:func:`~hgadapt.linear_loop.upper_edge`).
+    A necessary bound: the loop cannot be in the high-gain regime above it.  None, with the reason, for another tool's plant (no model
     to linearise) or a plant without a rest point at y = 0.
     """
     from ..errors import DesignError
@@ -896,7 +898,8 @@ def _upper_edges(panels, spec, col):
                            **kw)
             note = ("stable over the whole span searched" if e["stable_to_end"] else
                     "unstable over the whole span searched" if e["edge"] is None else "necessary bound")
-            out[(key, s)] = {"edge": e["edge"], "note": note, "searched": [min(eps) / 10, max(eps) * 10]}
+            out[(key, s)] = {"edge": e["edge"], "note": note, "searched": [min(eps) / 10, max(eps) * 10],
+                             "stable_from": e["stable_from"], "windows": e["windows"]}
         except DesignError as exc:
             out[(key, s)] = {"edge": None, "note": str(exc)}
     return out
