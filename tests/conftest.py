@@ -34,15 +34,16 @@ def pytest_collection_modifyitems(config, items):
 
 
 # ------------------------------------------------------------------ background work
-# The limits reports of tests/test_limits.py (limits_targets.py) take about two minutes of CPU.  The
-# suite runs in one process, so the second core of a 2-core machine is free: the reports start there
+# The limits reports of tests/test_limits.py (limits_targets.py) take about two minutes of CPU.  In a
+# suite run in one process the second core of a 2-core machine is free: the reports start there
 # (two spawned processes) as soon as collection shows a test that needs them, and the tests that
-# come first run meanwhile.
+# come first run meanwhile.  Under pytest-xdist (-n; every worker collects every test) they start
+# when the worker that runs test_limits.py first asks for them.
 _BACKGROUND = {}
 
 
 def pytest_collection_finish(session):
-    if session.config.option.collectonly or not any(
+    if os.environ.get("PYTEST_XDIST_WORKER") or session.config.option.collectonly or not any(
             "reports" in getattr(item, "fixturenames", ()) and os.path.basename(str(item.fspath)) == "test_limits.py"
             for item in session.items):
         return
@@ -59,8 +60,13 @@ def limits_reports():
     or computes them here when the session did not start it)."""
     futures = _BACKGROUND.get("limits")
     if futures is None:
+        import multiprocessing
+
         import limits_targets
-        return dict(limits_targets.report(name) for name in limits_targets.TARGETS)
+        pool = multiprocessing.get_context("spawn").Pool(2)
+        _BACKGROUND["pool"] = pool
+        futures = _BACKGROUND["limits"] = [pool.apply_async(limits_targets.report, (name,))
+                                           for name in limits_targets.TARGETS]
     return dict(f.get() for f in futures)
 
 
