@@ -23,7 +23,7 @@ from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.cosim.loop_spec import LoopSpec
 from hgadapt.native import compiler as native_compiler
 from hgadapt.native.build import check_exports
-from hgadapt.native.fmi3 import FMI3_FUNCTIONS, TIME_VR
+from hgadapt.native.fmi3 import TIME_VR
 
 from conftest import REPO, TARGETS
 

@@ -22,7 +22,6 @@ from hgadapt.cosim.fmu import FMUInstance
 from hgadapt.errors import DesignError
 from hgadapt.native.build import build_native
 
-from conftest import REPO
 from fmu_fuzz_driver import fix_checksum
 from fmu_inprocess import Driver
 
