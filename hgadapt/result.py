@@ -14,6 +14,8 @@ import numpy as np
 __all__ = ["Result"]
 
 
+_CSV_BLOCK = 65536          # rows formatted at a time by Result.to_csv
+
 class Result:
     """Trajectories of one run.
 
@@ -80,7 +82,7 @@ class Result:
             csv.writer(fh).writerow(self.names)
             # column by column, a block of rows at a time: the text csv.writer would write (a float
             # as its repr, a boolean as 0/1, rows ended by \r\n), in 0.6 of the time row by row takes
-            block = 65536
+            block = _CSV_BLOCK
             for a in range(0, len(self.data), block):
                 part = self.data[a:a + block]
                 cols = [["1" if v else "0" for v in part[n].tolist()] if part[n].dtype == np.bool_

@@ -9,7 +9,7 @@ DATA = os.path.join(os.path.dirname(__file__), "data")
 # The integration tier: test files that build FMUs, compile C, design every catalogue target or
 # start processes.  The rest (the mathematics, the paper's claims, bad input to the library) is the
 # fast tier (under 30 s):
-# pytest -m "not integration".
+# pytest -m "not integration".  A slow test in a fast file carries @pytest.mark.integration itself.
 INTEGRATION = {"test_fmu_built.py", "test_fmu_slaves.py", "test_master_prepared.py", "test_cosim.py",
                "test_sweep.py", "test_cli.py", "test_limits.py", "test_native_fmu.py", "test_native_loop.py",
                "test_native_controller.py", "test_docs.py", "test_cli_contract.py", "test_fmu_contract.py",

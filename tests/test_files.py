@@ -46,7 +46,8 @@ class _Rows:
     """A result's rows whose second block of rows fails to come, as a write interrupted halfway would."""
 
     def __init__(self):
-        self.block = np.zeros(65536, dtype=[("time", "f8"), ("y", "f8")])
+        from hgadapt.result import _CSV_BLOCK
+        self.block = np.zeros(_CSV_BLOCK, dtype=[("time", "f8"), ("y", "f8")])
 
     def __len__(self):
         return 2 * len(self.block)
@@ -81,14 +82,16 @@ def test_design_json_and_result_metadata_are_written_whole(tmp_path, d2):
     assert _strict_load(tmp_path / "m.json") == {"note": None, "T": 1e-3}
 
 
-def test_a_result_csv_is_what_csv_writer_writes_row_by_row(tmp_path):
+def test_a_result_csv_is_what_csv_writer_writes_row_by_row(tmp_path, monkeypatch):
     """Result.to_csv writes column by column, in blocks of rows: the same bytes as the csv module writing
     each row (a float as its repr, a boolean as 0/1), for every kind of value and across blocks."""
     import csv
 
     import numpy as np
+    from hgadapt import result
     from hgadapt.result import Result
-    n = 70000                                          # more than one block of 65536 rows
+    monkeypatch.setattr(result, "_CSV_BLOCK", 1000)
+    n = 4321                                           # four whole blocks and part of a fifth
     data = np.zeros(n, dtype=[("time", "f8"), ("y", "f8"), ("k", "i4"), ("flag", "?")])
     rng = np.random.default_rng(17)
     data["time"] = np.arange(n) * 1e-4

@@ -115,6 +115,7 @@ def _nothing_stable_above(loop, edge, T, eps_max):
     return [float(e) for e in np.geomspace(edge, eps_max, 397)[1:] if loop.stable(e, T)]
 
 
+@pytest.mark.integration          # sampled-loop runs on fine grids: the slow tier
 @pytest.mark.parametrize("T, smallest_decaying", [(0.00398107, 0.02187), (0.01, 0.04573)])
 def test_at_a_fixed_T_the_zoh_edge_lies_above_every_epsilon_at_which_the_sampled_loop_decays(T, smallest_decaying):
     """Example 3 with the zero-order-hold observer, the sweep of ``--epsilon 0.005:0.2:6`` (searched a decade beyond
@@ -141,6 +142,7 @@ def test_at_a_fixed_T_the_zoh_edge_lies_above_every_epsilon_at_which_the_sampled
     assert not _decays(ex, d, 1.25 * edge, T, "zoh", 3000)
 
 
+@pytest.mark.integration          # sampled-loop runs on fine grids: the slow tier
 def test_barely_stable_windows_below_the_band_do_not_set_the_edge_on_a_plant_of_our_own():
     """The third-order plant with a zero, slowed (poles -1) and given Example 3's observer polynomial
     s^3 + 2 s^2 + 4 s + 3 (its complex roots make the zoh loop's radius swing about 1 where T/eps is several):
@@ -178,6 +180,7 @@ def test_a_barely_stable_window_above_the_band_does_not_set_the_edge_either():
         assert (last > 30 * first) if grows else (last < first / 30), (factor, first, last)
 
 
+@pytest.mark.integration          # sampled-loop runs on fine grids: the slow tier
 def test_example3s_scan_meets_the_criterion_above_the_edge_only_because_its_runs_are_short():
     """The limits table gives Example 3 'sweep criterion up to 0.33' above its predicted edge 0.287 (T/eps = 0.1667,
     forward Euler).  The scan's runs last 4 s (rms after 1.6 s, the observer started at the true error); at
