@@ -114,14 +114,10 @@ def cmd_build(args):
     overrides = {"epsilon": args.epsilon} if args.epsilon is not None else None
     platforms = tuple(p.strip() for p in args.platforms.split(",") if p.strip()) if args.platforms else ("linux64",)
     versions = _fmi_versions(args.fmi_version)
-    if (3 in versions or args.real_flags) and args.runtime is None:
-        runtime = "native"                 # the FMI 3.0 FMUs are native only
-    else:
-        runtime = _runtime(args.runtime)
-    if 3 in versions and runtime != "native":
-        raise HgadaptError("--fmi-version 3: the FMI 3.0 FMUs are native (C) only; use --runtime native")
-    if args.real_flags and runtime != "native":
-        raise HgadaptError("--real-flags: the Real-flag controller is native (C) only; use --runtime native")
+    needs = {"--fmi-version 3": "the FMI 3.0 FMUs are"} if 3 in versions else {}
+    if args.real_flags:
+        needs["--real-flags"] = "the Real-flag controller is"
+    runtime = _native_only(args.runtime, needs)
     results = []
     for version in versions:
         results += build(targets, args.out, kinds=args.kind or ("controller", "plant", "reference"),
@@ -327,13 +323,10 @@ def cmd_cosim(args):
         origin = {k: f"config {args.target}: {k} =" for k in kw}
         origin["controller.epsilon"] = f"config {args.target}: [controller] epsilon ="
     elif args.target.endswith(".ssp"):
-        import zipfile
-
-        from .cosim.ssp import read_loop_ssp
+        from .cosim.ssp import read_loop_ssp, sweep_points
         kw = dict(read_loop_ssp(args.target))
         origin = {k: f"{args.target}: {k} =" for k in kw}
-        with zipfile.ZipFile(args.target) as zf:
-            points = [n for n in zf.namelist() if n.startswith("resources/points/") and n.endswith(".ssv")]
+        points = sweep_points(args.target)
         if points:
             print(f"note: {args.target} holds {len(points)} parameter sets of a sweep's points in resources/points/; "
                   "cosim runs the loop with the system's own parameter set (the sweep's first point) and the "
@@ -349,13 +342,9 @@ def cmd_cosim(args):
     if args.fmus:
         kw["fmu_dir"] = args.fmus
         origin["fmu_dir"] = "--fmus"
-    runtime = args.runtime if args.runtime else kw.get("runtime")
-    if kw.get("fmi_version") == 3 and runtime is None:
-        runtime = "native"                      # the FMI 3.0 FMUs are native only
-    if kw.get("fmi_version") == 3 and runtime != "native":
-        raise HgadaptError(f"{origin.get('fmi_version', 'fmi_version')} 3: the FMI 3.0 FMUs are native (C) only; "
-                           "use the native runtime")
-    kw["runtime"] = _runtime(runtime)
+    needs = {f"{origin.get('fmi_version', 'fmi_version')} 3": "the FMI 3.0 FMUs are"} \
+        if kw.get("fmi_version") == 3 else {}
+    kw["runtime"] = _native_only(args.runtime if args.runtime else kw.get("runtime"), needs)
     _check_cosim(kw, origin)
     spec = LoopSpec(**kw)
     out = args.out or f"cosim_{os.path.splitext(os.path.basename(spec.target))[0]}"
@@ -412,14 +401,15 @@ def cmd_cosim(args):
                    "metrics": metrics, "initial_error": start, "report": run.report, "fmus": info["paths"]}
         write_json(os.path.join(out, summary_name), summary)
     pngs = "PNGs"
+    stopped = bool(late.signalled)          # an interrupt once the run had finished
     try:
-        if interrupted or late.signalled:
+        if interrupted or stopped:
             pngs = "no PNGs (interrupted)"
         elif len(res):
             try:
                 _cosim_plots(res, info, out, tag)
             except KeyboardInterrupt:
-                late.signalled.append("plots")
+                stopped = True
                 pngs = "no PNGs (interrupted)"
         else:
             pngs = "no PNGs (no rows)"
@@ -439,10 +429,10 @@ def cmd_cosim(args):
         for line in f["log"]:
             print(f"  {f['fmu']} said: {line}", file=sys.stderr)
     print(f"wrote {csv_name}, {summary_name} and {pngs} to {os.path.abspath(out)}")
-    if late.signalled and not interrupted:
+    if stopped and not interrupted:
         print(f"interrupted after the run had finished: its {csv_name} and {summary_name} are written, "
               "no PNGs", file=sys.stderr)
-    if interrupted or late.signalled:
+    if interrupted or stopped:
         return 130
     if args.ssp_out:
         from .cosim.ssp import ssp_from_run
@@ -477,6 +467,17 @@ def _runtime(choice):
     if note:
         print(f"hgadapt: note: {note}", file=sys.stderr)
     return runtime
+
+
+def _native_only(choice, needs):
+    """:func:`_runtime`, where ``needs`` (what asked -> what is native only, e.g. {"--real-flags": "the
+    Real-flag controller is"}) may ask for native FMUs: native unless told, refused when told python."""
+    if needs and choice is None:
+        return "native"
+    for said, what in needs.items():
+        if choice != "native":
+            raise HgadaptError(f"{said}: {what} native (C) only; use --runtime native")
+    return _runtime(choice)
 
 
 def _cosim_plots(res, info, out, tag=""):

@@ -54,10 +54,7 @@ def _controller_params(spec, n):
         if spec.plant_fmu:
             raise HgadaptError("observer_start = 'consistent' needs hgadapt's own plant FMU "
                                "(the initial state of a third-party plant is not known); set e_hat0_* instead")
-        from ..simulate import initial_error
-        ex = example_of(spec.target)
-        e0 = initial_error(n, ex.plant.m, ex.physical, ex.reference, ex.physical.initial_state(float(spec.y0)),
-                           params=spec.plant)
+        e0 = example_of(spec.target).initial_error(spec.y0, spec.plant)
         prm.update({f"e_hat0_{i + 1}": float(v) for i, v in enumerate(e0)})
     elif spec.observer_start != "zero":
         raise HgadaptError(f"observer_start must be 'zero' or 'consistent', got {spec.observer_start!r}")

@@ -385,13 +385,13 @@ class FMUInstance:
             raise TypeError("prepare_do_step: time must be a ctypes.c_double")
         if self.fmi_version == 3:
             return functools.partial(self._c_function("fmi3DoStep"), ctypes.c_void_p(self.fmu.component), time,
-                                     ctypes.c_double(float(step)), ctypes.c_bool(True), *self._step_outputs())
+                                     ctypes.c_double(float(step)), ctypes.c_bool(True), *self.new_step_outputs())
         return functools.partial(self._c_function("fmi2DoStep"), ctypes.c_void_p(self.fmu.component), time,
                                  ctypes.c_double(float(step)), ctypes.c_int(1))
 
-    def _step_outputs(self):
-        """fmi3DoStep's four output arguments (eventHandlingNeeded, terminateSimulation, earlyReturn,
-        lastSuccessfulTime), kept as :attr:`step_outputs` for a look after a refused step."""
+    def new_step_outputs(self):
+        """New cells for fmi3DoStep's four output arguments (eventHandlingNeeded, terminateSimulation, earlyReturn,
+        lastSuccessfulTime), kept as :attr:`step_outputs` for a look after a refused step; returns pointers to them."""
         cells = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
         self.step_outputs = cells
         return tuple(ctypes.pointer(c) for c in cells)
@@ -401,7 +401,7 @@ class FMUInstance:
         (never raises)."""
         if self.fmi_version == 3:
             if self._do_step is None:
-                self._do_step = (self._c_function("fmi3DoStep"), self._step_outputs())
+                self._do_step = (self._c_function("fmi3DoStep"), self.new_step_outputs())
             fn, outs = self._do_step
             return fn(ctypes.c_void_p(self.fmu.component), ctypes.c_double(float(time)),
                       ctypes.c_double(float(step)), ctypes.c_bool(True), *outs)

@@ -572,6 +572,11 @@ def c_loop_available():
 _NOTED = []
 
 
+def _fmi3(inst):
+    """True for an FMI 3.0 FMU of the loop (its calls and step are the fmi3 ones)."""
+    return getattr(inst, "fmi_version", 2) == 3
+
+
 def _choose_loop(loop):
     """"c" or "python" for a Master's ``loop`` (None: $HGADAPT_LOOP, else C when available).
 
@@ -655,7 +660,7 @@ class _Loop:
                 try:
                     v0 = float(fmus[sf].get([sv])[0])
                 except Exception as exc:
-                    raise _Failure(sf, "fmi3GetFloat64" if getattr(fmus[sf], "fmi_version", 2) == 3 else "fmi2GetReal",
+                    raise _Failure(sf, "fmi3GetFloat64" if _fmi3(fmus[sf]) else "fmi2GetReal",
                                    getattr(exc, "status", 3), str(exc)) from None
                 rings.append((c, len(slots), index[c.source], v0))
                 slots.append(f"{c.source}@-{int(c.delay)}")
@@ -915,15 +920,15 @@ class _Loop:
         steps = []
         for n in names:
             inst = fmus[n]
-            if getattr(inst, "fmi_version", 2) == 3:       # fmi3DoStep writes its outputs into the FMU's cells
-                inst._step_outputs()                          # new cells, as prepare_do_step makes them
+            if _fmi3(inst):                                 # fmi3DoStep writes its outputs into the FMU's cells
+                inst.new_step_outputs()                       # new cells, as prepare_do_step makes them
                 cells = [ctypes.addressof(c) for c in inst.step_outputs]
                 steps.append(_HgStep(inst.function_address("fmi3DoStep"), inst.component_address, *cells, 3, 0))
             else:
                 steps.append(_HgStep(inst.function_address("fmi2DoStep"), inst.component_address, None, None, None,
                                      None, 2, 0))
         L.steps = arr(_HgStep, steps)
-        keep.append([fmus[n].step_outputs for n in names if getattr(fmus[n], "fmi_version", 2) == 3])
+        keep.append([fmus[n].step_outputs for n in names if _fmi3(fmus[n])])
         L.n_fmus = len(names)
         dtype = self.dtype
         recs = [_HgRec(3, 0, dtype.fields["time"][1])]
@@ -1026,7 +1031,7 @@ class _Loop:
         n = self.steppers[s]
         self.status_of[n] = max(self.status_of[n], res)
         if res > 1:
-            fn = "fmi3DoStep" if getattr(self.master.fmus[n], "fmi_version", 2) == 3 else "fmi2DoStep"
+            fn = "fmi3DoStep" if _fmi3(self.master.fmus[n]) else "fmi2DoStep"
             raise _Failure(n, fn, res, f"{n}: {fn}(t = {t:.9g}, h = {self.master.step:g}) returned {_status_name(res)}")
 
     def _grow(self):
@@ -1071,10 +1076,7 @@ class _Loop:
         if self.mode == "c":
             try:
                 self.rows = self._run_c(t0, h, n_steps)
-            except _Failure as f:
-                self.rows = getattr(f, "rows", 0)
-                raise
-            except KeyboardInterrupt:
+            except (_Failure, KeyboardInterrupt):
                 self.rows = int(self.L.i)        # the rows the C loop wrote before it handed back
                 raise
             return self.clock() - start

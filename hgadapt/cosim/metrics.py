@@ -252,12 +252,8 @@ def initial_error_check(spec):
     if spec.plant_fmu or spec.reference_fmu or spec.reference:
         return None
     from .._linalg import quadratic_form
-    from ..simulate import initial_error
-    ex = example_of(spec.target)
     d = _design_of(spec.target)
-    n = len(d.P)
-    e0 = initial_error(n, ex.plant.m, ex.physical, ex.reference, ex.physical.initial_state(float(spec.y0)),
-                       params=spec.plant)
+    e0 = example_of(spec.target).initial_error(spec.y0, spec.plant)
     v0 = quadratic_form([float(v) for v in e0], [[float(a) for a in row] for row in d.P])
     return {"e0": [float(v) for v in e0], "V0": float(v0), "c1": float(d.c1), "inside": bool(v0 <= d.c1)}
 

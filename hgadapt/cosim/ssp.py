@@ -34,7 +34,10 @@ from xml.etree import ElementTree as ET
 from .._files import atomic_path
 from ..errors import HgadaptError
 
-__all__ = ["write_ssp", "validate_ssp", "NS", "ssp_parameter_set", "read_loop_ssp", "SSPLoop"]
+__all__ = ["write_ssp", "validate_ssp", "NS", "ssp_parameter_set", "read_loop_ssp", "SSPLoop", "sweep_points"]
+
+POINTS = "resources/points/"
+"""Where a sweep's SSP keeps one parameter set per point (``<run_id>.ssv``)."""
 
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -227,8 +230,14 @@ def write_ssp(path, fmus, connections, parameters, start, stop, step, name="loop
                 zf.writestr(member, _xml(ssp_parameter_set({comp: parameters[comp]}, f"{name}_{comp}",
                                                           relative=True)))
             for point, values in points or ():
-                zf.writestr(f"resources/points/{point}.ssv", _xml(ssp_parameter_set(values, point)))
+                zf.writestr(f"{POINTS}{point}.ssv", _xml(ssp_parameter_set(values, point)))
     return path
+
+
+def sweep_points(path):
+    """The run ids of the sweep points whose parameter sets the SSP at ``path`` holds (none: not a sweep's)."""
+    with zipfile.ZipFile(path) as zf:
+        return [n[len(POINTS):-len(".ssv")] for n in zf.namelist() if n.startswith(POINTS) and n.endswith(".ssv")]
 
 
 def validate_ssp(path):

@@ -42,6 +42,13 @@ class Example:
     cases: dict = field(default_factory=dict)
     notes: str = ""
 
+    def initial_error(self, y0, params=None):
+        """The true tracking error e(0) = [y - y_r, .., y^(n-1) - y_r^(n-1)] of the physical plant started at
+        rest at output ``y0`` (physical parameters ``params`` over the defaults), against the reference."""
+        from ..simulate import initial_error
+        return initial_error(self.plant.n, self.plant.m, self.physical, self.reference,
+                             self.physical.initial_state(float(y0)), params=params)
+
     def design(self, **overrides):
         """:func:`hgadapt.design.design` with the example's defaults, ``overrides`` winning."""
         from ..design import design as _design  # numpy and scipy: design time only
