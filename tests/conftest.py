@@ -47,26 +47,24 @@ def pytest_collection_finish(session):
             "reports" in getattr(item, "fixturenames", ()) and os.path.basename(str(item.fspath)) == "test_limits.py"
             for item in session.items):
         return
+    _start_limits()
+
+
+def _start_limits():
+    """The limits reports, started in two spawned processes (results as multiprocessing AsyncResults)."""
     import multiprocessing
 
     import limits_targets
     pool = multiprocessing.get_context("spawn").Pool(2)
     _BACKGROUND["pool"] = pool
     _BACKGROUND["limits"] = [pool.apply_async(limits_targets.report, (name,)) for name in limits_targets.TARGETS]
+    return _BACKGROUND["limits"]
 
 
 def limits_reports():
     """name -> ``hgadapt limits`` report of every target of limits_targets (waits for the background run,
-    or computes them here when the session did not start it)."""
-    futures = _BACKGROUND.get("limits")
-    if futures is None:
-        import multiprocessing
-
-        import limits_targets
-        pool = multiprocessing.get_context("spawn").Pool(2)
-        _BACKGROUND["pool"] = pool
-        futures = _BACKGROUND["limits"] = [pool.apply_async(limits_targets.report, (name,))
-                                           for name in limits_targets.TARGETS]
+    started here when the session did not start it)."""
+    futures = _BACKGROUND.get("limits") or _start_limits()
     return dict(f.get() for f in futures)
 
 

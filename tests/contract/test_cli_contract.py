@@ -481,15 +481,19 @@ def _wait_for(what, condition, proc, seconds):
 SLOW_LOOP = dict(os.environ, HGADAPT_LOOP="python")
 
 
-def _interrupt_when(proc, what, condition, seconds, settle=0.0, before=None):
+def _interrupt_when(proc, what, condition, seconds, settle=0.0, before=None, signals=1):
     """Wait (bounded) until ``condition``, call ``before``, send SIGINT to the process group after ``settle``
-    seconds, and return its standard error; on a failed wait, leave nothing behind."""
+    seconds (``signals`` times, 0.3 s apart), and return its standard error; on a failed wait, leave nothing
+    behind."""
     try:
         _wait_for(what, condition, proc, seconds)
         if before is not None:
             before()
         time.sleep(settle)
-        os.killpg(proc.pid, signal.SIGINT)
+        for k in range(signals):
+            if k:
+                time.sleep(0.3)
+            os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -601,17 +605,9 @@ def test_an_interrupt_while_a_finished_cosim_writes_its_results(fmu_dir, tmp_pat
             "--no-progress", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "hgadapt.cli"] + argv, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
-    try:
-        _wait_for("the CSV was not being written",
-                  lambda: out.is_dir() and any(n.endswith(".tmp.csv") for n in os.listdir(out)), proc, 180)
-        for _ in range(signals):
-            os.killpg(proc.pid, signal.SIGINT)
-            time.sleep(0.3)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate()
+    err = _interrupt_when(proc, "the CSV was not being written",
+                          lambda: out.is_dir() and any(n.endswith(".tmp.csv") for n in os.listdir(out)), 180,
+                          signals=signals)
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert "finishing cosim.csv and summary.json first" in err, err
     if signals == 1:
